@@ -1,0 +1,36 @@
+// Shared pieces of the `cathplan` subcommands: exit codes and input reading.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "cathplan/v1/cathplan.pb.h"
+#include "model/model.h"
+#include "solver/equilibrium.h"
+
+namespace cathplan::cli {
+
+// interfaces.md § Command line.
+inline constexpr int kExitOk = 0;
+inline constexpr int kExitNotOk = 1;
+inline constexpr int kExitBadInput = 2;
+
+/// Thrown for bad input; main() prints it and exits 2.
+struct BadInput : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+/// A model file or bundled model name, validated.
+void LoadModelOrThrow(const std::string& path_or_name, v1::Model* proto, Model* model);
+
+/// A list of numbers given on the command line, checked for count and finiteness.
+VectorXd CheckedList(const std::vector<double>& values, int expected, const std::string& flag);
+
+/// --start: a JSON file with either an Equilibrium message (its theta) or a bare list.
+VectorXd ReadStartTheta(const std::string& path, int expected);
+
+std::string ReadFile(const std::string& path);
+
+int ExitCodeFor(Status status);
+
+}  // namespace cathplan::cli

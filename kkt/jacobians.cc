@@ -1,0 +1,44 @@
+#include "kkt/jacobians.h"
+
+namespace cathplan {
+
+bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
+                      Data& data, KktSystem& kkt, Jacobians* out, std::string* why) {
+  const int N = model.num_dofs(), M = model.num_currents();
+  const bool active = model.plane && eq.in_contact;
+  out->contact_active = active;
+  ForwardKinematics(model, eq.theta, data);
+  out->J_tip_theta.resize(3, N);
+  TipJacobian(model, data, out->J_tip_theta);
+  const double lambda = active ? eq.contact_force : 0.0;
+  ComputeLoads(model, u, active ? Vec3(lambda * model.plane->normal) : Vec3::Zero(), data);
+  if (!kkt.Factorize(model, data, active)) {
+    *why = std::string("singular KKT matrix at the equilibrium") +
+           (active ? " (in contact)" : " (free space)") + ": the quasistatic Jacobian does not exist";
+    return false;
+  }
+  MatrixXd rhs = MatrixXd::Zero(N + (active ? 1 : 0), M);
+  MatrixXd df_du(N, M);
+  ActuationMatrix(model, data, df_du);
+  rhs.topRows(N) = -df_du;
+  MatrixXd sol;
+  kkt.Solve(rhs, &sol);
+  out->dtheta_du = sol.topRows(N);
+  out->dlambda_du = active ? VectorXd(sol.row(N).transpose()) : VectorXd::Zero(M);
+  out->J_tip_u = out->J_tip_theta * out->dtheta_du;
+  if (model.plane) {
+    Eigen::Matrix<double, 2, 3> E;
+    E.row(0) = model.plane->e1.transpose();
+    E.row(1) = model.plane->e2.transpose();
+    out->J_surface_u = E * out->J_tip_u;
+  } else {
+    out->J_surface_u.resize(0, M);
+  }
+  if (!out->dtheta_du.allFinite()) {
+    *why = "the KKT solve produced non-finite numbers";
+    return false;
+  }
+  return true;
+}
+
+}  // namespace cathplan

@@ -1,0 +1,273 @@
+#include "kkt/kkt_system.h"
+
+#include <cmath>
+
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <suitesparse/umfpack.h>
+
+namespace cathplan {
+
+// ------------------------------------------------------------------------------- dense
+struct KktSystem::Dense {
+  MatrixXd H;              // H_L, then H_L + rho a a^T
+  VectorXd a;
+  Eigen::LLT<MatrixXd> llt;
+  Eigen::FullPivLU<MatrixXd> lu;  // of the whole KKT matrix, when H_L is indefinite
+  bool use_lu = false;
+  double rho = 0.0;
+  VectorXd Hinv_a;
+  double a_Hinv_a = 0.0;
+};
+
+// ------------------------------------------------------------------------------ sparse
+struct KktSystem::Sparse {
+  // CSC of the lifted matrix; unknowns per joint i: [dtheta_i, W_i, V_i], then dlambda.
+  std::vector<SuiteSparse_long> Ap, Ai;
+  std::vector<double> Ax;
+  int dim = 0;
+  bool pattern_active = false;
+  bool have_pattern = false;
+  void* symbolic = nullptr;
+  void* numeric = nullptr;
+  double control[UMFPACK_CONTROL];
+  double info[UMFPACK_INFO];
+  std::vector<double> b, x;
+  // Triplets before compression: kept to reuse the sort order.
+  std::vector<long> slot;  // position in Ax of each assembled triplet, in assembly order
+
+  Sparse() { umfpack_dl_defaults(control); }
+  ~Sparse() { Release(true); }
+  void Release(bool symbolic_too) {
+    if (numeric) umfpack_dl_free_numeric(&numeric);
+    numeric = nullptr;
+    if (symbolic_too && symbolic) umfpack_dl_free_symbolic(&symbolic);
+    if (symbolic_too) symbolic = nullptr;
+  }
+};
+
+KktSystem::KktSystem(const Model& model, KktBackend backend)
+    : backend_(backend), N_(model.num_dofs()) {
+  if (backend_ == KktBackend::kAuto) {
+    backend_ = model.num_joints() < kSparseKktMinJoints ? KktBackend::kDense : KktBackend::kSparse;
+  }
+  if (backend_ == KktBackend::kDense) {
+    dense_ = std::make_unique<Dense>();
+  } else {
+    sparse_ = std::make_unique<Sparse>();
+  }
+}
+
+KktSystem::~KktSystem() = default;
+
+namespace {
+
+// Assembles the lifted matrix as (row, col, value) in a fixed order, so that the pattern
+// and the order are the same on every call with the same n and `active`.
+template <typename Emit>
+void AssembleLifted(const Model& model, const Data& data, const VectorXd* a, Emit&& emit) {
+  const int n = model.num_joints();
+  auto th = [](int i) { return 9 * (i - 1); };      // dtheta_i
+  auto W = [](int i) { return 9 * (i - 1) + 3; };   // W_i
+  auto V = [](int i) { return 9 * (i - 1) + 6; };   // V_i
+  const int lam = 9 * n;
+  auto block = [&](int r0, int c0, const Mat3& M) {
+    for (int c = 0; c < 3; ++c)
+      for (int r = 0; r < 3; ++r) emit(r0 + r, c0 + c, M(r, c));
+  };
+  const Mat3 I = Mat3::Identity();
+  for (int i = 1; i <= n; ++i) {
+    const Mat3 St = data.S[i].transpose();
+    // Row dtheta_i: H_ii dtheta_i - S_i^T V_i - S_i^T T_i^T W_i + a_i dlambda = r_i.
+    block(th(i), th(i), HessianDiagonalBlock(model, data, i));
+    block(th(i), V(i), -St);
+    block(th(i), W(i), -St * data.T[i].transpose());
+    if (a) {
+      for (int r = 0; r < 3; ++r) emit(th(i) + r, lam, (*a)[3 * (i - 1) + r]);
+    }
+    // Row W_i: W_i - W_{i-1} - S_{i-1} dtheta_{i-1} = 0  (W_1 = 0).
+    block(W(i), W(i), I);
+    if (i > 1) {
+      block(W(i), W(i - 1), -I);
+      block(W(i), th(i - 1), -data.S[i - 1]);
+    }
+    // Row V_i: V_i - V_{i+1} - T_{i+1} S_{i+1} dtheta_{i+1} = 0  (V_n = 0).
+    block(V(i), V(i), I);
+    if (i < n) {
+      block(V(i), V(i + 1), -I);
+      block(V(i), th(i + 1), -data.T[i + 1] * data.S[i + 1]);
+    }
+    if (a) {
+      for (int c = 0; c < 3; ++c) emit(lam, th(i) + c, (*a)[3 * (i - 1) + c]);
+    }
+  }
+}
+
+}  // namespace
+
+bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
+  active_ = active;
+  known_pd_ = false;
+  VectorXd a;
+  if (active) {
+    a.resize(N_);
+    ContactGradient(model, data, a);
+  }
+
+  if (dense_) {
+    Dense& d = *dense_;
+    d.H.resize(N_, N_);
+    Hessian(model, data, d.H);
+    nonzeros_ = static_cast<long>(N_ + active) * (N_ + active);
+    if (!d.H.allFinite()) return false;
+    d.use_lu = false;
+    d.rho = 0.0;
+    if (active) d.a = a;
+    // H_L positive definite, or, in contact, H_L + rho a a^T for a rho that makes it so
+    // when the reduced Hessian is (Finsler's lemma): both prove stability.
+    const double scale = std::max(1e-300, d.H.diagonal().cwiseAbs().maxCoeff());
+    d.llt.compute(d.H);
+    if (d.llt.info() != Eigen::Success && active && a.squaredNorm() > 0.0) {
+      d.rho = 1e2 * scale / a.squaredNorm();
+      d.llt.compute(d.H + d.rho * a * a.transpose());
+    }
+    if (d.llt.info() == Eigen::Success) {
+      // A pivot ratio beyond 1/eps is singular to working precision.
+      const VectorXd diag = d.llt.matrixLLT().diagonal();
+      if (diag.minCoeff() * diag.minCoeff() < 1e-14 * diag.maxCoeff() * diag.maxCoeff()) return false;
+      known_pd_ = true;
+      if (active) {
+        d.Hinv_a = d.llt.solve(a);
+        d.a_Hinv_a = a.dot(d.Hinv_a);
+        if (!(std::abs(d.a_Hinv_a) > 0.0)) return false;
+      }
+      return true;
+    }
+    // Indefinite: factorise the whole KKT matrix.
+    d.use_lu = true;
+    MatrixXd K = MatrixXd::Zero(N_ + active, N_ + active);
+    K.topLeftCorner(N_, N_) = d.H;
+    if (active) {
+      K.topRightCorner(N_, 1) = a;
+      K.bottomLeftCorner(1, N_) = a.transpose();
+    }
+    d.lu.compute(K);
+    d.lu.setThreshold(1e-12);
+    return d.lu.isInvertible();
+  }
+
+  Sparse& s = *sparse_;
+  const int n = model.num_joints();
+  const int dim = 9 * n + (active ? 1 : 0);
+  const bool same_pattern = s.have_pattern && s.pattern_active == active && s.dim == dim;
+  // Triplets, then CSC. The assembly order is fixed, so the permutation into CSC is too.
+  std::vector<long> rows, cols;
+  std::vector<double> vals;
+  const long reserve = 90L * n + 6L * n + 1;
+  rows.reserve(reserve);
+  cols.reserve(reserve);
+  vals.reserve(reserve);
+  AssembleLifted(model, data, active ? &a : nullptr, [&](int r, int c, double v) {
+    rows.push_back(r);
+    cols.push_back(c);
+    vals.push_back(v);
+  });
+  for (double v : vals)
+    if (!std::isfinite(v)) return false;
+  if (!same_pattern) {
+    s.Release(true);
+    s.dim = dim;
+    s.pattern_active = active;
+    // Counting sort by column, rows kept in assembly order within a column, then sorted.
+    const long nnz = static_cast<long>(vals.size());
+    std::vector<long> order(nnz);
+    for (long k = 0; k < nnz; ++k) order[k] = k;
+    std::stable_sort(order.begin(), order.end(), [&](long x, long y) {
+      return cols[x] != cols[y] ? cols[x] < cols[y] : rows[x] < rows[y];
+    });
+    s.Ap.assign(dim + 1, 0);
+    s.Ai.clear();
+    s.slot.assign(nnz, 0);
+    long prev_r = -1, prev_c = -1;
+    for (long k : order) {
+      if (rows[k] != prev_r || cols[k] != prev_c) {
+        s.Ai.push_back(rows[k]);
+        ++s.Ap[cols[k] + 1];
+        prev_r = rows[k];
+        prev_c = cols[k];
+      }
+      s.slot[k] = static_cast<long>(s.Ai.size()) - 1;
+    }
+    for (int c = 0; c < dim; ++c) s.Ap[c + 1] += s.Ap[c];
+    s.Ax.assign(s.Ai.size(), 0.0);
+    s.have_pattern = true;
+  }
+  std::fill(s.Ax.begin(), s.Ax.end(), 0.0);
+  for (size_t k = 0; k < vals.size(); ++k) s.Ax[s.slot[k]] += vals[k];
+  nonzeros_ = static_cast<long>(s.Ax.size());
+  s.Release(false);
+  if (!s.symbolic) {
+    if (umfpack_dl_symbolic(dim, dim, s.Ap.data(), s.Ai.data(), s.Ax.data(), &s.symbolic,
+                            s.control, s.info) != UMFPACK_OK) {
+      s.symbolic = nullptr;
+      return false;
+    }
+  }
+  const SuiteSparse_long status =
+      umfpack_dl_numeric(s.Ap.data(), s.Ai.data(), s.Ax.data(), s.symbolic, &s.numeric,
+                         s.control, s.info);
+  if (status != UMFPACK_OK) {  // includes UMFPACK_WARNING_singular_matrix
+    s.Release(false);
+    return false;
+  }
+  // Reciprocal condition estimate of the LU's diagonal.
+  if (s.info[UMFPACK_RCOND] < 1e-14) return false;
+  s.b.assign(dim, 0.0);
+  s.x.assign(dim, 0.0);
+  return true;
+}
+
+void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {
+  const int m = N_ + (active_ ? 1 : 0);
+  x->resize(m);
+  if (dense_) {
+    Dense& d = *dense_;
+    if (d.use_lu) {
+      *x = d.lu.solve(rhs);
+      return;
+    }
+    if (!active_) {
+      *x = d.llt.solve(rhs);
+      return;
+    }
+    // (H + rho a a^T) dtheta + a y = r + rho a s;  a^T dtheta = s.
+    const VectorXd r = rhs.head(N_) + d.rho * d.a * rhs[N_];
+    const VectorXd Hinv_r = d.llt.solve(r);
+    const double y = (d.a.dot(Hinv_r) - rhs[N_]) / d.a_Hinv_a;
+    x->head(N_) = Hinv_r - d.Hinv_a * y;
+    (*x)[N_] = y;
+    return;
+  }
+  Sparse& s = *sparse_;
+  const int n = N_ / 3;
+  std::fill(s.b.begin(), s.b.end(), 0.0);
+  for (int i = 0; i < n; ++i)
+    for (int r = 0; r < 3; ++r) s.b[9 * i + r] = rhs[3 * i + r];
+  if (active_) s.b[9 * n] = rhs[N_];
+  umfpack_dl_solve(UMFPACK_A, s.Ap.data(), s.Ai.data(), s.Ax.data(), s.x.data(), s.b.data(),
+                   s.numeric, s.control, s.info);
+  for (int i = 0; i < n; ++i)
+    for (int r = 0; r < 3; ++r) (*x)[3 * i + r] = s.x[9 * i + r];
+  if (active_) (*x)[N_] = s.x[9 * n];
+}
+
+void KktSystem::Solve(const MatrixXd& rhs, MatrixXd* x) {
+  x->resize(rhs.rows(), rhs.cols());
+  VectorXd col;
+  for (int c = 0; c < rhs.cols(); ++c) {
+    Solve(VectorXd(rhs.col(c)), &col);
+    x->col(c) = col;
+  }
+}
+
+}  // namespace cathplan

@@ -1,0 +1,66 @@
+// The KKT matrix of eq. (8) at a point (theta, lambda), factorised once, solved for many
+// right-hand sides: the Newton step and the quasistatic Jacobian share it.
+//
+//   free:     H_L dtheta = r                                  (N = 3n unknowns)
+//   contact:  [ H_L  a ] [dtheta ]   [r]                      a = grad h
+//             [ a^T  0 ] [dlambda] = [s]                      (N + 1 unknowns)
+//
+// H_L = Hess U + lambda Hess h: Data must hold ComputeLoads(f_tip = lambda n).
+//
+// Two backends behind one interface:
+//  - kDense: the N x N Hessian, Cholesky of H_L + rho a a^T (which also proves the reduced
+//    Hessian positive definite), or a full-pivot LU when it is indefinite. O(n^3).
+//  - kSparse: the Hessian's nested structure H_ij = -S_i^T T_max(i,j)^(T) S_j lifted into
+//    per-joint unknowns W_i = sum_{j<i} S_j dtheta_j and V_i = sum_{j>i} T_j S_j dtheta_j,
+//    which makes the system block-banded plus one dense row and column: O(n) non-zeros,
+//    factorised by UMFPACK (unsymmetric LU; the lifted system is not symmetric) with its
+//    symbolic analysis cached across factorisations of the same pattern.
+#pragma once
+
+#include <memory>
+
+#include "model/kinematics.h"
+
+namespace cathplan {
+
+enum class KktBackend { kAuto, kDense, kSparse };
+
+/// Below this many joints kAuto picks the dense path (measured: benchmarks/README.md).
+inline constexpr int kSparseKktMinJoints = 40;
+
+class KktSystem {
+ public:
+  explicit KktSystem(const Model& model, KktBackend backend = KktBackend::kAuto);
+  ~KktSystem();
+  KktSystem(const KktSystem&) = delete;
+  KktSystem& operator=(const KktSystem&) = delete;
+
+  /// Assembles and factorises at `data`. `active`: the contact row is in. Returns false
+  /// when the matrix is singular (to working precision).
+  bool Factorize(const Model& model, const Data& data, bool active);
+
+  /// Solves for the columns of rhs ((N + active) x k) into *x (same shape).
+  void Solve(const MatrixXd& rhs, MatrixXd* x);
+  void Solve(const VectorXd& rhs, VectorXd* x);
+
+  /// Dense path: whether H_L (free) or the reduced Hessian (contact) is positive definite,
+  /// proven by the Cholesky factorisation. Sparse path: unknown (returns false).
+  bool known_positive_definite() const { return known_pd_; }
+  bool active() const { return active_; }
+  KktBackend backend() const { return backend_; }
+  /// Non-zeros of the matrix factorised last (dense: (N + active)^2).
+  long nonzeros() const { return nonzeros_; }
+
+ private:
+  struct Dense;
+  struct Sparse;
+  KktBackend backend_;
+  int N_;
+  bool active_ = false;
+  bool known_pd_ = false;
+  long nonzeros_ = 0;
+  std::unique_ptr<Dense> dense_;
+  std::unique_ptr<Sparse> sparse_;
+};
+
+}  // namespace cathplan

@@ -1,0 +1,199 @@
+#include "kkt/newton.h"
+
+#include <chrono>
+#include <cmath>
+#include <iostream>
+
+#include <Eigen/Cholesky>
+
+namespace cathplan {
+namespace {
+
+// |h| below this (m) after a contact step counts as on the plane for the active set; the
+// final point is projected far tighter than kContactTolerance.
+constexpr double kOnPlane = 1e-7;
+
+struct Point {
+  VectorXd theta;
+  double lambda = 0.0;
+  bool active = false;
+};
+
+double Merit(const Model& model, const VectorXd& u, const VectorXd& theta, double rho, Data& data) {
+  ForwardKinematics(model, theta, data);
+  double phi = Energy(model, u, data);
+  if (rho > 0.0) phi += rho * std::abs(ContactFunction(model, data));
+  return phi;
+}
+
+}  // namespace
+
+EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const VectorXd& start,
+                                  double lambda_start, const EquilibriumOptions& options,
+                                  NewtonWorkspace& ws, const NewtonOptions& newton) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const int N = model.num_dofs();
+  Data& data = ws.data;
+  KktSystem& kkt = ws.kkt;
+  ws.residuals.clear();
+  EquilibriumResult result;
+  result.solver = SolverKind::kNewton;
+
+  Point x{start, 0.0, false};
+  VectorXd grad(N), grad_L(N), a = VectorXd::Zero(N), rhs, step;
+  const Vec3 normal = model.plane ? model.plane->normal : Vec3::Zero();
+
+  // The start is in contact when it lies on (or past) the plane.
+  if (model.plane) {
+    ForwardKinematics(model, x.theta, data);
+    const double h0 = ContactFunction(model, data);
+    if (h0 > -kOnPlane) {
+      x.active = ProjectOntoPlane(model, x.theta, data, a);
+      if (!x.active) {
+        result.message = "the start penetrates the plane and cannot be moved onto it";
+        FinishEquilibrium(model, u, start, 0.0, false, options, data, &result);
+        return result;
+      }
+      x.lambda = std::max(0.0, lambda_start);
+    }
+  }
+
+  bool converged = false;
+  int iter = 0;
+  const int max_iter = std::min(options.max_iterations, newton.max_iterations);
+  for (; iter <= max_iter; ++iter) {
+    ForwardKinematics(model, x.theta, data);
+    ComputeLoads(model, u, Vec3::Zero(), data);
+    Gradient(model, data, grad);
+    if (x.active) ContactGradient(model, data, a);
+    grad_L = grad + (x.active ? x.lambda : 0.0) * a;
+    const double h = model.plane ? ContactFunction(model, data) : 0.0;
+    const double residual = grad_L.norm() / std::max(1.0, grad.norm());
+    ws.residuals.push_back(residual);
+    if (newton.verbose) {
+      std::cerr << "newton " << iter << (x.active ? " contact" : " free") << " residual "
+                << residual << " h " << h << " lambda " << x.lambda << "\n";
+    }
+    const bool feasible = x.active ? std::abs(h) <= 1e-12 : h <= 0.0;
+    if (residual <= options.tolerance && feasible && x.lambda >= 0.0) {
+      converged = true;
+      break;
+    }
+    if (iter == max_iter) break;
+    const auto elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (elapsed > options.max_seconds) {
+      result.message = "Newton stopped at its time limit";
+      break;
+    }
+
+    // Factorise the KKT matrix of the Lagrangian at the current multiplier.
+    ComputeLoads(model, u, x.active ? Vec3(x.lambda * normal) : Vec3::Zero(), data);
+    if (!kkt.Factorize(model, data, x.active)) {
+      result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
+      break;
+    }
+    rhs.resize(N + (x.active ? 1 : 0));
+    rhs.head(N) = -grad;
+    if (x.active) rhs[N] = -h;
+    kkt.Solve(rhs, &step);
+    VectorXd d = step.head(N);
+    double lambda_new = x.active ? step[N] : 0.0;
+
+    // A step that does not descend (an indefinite Hessian): shift the Hessian instead.
+    const double rho_d = x.active ? 2.0 * std::abs(lambda_new) + 1e-8 : 0.0;
+    const bool descent = grad.dot(d) - rho_d * std::abs(h) < 0.0 ||
+                         (x.active && kkt.known_positive_definite());
+    if (!descent || !d.allFinite()) {
+      MatrixXd H(N, N);
+      Hessian(model, data, H);
+      double mu = std::max(1e-12, 1e-3 * H.diagonal().cwiseAbs().maxCoeff());
+      Eigen::LLT<MatrixXd> llt;
+      for (int k = 0; k < 60; ++k, mu *= 4.0) {
+        llt.compute(H + mu * MatrixXd::Identity(N, N));
+        if (llt.info() == Eigen::Success) break;
+      }
+      if (llt.info() != Eigen::Success) {
+        result.message = "no descent direction at Newton iteration " + std::to_string(iter);
+        break;
+      }
+      if (x.active) {
+        const VectorXd Hg = llt.solve(grad), Ha = llt.solve(a);
+        lambda_new = (h - a.dot(Hg)) / a.dot(Ha);
+        d = -(Hg + Ha * lambda_new);
+      } else {
+        d = -llt.solve(grad);
+      }
+    }
+
+    if (x.active && lambda_new < 0.0) {
+      // The plane pulls: the contact is released; take the free step next iteration.
+      x.active = false;
+      x.lambda = 0.0;
+      continue;
+    }
+
+    // Backtracking on the energy (free) or the l1 merit (contact).
+    const double rho = x.active ? 2.0 * std::abs(lambda_new) + 1e-8 : 0.0;
+    const double phi0 = Merit(model, u, x.theta, rho, data);
+    const double dphi = grad.dot(d) - rho * std::abs(h);
+    double alpha = 1.0;
+    bool accepted = false;
+    VectorXd trial(N);
+    for (int k = 0; k < 40; ++k, alpha *= 0.5) {
+      trial = x.theta + alpha * d;
+      const double phi = Merit(model, u, trial, rho, data);
+      // Near the solution the merit is flat to round-off: accept a step that does not
+      // raise it beyond that.
+      const double slack = 1e-14 * std::max(1.0, std::abs(phi0));
+      if (std::isfinite(phi) && phi <= phi0 + 1e-4 * alpha * std::min(dphi, 0.0) + slack) {
+        accepted = true;
+        break;
+      }
+    }
+    if (!accepted) {
+      result.message = "line search failed at Newton iteration " + std::to_string(iter);
+      break;
+    }
+
+    if (!x.active && model.plane) {
+      ForwardKinematics(model, trial, data);
+      if (ContactFunction(model, data) > 0.0) {
+        // The step crosses the plane: cut it where it meets the plane (bisection on h),
+        // project onto the plane and make the contact active.
+        double lo = 0.0, hi = alpha;
+        for (int k = 0; k < 60; ++k) {
+          const double mid = 0.5 * (lo + hi);
+          ForwardKinematics(model, VectorXd(x.theta + mid * d), data);
+          (ContactFunction(model, data) > 0.0 ? hi : lo) = mid;
+        }
+        trial = x.theta + hi * d;
+        if (!ProjectOntoPlane(model, trial, data, a)) {
+          result.message = "could not put the tip on the plane at Newton iteration " +
+                           std::to_string(iter);
+          break;
+        }
+        x.active = true;
+        x.lambda = 0.0;
+        x.theta = trial;
+        continue;
+      }
+    }
+    x.theta = trial;
+    if (x.active) {
+      x.lambda = lambda_new;
+      // Keep the tip on the plane against the drift of curvature.
+      ForwardKinematics(model, x.theta, data);
+      if (std::abs(ContactFunction(model, data)) > kOnPlane) ProjectOntoPlane(model, x.theta, data, a);
+    }
+  }
+  if (!converged && result.message.empty()) {
+    result.message = "Newton did not converge in " + std::to_string(max_iter) + " iterations";
+  }
+  result.iterations = iter;
+  // Stability: the dense factorisation proves it; otherwise FinishEquilibrium measures it.
+  FinishEquilibrium(model, u, x.theta, x.active ? x.lambda : 0.0, converged, options, data, &result);
+  result.solve_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return result;
+}
+
+}  // namespace cathplan

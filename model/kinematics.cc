@@ -1,0 +1,205 @@
+#include "model/kinematics.h"
+
+#include <cassert>
+
+namespace cathplan {
+
+using so3::Hat;
+
+double Model::length() const {
+  double total = 0.0;
+  for (double l : link_length) total += l;
+  return total;
+}
+
+Data::Data(const Model& model) {
+  const int n = model.num_joints();
+  theta = VectorXd::Zero(3 * n);
+  R.assign(n + 1, Mat3::Identity());
+  p.assign(n + 1, Vec3::Zero());
+  S.assign(n + 1, Mat3::Identity());
+  coeff.assign(n + 1, so3::ComputeCoefficients(0.0));
+  force.assign(n + 1, Vec3::Zero());
+  tau.assign(n + 1, Vec3::Zero());
+  T.assign(n + 1, Mat3::Zero());
+  link_magnetic.assign(n + 1, Vec3::Zero());
+}
+
+void ForwardKinematics(const Model& model, const VectorXd& theta, Data& data) {
+  const int n = model.num_joints();
+  assert(theta.size() == 3 * n);
+  data.theta = theta;
+  data.R[0] = model.R_base;
+  data.p[0] = model.p_base;
+  for (int i = 1; i <= n; ++i) {
+    const Vec3 phi = theta.segment<3>(3 * (i - 1));
+    const so3::Coefficients c = so3::ComputeCoefficients(phi.squaredNorm());
+    data.coeff[i] = c;
+    data.p[i] = data.p[i - 1] + data.R[i - 1].col(2) * model.link_length[i - 1];
+    data.R[i] = data.R[i - 1] * so3::Exp(phi, c);
+    data.S[i] = data.R[i - 1] * so3::RightJacobian(phi, c).transpose();
+  }
+  data.tip = data.p[n] + data.R[n].col(2) * model.link_length[n];
+}
+
+namespace {
+
+// Calls visit(link, point q, force F) for every point force and visit_moment(link, m)
+// for every spatial magnetic moment m = R_j C_k S_k u_k.
+template <typename ForceVisitor, typename MomentVisitor>
+void ForEachLoad(const Model& model, const VectorXd& u, const Data& data,
+                 ForceVisitor&& visit, MomentVisitor&& visit_moment) {
+  const int n = model.num_joints();
+  for (int j = 0; j <= n; ++j) {
+    if (model.link_mass[j] != 0.0) {
+      visit(j, Vec3(data.p[j] + data.R[j].col(2) * (0.5 * model.link_length[j])),
+            Vec3(model.link_mass[j] * model.gravity));
+    }
+  }
+  for (const PointForce& f : model.forces) {
+    visit(f.link, Vec3(data.p[f.link] + data.R[f.link].col(2) * f.distance), f.force);
+  }
+  for (size_t k = 0; k < model.actuators.size(); ++k) {
+    const Actuator& a = model.actuators[k];
+    visit_moment(a.link, Vec3(data.R[a.link] * (a.moment_map * u.segment<3>(3 * k))));
+  }
+}
+
+}  // namespace
+
+void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data& data) {
+  const int n = model.num_joints();
+  assert(u.size() == model.num_currents());
+  // Per link j: total force, moment about the origin, sum hat(F) hat(q), magnetic moment.
+  // Accumulated from the tip inwards, they give every joint's loads in O(n + loads).
+  // Slots of data.force / tau / T hold the per-link sums until the backward pass.
+  for (int j = 0; j <= n; ++j) {
+    data.force[j].setZero();
+    data.tau[j].setZero();
+    data.T[j].setZero();
+  }
+  std::vector<Vec3>& link_moment = data.tau;
+  std::vector<Mat3>& link_A = data.T;
+  std::vector<Vec3>& link_mag = data.link_magnetic;
+  for (Vec3& m : link_mag) m.setZero();
+  Vec3 mag_cum = Vec3::Zero();
+  auto add_force = [&](int j, const Vec3& q, const Vec3& F) {
+    data.force[j] += F;
+    link_moment[j] += q.cross(F);
+    link_A[j] += Hat(F) * Hat(q);
+  };
+  ForEachLoad(model, u, data, add_force, [&](int j, const Vec3& m) {
+    link_mag[j] += m;
+    link_moment[j] += m.cross(model.field);
+  });
+  if (f_tip.squaredNorm() > 0.0) add_force(n, data.tip, f_tip);
+  data.tip_force = f_tip;
+
+  const Mat3 hat_B = Hat(model.field);
+  Vec3 F_cum = Vec3::Zero(), M_cum = Vec3::Zero();
+  Mat3 A_cum = Mat3::Zero();
+  for (int i = n; i >= 1; --i) {
+    F_cum += data.force[i];
+    M_cum += link_moment[i];
+    A_cum += link_A[i];
+    mag_cum += link_mag[i];
+    data.force[i] = F_cum;
+    data.tau[i] = M_cum - data.p[i].cross(F_cum);
+    data.T[i] = A_cum - Hat(F_cum) * Hat(data.p[i]) + hat_B * Hat(mag_cum);
+  }
+  data.force[0].setZero();
+  data.tau[0].setZero();
+  data.T[0].setZero();
+}
+
+double Energy(const Model& model, const VectorXd& u, const Data& data) {
+  const int n = model.num_joints();
+  double U = 0.0;
+  for (int i = 1; i <= n; ++i) {
+    const Vec3 d = data.theta.segment<3>(3 * (i - 1)) - model.rest[i - 1];
+    U += 0.5 * d.dot(model.stiffness[i - 1].cwiseProduct(d));
+  }
+  ForEachLoad(
+      model, u, data, [&](int, const Vec3& q, const Vec3& F) { U -= F.dot(q); },
+      [&](int, const Vec3& m) { U -= model.field.dot(m); });
+  return U;
+}
+
+void Gradient(const Model& model, const Data& data, Eigen::Ref<VectorXd> grad) {
+  const int n = model.num_joints();
+  for (int i = 1; i <= n; ++i) {
+    const Vec3 d = data.theta.segment<3>(3 * (i - 1)) - model.rest[i - 1];
+    grad.segment<3>(3 * (i - 1)) =
+        model.stiffness[i - 1].cwiseProduct(d) - data.S[i].transpose() * data.tau[i];
+  }
+}
+
+Mat3 HessianDiagonalBlock(const Model& model, const Data& data, int j) {
+  // The curvature of Exp at phi_j, the spring, and the rigid rotation of the distal loads
+  // about p_j.
+  const Vec3 phi = data.theta.segment<3>(3 * (j - 1));
+  const Vec3 v = data.R[j - 1].transpose() * data.tau[j];
+  Mat3 H_jj = -so3::RightJacobianTimesVectorDerivative(phi, v, data.coeff[j]) -
+              data.S[j].transpose() * data.T[j] * data.S[j];
+  H_jj.diagonal() += model.stiffness[j - 1];
+  return H_jj;
+}
+
+void Hessian(const Model& model, const Data& data, Eigen::Ref<MatrixXd> hess) {
+  const int n = model.num_joints();
+  for (int j = 1; j <= n; ++j) {
+    const Mat3 TS_j = data.T[j] * data.S[j];
+    hess.block<3, 3>(3 * (j - 1), 3 * (j - 1)) = HessianDiagonalBlock(model, data, j);
+    for (int i = 1; i < j; ++i) {
+      const Mat3 H_ij = -data.S[i].transpose() * TS_j;
+      hess.block<3, 3>(3 * (i - 1), 3 * (j - 1)) = H_ij;
+      hess.block<3, 3>(3 * (j - 1), 3 * (i - 1)) = H_ij.transpose();
+    }
+  }
+}
+
+void ActuationMatrix(const Model& model, const Data& data, Eigen::Ref<MatrixXd> dgrad_du) {
+  const int n = model.num_joints();
+  dgrad_du.setZero();
+  const Mat3 hat_B = Hat(model.field);
+  for (size_t k = 0; k < model.actuators.size(); ++k) {
+    const Actuator& a = model.actuators[k];
+    const Mat3 torque_map = hat_B * data.R[a.link] * a.moment_map;  // -(d(m x B)/du_k)
+    for (int i = 1; i <= std::min(a.link, n); ++i) {
+      dgrad_du.block<3, 3>(3 * (i - 1), 3 * k) = data.S[i].transpose() * torque_map;
+    }
+  }
+}
+
+void TipJacobian(const Model& model, const Data& data, Eigen::Ref<MatrixXd> J_tip_theta) {
+  const int n = model.num_joints();
+  for (int i = 1; i <= n; ++i) {
+    J_tip_theta.block<3, 3>(0, 3 * (i - 1)) = -Hat(data.tip - data.p[i]) * data.S[i];
+  }
+}
+
+double ContactFunction(const Model& model, const Data& data) {
+  if (!model.plane) return 0.0;
+  return model.plane->normal.dot(model.plane->point - data.tip);
+}
+
+void ContactGradient(const Model& model, const Data& data, Eigen::Ref<VectorXd> grad_h) {
+  const int n = model.num_joints();
+  if (!model.plane) {
+    grad_h.setZero();
+    return;
+  }
+  const Vec3& nrm = model.plane->normal;
+  for (int i = 1; i <= n; ++i) {
+    // -(J_i)^T n with J_i = -hat(x - p_i) S_i.
+    grad_h.segment<3>(3 * (i - 1)) = -data.S[i].transpose() * (data.tip - data.p[i]).cross(nrm);
+  }
+}
+
+Eigen::Vector2d SurfaceCoordinates(const Model& model, const Data& data) {
+  assert(model.plane);
+  const Vec3 d = data.tip - model.plane->point;
+  return {model.plane->e1.dot(d), model.plane->e2.dot(d)};
+}
+
+}  // namespace cathplan
