@@ -105,6 +105,19 @@ int Main(int argc, char** argv) {
   CLI::App* jac = app.add_subcommand("jacobian", "the Jacobians J_k, J_q, tip and surface at the equilibrium");
   AddEquilibriumFlags(jac, &jac_args);
 
+  if (argc > 1 && argv[1][0] != '-') {
+    // CLI11 would only say "a subcommand is required": name the unknown one.
+    bool known = false;
+    std::string names;
+    for (const CLI::App* sub : app.get_subcommands({})) {
+      known = known || sub->get_name() == argv[1];
+      names += (names.empty() ? "" : ", ") + sub->get_name();
+    }
+    if (!known) {
+      std::cerr << "cathplan: unknown subcommand '" << argv[1] << "' (expected one of: " << names << ")\n";
+      return kExitBadInput;
+    }
+  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -190,8 +190,16 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     result.message = "Newton did not converge in " + std::to_string(max_iter) + " iterations";
   }
   result.iterations = iter;
-  // Stability: the dense factorisation proves it; otherwise FinishEquilibrium measures it.
-  FinishEquilibrium(model, u, x.theta, x.active ? x.lambda : 0.0, converged, options, data, &result);
+  // Stability: a Cholesky factorisation at the solution proves it (dense path); otherwise
+  // FinishEquilibrium measures it.
+  bool proven_stable = false;
+  if (converged && kkt.backend() == KktBackend::kDense) {
+    ForwardKinematics(model, x.theta, data);
+    ComputeLoads(model, u, x.active ? Vec3(x.lambda * normal) : Vec3::Zero(), data);
+    proven_stable = kkt.Factorize(model, data, x.active) && kkt.known_positive_definite();
+  }
+  FinishEquilibrium(model, u, x.theta, x.active ? x.lambda : 0.0, converged, options, data,
+                    &result, &proven_stable);
   result.solve_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return result;
 }

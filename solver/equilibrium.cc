@@ -124,7 +124,7 @@ double ReducedHessianMinEigenvalue(const Model& model, const Data& data, bool ac
 
 void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& theta,
                        double lambda, bool converged, const EquilibriumOptions& options,
-                       Data& data, EquilibriumResult* result) {
+                       Data& data, EquilibriumResult* result, const bool* known_stable) {
   const int N = model.num_dofs();
   result->theta = theta;
   ForwardKinematics(model, theta, data);
@@ -150,7 +150,9 @@ void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& th
   const double scale = std::max(1.0, grad.norm());
   result->kkt_residual = (grad + lambda * grad_h).norm() / scale;
 
-  if (options.check_stability) {
+  if (known_stable && *known_stable) {
+    result->stable = true;
+  } else if (options.check_stability) {
     ComputeLoads(model, u, model.plane ? Vec3(lambda * model.plane->normal) : Vec3::Zero(), data);
     // A tolerance relative to the stiffness: eigenvalues of K are the scale of H.
     double k_min = std::numeric_limits<double>::infinity();

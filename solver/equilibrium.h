@@ -60,9 +60,11 @@ struct EquilibriumResult {
 /// Fills every measured field of *result from (theta, lambda) at currents u, and the
 /// status from `converged`: kOk when converged and stable, kUnstable when converged but
 /// the reduced Hessian is not positive definite, kNotConverged otherwise (message kept).
+/// `known_stable`, when given, is a proof of stability that the caller already holds (a
+/// Cholesky factorisation of the KKT system at theta) and skips the dense check.
 void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& theta,
                        double lambda, bool converged, const EquilibriumOptions& options,
-                       Data& data, EquilibriumResult* result);
+                       Data& data, EquilibriumResult* result, const bool* known_stable = nullptr);
 
 /// Smallest eigenvalue of the Hessian of the Lagrangian restricted to the tangent space of
 /// the active constraint (the whole space when `active` is false). Needs ComputeLoads with

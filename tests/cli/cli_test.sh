@@ -1,1 +1,236 @@
-echo placeholder
+#!/usr/bin/env bash
+# The command line end to end (interfaces.md § Command line): results, exit codes
+# (0 OK, 1 a result that is not OK, 2 bad input) and messages that name the problem.
+#
+#   bash tests/cli/cli_test.sh path/to/cathplan
+set -u
+
+if [ $# -lt 1 ] || [ ! -x "$1" ]; then
+  echo "usage: $0 path/to/cathplan" >&2
+  exit 2
+fi
+CATHPLAN=$1
+PY=/usr/bin/python3
+SRC_DIR="$(cd "$(dirname "$0")/../.." && pwd)"
+MODEL_JSON="$SRC_DIR/models/paper-catheter.json"
+
+TMP=$(mktemp -d)
+trap 'rm -rf "$TMP"' EXIT
+
+PASSED=0
+FAILED=0
+OUT=$TMP/stdout
+ERR=$TMP/stderr
+RC=0
+
+pass() { PASSED=$((PASSED + 1)); echo "ok   $1"; }
+fail() {
+  FAILED=$((FAILED + 1))
+  echo "FAIL $1: $2"
+  echo "     command: cathplan ${LAST_ARGS}"
+  echo "     exit status: $RC"
+  echo "     stderr: $(head -c 600 "$ERR")"
+}
+
+# run ARGS...: runs cathplan, keeps stdout, stderr and the exit status.
+run() {
+  LAST_ARGS="$*"
+  "$CATHPLAN" "$@" >"$OUT" 2>"$ERR" </dev/null
+  RC=$?
+}
+
+# expect_ok NAME PYTHON_CHECK: exit 0 and the stdout JSON passes the check (d = the document).
+expect_ok() {
+  local name=$1 check=$2
+  if [ "$RC" -ne 0 ]; then
+    fail "$name" "expected exit 0"
+    return
+  fi
+  local why
+  if why=$("$PY" -c "
+import json, math, sys
+d = json.load(sys.stdin)
+$check
+" <"$OUT" 2>&1); then
+    pass "$name"
+  else
+    fail "$name" "stdout check failed: $(echo "$why" | tail -n 3) -- stdout: $(head -c 300 "$OUT")"
+  fi
+}
+
+# expect_bad_input NAME [TEXT...]: exit 2, a non-empty stderr containing every TEXT.
+expect_bad_input() {
+  local name=$1
+  shift
+  if [ "$RC" -ne 2 ]; then
+    fail "$name" "expected exit 2 (bad input)"
+    return
+  fi
+  if [ ! -s "$ERR" ]; then
+    fail "$name" "expected a message on stderr"
+    return
+  fi
+  local text
+  for text in "$@"; do
+    if ! grep -qF -- "$text" "$ERR"; then
+      fail "$name" "stderr does not mention '$text'"
+      return
+    fi
+  done
+  pass "$name"
+}
+
+# A model file derived from the bundled model: mutate MODEL.json with a Python statement on m.
+derive_model() {
+  local out=$1 statement=$2
+  "$PY" -c "
+import json, sys
+m = json.load(open(sys.argv[1]))
+$statement
+json.dump(m, open(sys.argv[2], 'w'), indent=1)
+" "$MODEL_JSON" "$out"
+}
+
+if [ ! -f "$MODEL_JSON" ]; then
+  echo "FAIL setup: no bundled model at $MODEL_JSON"
+  echo "0 passed, 1 failed"
+  exit 1
+fi
+
+# --- Results -----------------------------------------------------------------------------
+
+run equilibrium paper-catheter
+expect_ok "equilibrium paper-catheter: every field, STATUS_OK, 27 theta" '
+fields = ["status", "message", "theta", "tip", "surface_coords", "in_contact", "contact_force",
+          "energy", "stable", "kkt_residual", "iterations", "solve_seconds", "solver"]
+missing = [f for f in fields if f not in d]
+assert not missing, "missing fields: %s" % missing
+assert d["status"] == "STATUS_OK", d["status"]
+assert isinstance(d["theta"], list) and len(d["theta"]) == 27, len(d["theta"])
+assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in d["theta"])
+assert len(d["tip"]) == 3 and len(d["surface_coords"]) == 2
+assert d["in_contact"] is False and d["stable"] is True
+assert d["contact_force"] == 0
+'
+cp "$OUT" "$TMP/previous.json"
+
+run equilibrium paper-catheter --currents=0.3,0,0,0.3,0,0
+expect_ok "equilibrium --currents=0.3,0,0,0.3,0,0: in contact, contact_force > 0" '
+assert d["status"] == "STATUS_OK", d["status"]
+assert d["in_contact"] is True, d["in_contact"]
+assert d["contact_force"] > 0, d["contact_force"]
+'
+
+run equilibrium paper-catheter --currents=-0.1,0.2,0,0,0,0
+expect_ok "equilibrium --currents=-0.1,... (a list starting with a minus sign)" '
+assert d["status"] == "STATUS_OK", d["status"]
+assert len(d["theta"]) == 27
+'
+
+run equilibrium paper-catheter --solver ipopt
+expect_ok "equilibrium --solver ipopt: SOLVER_IPOPT" '
+assert d["status"] == "STATUS_OK", d["status"]
+assert d["solver"] == "SOLVER_IPOPT", d["solver"]
+'
+
+run equilibrium paper-catheter --solver nlopt
+expect_ok "equilibrium --solver nlopt: SOLVER_NLOPT" '
+assert d["status"] == "STATUS_OK", d["status"]
+assert d["solver"] == "SOLVER_NLOPT", d["solver"]
+'
+
+run equilibrium "$MODEL_JSON"
+expect_ok "equilibrium MODEL.json (a file path)" '
+assert d["status"] == "STATUS_OK", d["status"]
+assert len(d["theta"]) == 27
+'
+
+run equilibrium paper-catheter --start "$TMP/previous.json"
+expect_ok "equilibrium --start PREVIOUS_OUTPUT.json" '
+assert d["status"] == "STATUS_OK", d["status"]
+assert len(d["theta"]) == 27
+'
+
+"$PY" -c "import json; json.dump([0.0] * 27, open('$TMP/start_list.json', 'w'))"
+run equilibrium paper-catheter --start "$TMP/start_list.json"
+expect_ok "equilibrium --start LIST.json (a bare list of 27 numbers)" '
+assert d["status"] == "STATUS_OK", d["status"]
+'
+
+# --- Bad input: exit 2 with a message naming the problem ----------------------------------
+
+"$PY" -c "
+import json
+d = json.load(open('$TMP/previous.json'))
+d['theta'] = d['theta'][:26]
+json.dump(d, open('$TMP/start_short.json', 'w'))
+"
+run equilibrium paper-catheter --start "$TMP/start_short.json"
+expect_bad_input "--start with 26 theta values" "--start" "27"
+
+echo '[0, 0, 0]' >"$TMP/start_three.json"
+run equilibrium paper-catheter --start "$TMP/start_three.json"
+expect_bad_input "--start with a list of 3 numbers" "--start"
+
+run equilibrium paper-catheter --start "$TMP/no-such-start.json"
+expect_bad_input "--start with a missing file" "no-such-start.json"
+
+run equilibrium "$TMP/no-such-model.json"
+expect_bad_input "missing model file" "$TMP/no-such-model.json"
+
+: >"$TMP/empty.json"
+run equilibrium "$TMP/empty.json"
+expect_bad_input "empty model file" "$TMP/empty.json" "empty"
+
+echo 'this is not json {' >"$TMP/garbage.json"
+run equilibrium "$TMP/garbage.json"
+expect_bad_input "non-JSON model file" "$TMP/garbage.json"
+
+derive_model "$TMP/unknown_field.json" 'm["nmae"] = "x"'
+run equilibrium "$TMP/unknown_field.json"
+expect_bad_input "model file with an unknown field" "$TMP/unknown_field.json" "nmae"
+
+derive_model "$TMP/negative_link.json" 'm["links"][1]["length"] = -0.01'
+run equilibrium "$TMP/negative_link.json"
+expect_bad_input "model with a negative link length" "links[1].length"
+
+derive_model "$TMP/nan_link.json" 'm["links"][2]["length"] = "NaN"'
+run equilibrium "$TMP/nan_link.json"
+expect_bad_input "model with a link length of \"NaN\"" "links[2].length"
+
+derive_model "$TMP/reflection.json" 'm["base"]["rotation"] = [1, 0, 0, 0, 1, 0, 0, 0, -1]'
+run equilibrium "$TMP/reflection.json"
+expect_bad_input "model with a reflected base rotation" "base.rotation"
+
+run equilibrium paper-catheter --currents=1,2
+expect_bad_input "--currents=1,2 (wrong count)" "--currents"
+
+run equilibrium paper-catheter --currents=0,0,0,0,0,0,0
+expect_bad_input "--currents with 7 numbers" "--currents"
+
+run equilibrium paper-catheter --currents=nan,0,0,0,0,0
+expect_bad_input "--currents=nan,0,0,0,0,0" "--currents"
+
+run equilibrium paper-catheter --currents=inf,0,0,0,0,0
+expect_bad_input "--currents=inf,0,0,0,0,0" "--currents"
+
+run equilibrium paper-catheter --currents=abc
+expect_bad_input "--currents=abc" "--currents"
+
+run equilibrium paper-catheter --solver foo
+expect_bad_input "--solver foo" "foo"
+
+run frobnicate paper-catheter
+expect_bad_input "unknown subcommand" "frobnicate"
+
+run
+expect_bad_input "no subcommand" "subcommand"
+
+run equilibrium
+expect_bad_input "equilibrium without a model" "model"
+
+run equilibrium paper-catheter --no-such-flag
+expect_bad_input "unknown flag" "--no-such-flag"
+
+echo "$PASSED passed, $FAILED failed"
+[ "$FAILED" -eq 0 ]

@@ -3,6 +3,7 @@
 #include "model/model_io.h"
 
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <fstream>
 #include <functional>

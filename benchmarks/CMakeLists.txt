@@ -1,0 +1,6 @@
+# Google Benchmark programs. Run with --benchmark_repetitions=5 for medians, e.g.
+#   build/benchmarks/cathplan_bench_equilibrium --benchmark_repetitions=5 \
+#       --benchmark_report_aggregates_only=true
+add_executable(cathplan_bench_equilibrium equilibrium_bench.cc)
+cathplan_target(cathplan_bench_equilibrium)
+target_link_libraries(cathplan_bench_equilibrium PRIVATE cathplan::kkt benchmark::benchmark)

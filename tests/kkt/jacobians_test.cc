@@ -1,0 +1,144 @@
+// The quasistatic Jacobians (eq. 7, 10 with the contact) against central differences of
+// re-solved equilibria, for both KKT backends, in free space and in contact.
+#include "kkt/jacobians.h"
+#include "kkt/newton.h"
+#include "tests/fixtures.h"
+
+namespace cathplan {
+namespace {
+
+using testing::RelativeError;
+
+struct Case {
+  const char* name;
+  std::vector<double> u;
+  bool contact;
+  KktBackend backend;
+};
+
+class JacobiansTest : public ::testing::TestWithParam<Case> {
+ protected:
+  void SetUp() override {
+    model_ = testing::PaperCatheter();
+    u_ = Eigen::Map<const VectorXd>(GetParam().u.data(), GetParam().u.size());
+    options_.tolerance = 1e-15;  // re-solves as tight as round-off allows
+    eq_ = Resolve(u_, VectorXd::Zero(model_.num_dofs()), 0.0);
+    ASSERT_TRUE(eq_.is_success()) << eq_.message;
+    ASSERT_EQ(eq_.in_contact, GetParam().contact);
+  }
+
+  // Warm-started from the base equilibrium, so every re-solve follows its branch.
+  EquilibriumResult Resolve(const VectorXd& u, const VectorXd& start, double lambda) {
+    NewtonWorkspace ws(model_, GetParam().backend);
+    EquilibriumOptions o = options_;
+    return SolveWithNewton(model_, u, start, lambda, o, ws);
+  }
+
+  Model model_;
+  VectorXd u_;
+  EquilibriumOptions options_;
+  EquilibriumResult eq_;
+};
+
+TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
+  Data data(model_);
+  KktSystem kkt(model_, GetParam().backend);
+  Jacobians J;
+  std::string why;
+  ASSERT_TRUE(ComputeJacobians(model_, u_, eq_, data, kkt, &J, &why)) << why;
+  EXPECT_EQ(J.contact_active, GetParam().contact);
+
+  const int N = model_.num_dofs(), M = model_.num_currents();
+  MatrixXd fd_theta(N, M), fd_tip(3, M), fd_surface(2, M);
+  VectorXd fd_lambda(M);
+  const double du = 1e-5;  // A; truncation ~du^2, round-off ~1e-16 / du
+  for (int k = 0; k < M; ++k) {
+    VectorXd up = u_, um = u_;
+    up[k] += du;
+    um[k] -= du;
+    const EquilibriumResult p = Resolve(up, eq_.theta, eq_.contact_force);
+    const EquilibriumResult m = Resolve(um, eq_.theta, eq_.contact_force);
+    ASSERT_TRUE(p.is_success() && m.is_success()) << p.message << m.message;
+    ASSERT_EQ(p.in_contact, eq_.in_contact);
+    fd_theta.col(k) = (p.theta - m.theta) / (2 * du);
+    fd_tip.col(k) = (p.tip - m.tip) / (2 * du);
+    fd_surface.col(k) = (p.surface_coords - m.surface_coords) / (2 * du);
+    fd_lambda[k] = (p.contact_force - m.contact_force) / (2 * du);
+  }
+  EXPECT_LT(RelativeError(J.dtheta_du, fd_theta), 1e-6);
+  EXPECT_LT(RelativeError(J.J_tip_u, fd_tip), 1e-6);
+  EXPECT_LT(RelativeError(J.J_surface_u, fd_surface), 1e-6);
+  if (GetParam().contact) {
+    EXPECT_LT(RelativeError(J.dlambda_du, fd_lambda), 1e-6);
+    // The tip stays on the plane: no normal motion, to round-off.
+    const double normal = (model_.plane->normal.transpose() * J.J_tip_u).cwiseAbs().maxCoeff();
+    EXPECT_LT(normal, 1e-12 * J.J_tip_u.cwiseAbs().maxCoeff());
+  } else {
+    EXPECT_EQ(J.dlambda_du.cwiseAbs().maxCoeff(), 0.0);
+  }
+}
+
+TEST_P(JacobiansTest, FirstOrderPredictionErrorFallsFourFoldWhenTheStepHalves) {
+  Data data(model_);
+  KktSystem kkt(model_, GetParam().backend);
+  Jacobians J;
+  std::string why;
+  ASSERT_TRUE(ComputeJacobians(model_, u_, eq_, data, kkt, &J, &why)) << why;
+  VectorXd direction(model_.num_currents());
+  direction << 0.3, -0.2, 0.1, 0.2, 0.25, -0.1;
+  std::vector<double> errors;
+  for (double scale : {4e-3, 2e-3, 1e-3, 5e-4}) {
+    const VectorXd du = scale * direction;
+    const EquilibriumResult r = Resolve(u_ + du, eq_.theta, eq_.contact_force);
+    ASSERT_TRUE(r.is_success()) << r.message;
+    errors.push_back((r.tip - eq_.tip - J.J_tip_u * du).norm());
+  }
+  for (size_t i = 1; i < errors.size(); ++i) {
+    const double ratio = errors[i - 1] / errors[i];
+    std::printf("  prediction error %.3e -> %.3e, ratio %.3f\n", errors[i - 1], errors[i], ratio);
+    EXPECT_GT(ratio, 3.5);
+    EXPECT_LT(ratio, 4.5);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    PaperCatheter, JacobiansTest,
+    ::testing::Values(Case{"free_dense", {0.05, 0.02, 0, 0.05, 0.02, 0}, false, KktBackend::kDense},
+                      Case{"free_sparse", {0.05, 0.02, 0, 0.05, 0.02, 0}, false, KktBackend::kSparse},
+                      Case{"contact_dense", {0.3, 0, 0, 0.3, 0, 0}, true, KktBackend::kDense},
+                      Case{"contact_sparse", {0.3, 0, 0, 0.3, 0, 0}, true, KktBackend::kSparse},
+                      Case{"contact_mixed", {0.05, -0.05, 0, 0.05, -0.05, 0.02}, true,
+                           KktBackend::kDense}),
+    [](const ::testing::TestParamInfo<Case>& param) { return param.param.name; });
+
+TEST(KktSystemTest, DenseAndSparseBackendsSolveTheSameSystem) {
+  // A large-deflection rod with a plane, both backends at the same point, free and active.
+  const Model model = testing::Validated(testing::RichProto(12));
+  Data data(model);
+  std::mt19937 rng(7);
+  ForwardKinematics(model, testing::RandomVector(model.num_dofs(), 0.4, rng), data);
+  ComputeLoads(model, testing::RandomVector(model.num_currents(), 0.2, rng),
+               0.003 * model.plane->normal, data);
+  for (bool active : {false, true}) {
+    KktSystem dense(model, KktBackend::kDense), sparse(model, KktBackend::kSparse);
+    ASSERT_TRUE(dense.Factorize(model, data, active));
+    ASSERT_TRUE(sparse.Factorize(model, data, active));
+    const VectorXd rhs = testing::RandomVector(model.num_dofs() + active, 1.0, rng);
+    VectorXd xd, xs;
+    dense.Solve(rhs, &xd);
+    sparse.Solve(rhs, &xs);
+    EXPECT_LT(RelativeError(xs, xd), 1e-9) << "active " << active;
+    // And it is the KKT solution: check the residual with the dense Hessian.
+    MatrixXd H(model.num_dofs(), model.num_dofs());
+    Hessian(model, data, H);
+    VectorXd a(model.num_dofs());
+    ContactGradient(model, data, a);
+    VectorXd r = H * xs.head(model.num_dofs()) - rhs.head(model.num_dofs());
+    if (active) r += a * xs[model.num_dofs()];
+    EXPECT_LT(r.norm(), 1e-9 * rhs.norm() * H.norm());
+    EXPECT_LT(sparse.nonzeros(), 200L * model.num_joints());
+  }
+}
+
+}  // namespace
+}  // namespace cathplan

@@ -1,0 +1,124 @@
+// The Newton-KKT solver: quadratic convergence, agreement with Ipopt, and statuses.
+#include <cstdio>
+
+#include "kkt/newton.h"
+#include "kkt/solve.h"
+#include "tests/fixtures.h"
+
+namespace cathplan {
+namespace {
+
+Model RodWithTipLoad(int n, double load, double L = 0.1, double EI = 2e-5) {
+  v1::Model proto = testing::UniformRodProto(n, L, EI);
+  auto* f = proto.add_forces();
+  f->set_link(n);
+  f->set_distance(proto.links(n).length());
+  testing::SetVec(f->mutable_force(), {load * EI / (L * L), 0, -0.3 * load * EI / (L * L)});
+  return testing::Validated(proto);
+}
+
+TEST(NewtonTest, ConvergesQuadraticallyFromAWarmStart) {
+  const Model model = testing::PaperCatheter();
+  VectorXd u(6);
+  u << 0.3, 0, 0, 0.3, 0, 0;
+  NewtonWorkspace ws(model);
+  EquilibriumOptions options;
+  options.tolerance = 1e-16;
+  const EquilibriumResult base = SolveWithNewton(model, u, VectorXd::Zero(27), 0.0, options, ws);
+  ASSERT_TRUE(base.is_success()) << base.message;
+  VectorXd du(6);
+  du << 0.02, -0.01, 0.01, 0.015, 0.01, -0.02;
+  const EquilibriumResult r =
+      SolveWithNewton(model, u + du, base.theta, base.contact_force, options, ws);
+  ASSERT_TRUE(r.in_contact);
+  const std::vector<double>& res = ws.residuals;
+  for (size_t k = 0; k < res.size(); ++k) std::printf("  iteration %zu  residual %.3e\n", k, res[k]);
+  // The order of convergence log(r_{k+1}/r_k) / log(r_k/r_{k-1}) -> 2 (linear: 1).
+  int quadratic_steps = 0;
+  for (size_t k = 1; k + 1 < res.size(); ++k) {
+    const double p = std::log(res[k + 1] / res[k]) / std::log(res[k] / res[k - 1]);
+    std::printf("  order estimate at iteration %zu: %.2f\n", k + 1, p);
+    EXPECT_GT(p, 1.6) << "iteration " << k;
+    ++quadratic_steps;
+  }
+  EXPECT_GE(quadratic_steps, 1);
+  EXPECT_LE(res.size(), 8u);
+}
+
+struct AgreementCase {
+  const char* name;
+  Model model;
+  VectorXd u;
+};
+
+std::vector<AgreementCase> AgreementCases() {
+  std::vector<AgreementCase> cases;
+  const Model paper = testing::PaperCatheter();
+  for (auto u : {std::vector<double>{0, 0.1, 0, 0, 0.1, 0}, {0.3, 0, 0, 0.3, 0, 0},
+                 {0.05, -0.05, 0, 0.05, -0.05, 0.02}, {0, 0, -0.3, 0, 0, -0.3}}) {
+    cases.push_back({"paper", paper, Eigen::Map<VectorXd>(u.data(), 6)});
+  }
+  cases.push_back({"rod100_PL2_EI_5", RodWithTipLoad(100, 5.0), VectorXd()});
+  cases.push_back({"rod20_PL2_EI_10", RodWithTipLoad(20, 10.0), VectorXd()});
+  return cases;
+}
+
+TEST(NewtonTest, AgreesWithIpoptAcrossProblems) {
+  for (const AgreementCase& c : AgreementCases()) {
+    SCOPED_TRACE(c.name);
+    EquilibriumOptions options;
+    options.check_stability = c.model.num_joints() <= 20;
+    NewtonWorkspace ws(c.model);
+    const VectorXd start = VectorXd::Zero(c.model.num_dofs());
+    const EquilibriumResult newton = SolveWithNewton(c.model, c.u, start, 0.0, options, ws);
+    ASSERT_TRUE(newton.is_success()) << newton.message;
+    options.tolerance = 1e-14;  // Ipopt as tight as it goes, for a 1e-9 comparison
+    const EquilibriumResult ipopt = SolveWithIpopt(c.model, c.u, start, options);
+    ASSERT_TRUE(ipopt.is_success()) << ipopt.message;
+    EXPECT_EQ(newton.in_contact, ipopt.in_contact);
+    EXPECT_LT((newton.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-9)
+        << "newton residual " << newton.kkt_residual << " ipopt " << ipopt.kkt_residual;
+  }
+}
+
+TEST(NewtonTest, SingularKktMatrixIsAStatusWithAMessage) {
+  // A straight rod starting with its tip on a perpendicular plane: grad h = 0 there, so
+  // the contact row of the KKT matrix vanishes; a lateral load keeps it from being a
+  // solution already. Newton says so; the default solver falls back to Ipopt.
+  v1::Model proto = testing::UniformRodProto(5, 0.1);
+  auto* f = proto.add_forces();
+  f->set_link(3);
+  f->set_distance(0.5 * proto.links(3).length());
+  testing::SetVec(f->mutable_force(), {0.001, 0, 0});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0, 0, 0.1});
+  testing::SetVec(pl->mutable_normal(), {0, 0, -1});
+  testing::SetVec(pl->mutable_axis(), {1, 0, 0});
+  const Model model = testing::Validated(proto);
+  NewtonWorkspace ws(model);
+  const EquilibriumResult r = SolveWithNewton(model, VectorXd(), VectorXd::Zero(15), 0.0, {}, ws);
+  EXPECT_EQ(r.status, Status::kNotConverged);
+  EXPECT_NE(r.message.find("singular"), std::string::npos) << r.message;
+  EXPECT_TRUE(r.theta.allFinite());
+  const EquilibriumResult fallback = SolveEquilibrium(model, VectorXd(), VectorXd::Zero(15), {});
+  EXPECT_TRUE(fallback.is_success()) << fallback.message;
+  EXPECT_EQ(fallback.solver, SolverKind::kIpopt);
+  EXPECT_NE(fallback.message.find("Newton first"), std::string::npos);
+  KktSystem kkt(model, KktBackend::kDense);
+  Data data(model);
+  ForwardKinematics(model, VectorXd::Zero(15), data);
+  ComputeLoads(model, VectorXd(), Vec3::Zero(), data);
+  EXPECT_FALSE(kkt.Factorize(model, data, /*active=*/true));
+  KktSystem sparse(model, KktBackend::kSparse);
+  EXPECT_FALSE(sparse.Factorize(model, data, /*active=*/true));
+}
+
+TEST(NewtonTest, DefaultSolverSaysWhichBackendAnswered) {
+  const Model model = testing::PaperCatheter();
+  const EquilibriumResult r = SolveEquilibrium(model, VectorXd::Zero(6), VectorXd::Zero(27), {});
+  ASSERT_TRUE(r.is_success());
+  EXPECT_EQ(r.solver, SolverKind::kNewton);
+}
+
+}  // namespace
+}  // namespace cathplan
