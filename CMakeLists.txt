@@ -45,6 +45,7 @@ add_subdirectory(proto)
 add_subdirectory(model)
 add_subdirectory(solver)
 add_subdirectory(kkt)
+add_subdirectory(planner)
 add_subdirectory(cli)
 
 if(CATHPLAN_BUILD_TESTS AND EXISTS ${PROJECT_SOURCE_DIR}/tests/CMakeLists.txt)

@@ -11,7 +11,22 @@
 //  - n = 9: the bundled paper catheter (models/paper-catheter.json).
 //  - other n: a uniform rod of length L = 0.1 m (as tests/fixtures.h UniformRodProto) with a
 //    dead tip force perpendicular to it, P L^2 / EI = 2 (the elastica test's load).
+//
+// Rows:
+//  - BM_ForwardKinematics, BM_Energy, BM_Gradient (ComputeLoads + Gradient), BM_Hessian
+//    (ComputeLoads + dense Hessian) at a random configuration, /n; BM_StabilityCheck/n is
+//    FinishEquilibrium's dense reduced-Hessian eigenvalue check (check_stability).
+//  - BM_EquilibriumCold/<backend>/<case> from theta = 0 and BM_EquilibriumWarm/... from a
+//    nearby equilibrium (the paper catheter at u - 1e-3 with its contact force; the rod
+//    under a 1% smaller tip load). Cases: paper_contact, paper_free (n = 9), rod100.
+//    ipopt warm passes WarmStart{true, lambda}; ipopt_primal warm passes only the start.
+//  - BM_NewtonWarm/<kkt backend>/n and BM_Jacobians/<kkt backend>/n, with the KKT matrix's
+//    non-zeros as the counter nnz (dense only up to n = 200).
+//
+// The program fixes glibc's malloc thresholds (see main(); CATHPLAN_BENCH_DEFAULT_MALLOC=1
+// keeps the defaults).
 #include <benchmark/benchmark.h>
+#include <malloc.h>  // mallopt (glibc): see main()
 
 #include <cmath>
 #include <cstdio>
@@ -372,10 +387,23 @@ void BM_Equilibrium(benchmark::State& state, Backend backend, std::string case_n
     benchmark::DoNotOptimize(r.theta.data());
   }
   why = CheckResult(r, p.expect_contact);
-  if (!why.empty()) state.SkipWithError(why.c_str());
+  if (!why.empty()) {
+    state.SkipWithError(why.c_str());
+    return;
+  }
+  // The same equilibrium as Newton's (tolerance 1e-11) from theta = 0: max |dtheta| (rad).
+  const EquilibriumResult& ref = Reference(*p.model, p.u);
+  const double dtheta = ref.is_success() ? (r.theta - ref.theta).cwiseAbs().maxCoeff() : NAN;
+  if (!(dtheta < 1e-4)) {
+    state.SkipWithError(("not the reference equilibrium: max |theta - theta_ref| = " +
+                         std::to_string(dtheta) + " rad; " + Describe(r)).c_str());
+    return;
+  }
+  // NLopt's "iters" counts objective evaluations; Ipopt's and Newton's, iterations.
   state.counters["iters"] = r.iterations;
   state.counters["residual"] = r.kkt_residual;
   state.counters["lambda"] = r.contact_force;
+  state.counters["dtheta"] = dtheta;
 }
 
 // ---------------------------------------- 3. Newton warm re-solve and Jacobian vs n
@@ -519,7 +547,7 @@ void RegisterAll() {
       auto* b = benchmark::RegisterBenchmark((std::string(prefix) + KktName(kkt)).c_str(), fn, kkt)
                     ->Unit(benchmark::kMicrosecond);
       // Dense at n = 1000 factorises 3000 x 3000 matrices: dense stops at n = 200.
-      for (int n : {9, 50, 200, 1000}) {
+      for (int n : {9, 50, 100, 200, 1000}) {
         if (kkt == KktBackend::kDense && n > 200) continue;
         b->Arg(n);
       }
@@ -531,6 +559,17 @@ void RegisterAll() {
 }  // namespace cathplan
 
 int main(int argc, char** argv) {
+  // glibc's malloc adapts its mmap and trim thresholds to the allocations it has seen, and
+  // UMFPACK allocates and frees its numeric factorisation and solve workspace on every
+  // call: with the default, adaptive thresholds the sparse rows ran up to 6x slower when
+  // they ran alone (filtered) than after the dense rows had raised the thresholds. Fixed
+  // thresholds make every row independent of what ran before it. Set
+  // CATHPLAN_BENCH_DEFAULT_MALLOC=1 to keep glibc's adaptive behaviour instead.
+  const char* default_malloc = std::getenv("CATHPLAN_BENCH_DEFAULT_MALLOC");
+  if (default_malloc == nullptr || std::string(default_malloc) != "1") {
+    mallopt(M_MMAP_THRESHOLD, 64 << 20);
+    mallopt(M_TRIM_THRESHOLD, 256 << 20);
+  }
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
   cathplan::RegisterAll();

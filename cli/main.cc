@@ -1,11 +1,17 @@
 // `cathplan`: the command line of interfaces.md § Command line.
+#include <fstream>
 #include <iostream>
+#include <sstream>
+
+#include <unistd.h>
 
 #include <CLI/CLI.hpp>
 
 #include "cli/cli_common.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
+#include "planner/plan_output.h"
+#include "planner/planner.h"
 #include "proto/json.h"
 #include "solver/proto_conversions.h"
 
@@ -92,6 +98,123 @@ int RunJacobian(const EquilibriumArgs& a, const CLI::App* cmd) {
   return ExitCodeFor(status);
 }
 
+struct PlanArgs {
+  std::string model;
+  std::string trajectory;
+  std::string via;
+  double step = 0.002, alpha = 0.5, gamma = 1.0, max_current = 0.0;
+  int max_steps = 5000;
+  std::vector<double> start_currents, center;
+  double size = kDefaultTrajectorySize;
+  std::string out, plot, csv;
+};
+
+std::vector<Eigen::Vector2d> ReadViaCsv(const std::string& path) {
+  std::istringstream in(ReadFile(path));
+  std::vector<Eigen::Vector2d> via;
+  std::string line;
+  int line_no = 0;
+  while (std::getline(in, line)) {
+    ++line_no;
+    if (line.find_first_not_of(" \t\r") == std::string::npos || line[0] == '#') continue;
+    const std::string where = path + ":" + std::to_string(line_no);
+    std::istringstream ls(line);
+    std::string a, b, extra;
+    if (!std::getline(ls, a, ',') || !std::getline(ls, b, ',') || std::getline(ls, extra, ',')) {
+      throw BadInput(where + ": expected 'y1,y2' (two numbers in metres)");
+    }
+    double y1, y2;
+    try {
+      size_t pa, pb;
+      y1 = std::stod(a, &pa);
+      y2 = std::stod(b, &pb);
+      if (a.find_first_not_of(" \t\r", pa) != std::string::npos ||
+          b.find_first_not_of(" \t\r", pb) != std::string::npos) {
+        throw std::invalid_argument("trailing text");
+      }
+    } catch (const std::exception&) {
+      throw BadInput(where + ": expected 'y1,y2' (two numbers in metres), got '" + line + "'");
+    }
+    if (!std::isfinite(y1) || !std::isfinite(y2)) throw BadInput(where + ": via points must be finite");
+    via.emplace_back(y1, y2);
+  }
+  if (via.empty()) throw BadInput("--via " + path + ": no via points");
+  return via;
+}
+
+int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
+  v1::Model proto;
+  Model model;
+  LoadModelOrThrow(a.model, &proto, &model);
+  if (!model.plane) throw BadInput(a.model + ": the model has no surface to plan on");
+  const VectorXd u0 = cmd->count("--start-currents")
+                          ? CheckedList(a.start_currents, model.num_currents(), "--start-currents")
+                          : VectorXd::Zero(model.num_currents());
+  std::vector<Eigen::Vector2d> via;
+  std::string title;
+  if (!a.via.empty()) {
+    via = ReadViaCsv(a.via);
+    title = "via points from " + a.via;
+  } else {
+    Eigen::Vector2d center = DefaultTrajectoryCenter();
+    if (cmd->count("--center")) {
+      const VectorXd c = CheckedList(a.center, 2, "--center");
+      center = c;
+    }
+    if (!(a.size > 0.0) || !std::isfinite(a.size)) throw BadInput("--size must be a number > 0 (m)");
+    via = Trajectory(a.trajectory, center, a.size, 2.0 * a.step);
+    title = a.trajectory + " on " + model.name;
+  }
+  PlanOptions options;
+  options.step = a.step;
+  options.alpha = a.alpha;
+  options.gamma = a.gamma;
+  options.max_current = a.max_current;
+  options.max_steps = a.max_steps;
+  std::string why;
+  if (!options.IsValid(&why)) throw BadInput(why);
+
+  const bool tty = isatty(2);
+  const PlanResult plan = PlanPath(model, u0, via, options, [&](const PlanProgress& p) {
+    if (tty && p.step % 25 == 0) {
+      std::fprintf(stderr, "\rcathplan plan: step %d, via point %d/%d", p.step, p.via_index + 1, p.via_count);
+    }
+    return true;
+  });
+  if (tty) std::fprintf(stderr, "\r\033[K");
+  if (plan.status == Status::kInvalidRequest) throw BadInput(plan.message);
+
+  v1::Plan out;
+  ToProto(plan, &out);
+  const std::string json = proto::PrintJson(out);
+  if (a.out.empty()) {
+    std::cout << json << std::endl;
+  } else {
+    std::ofstream f(a.out);
+    if (!(f << json << "\n")) throw BadInput("--out: cannot write '" + a.out + "'");
+  }
+  if (!a.csv.empty()) {
+    std::ofstream f(a.csv);
+    if (!(f << PlanCsv(plan))) throw BadInput("--csv: cannot write '" + a.csv + "'");
+  }
+  std::fprintf(stderr,
+               "cathplan plan: %s, %zu steps (%d updates), rms error %.3f mm, max error %.3f mm, "
+               "%.2f ms (%.1f us per update, %.1f us per simulate)\n",
+               StatusName(plan.status), plan.steps.size(), plan.updates, 1e3 * plan.rms_error,
+               1e3 * plan.max_error, 1e3 * plan.solve_seconds,
+               plan.updates ? 1e6 * plan.update_seconds / plan.updates : 0.0,
+               plan.updates ? 1e6 * plan.simulate_seconds / plan.updates : 0.0);
+  if (!plan.message.empty()) std::fprintf(stderr, "cathplan plan: %s\n", plan.message.c_str());
+  if (!a.plot.empty()) {
+    if (!PlotPlan(plan, via, title, a.plot, &why)) {
+      std::cerr << "cathplan: " << why << "\n";
+      return kExitNotOk;
+    }
+    std::fprintf(stderr, "cathplan plan: wrote %s\n", a.plot.c_str());
+  }
+  return ExitCodeFor(plan.status);
+}
+
 }  // namespace
 
 int Main(int argc, char** argv) {
@@ -104,6 +227,25 @@ int Main(int argc, char** argv) {
   EquilibriumArgs jac_args;
   CLI::App* jac = app.add_subcommand("jacobian", "the Jacobians J_k, J_q, tip and surface at the equilibrium");
   AddEquilibriumFlags(jac, &jac_args);
+
+  PlanArgs plan_args;
+  CLI::App* plan = app.add_subcommand("plan", "Algorithm 1: currents that steer the tip along a path on the surface");
+  plan->add_option("model", plan_args.model, "model file (JSON) or bundled model name")->required();
+  auto* traj = plan->add_option("--trajectory", plan_args.trajectory, "circle|rectangle|rhomboid")
+                   ->check(CLI::IsMember({"circle", "rectangle", "rhomboid"}));
+  auto* via = plan->add_option("--via", plan_args.via, "CSV of via points, one 'y1,y2' (m) a line");
+  traj->excludes(via);
+  plan->add_option("--step", plan_args.step, "sigma (m)")->capture_default_str();
+  plan->add_option("--alpha", plan_args.alpha, "a via point is reached within alpha sigma")->capture_default_str();
+  plan->add_option("--gamma", plan_args.gamma, "internal-motion weight")->capture_default_str();
+  plan->add_option("--start-currents", plan_args.start_currents, "currents at the start (A)")->delimiter(',');
+  plan->add_option("--max-current", plan_args.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
+  plan->add_option("--max-steps", plan_args.max_steps, "bound on the plan's steps")->capture_default_str();
+  plan->add_option("--center", plan_args.center, "trajectory centre y1,y2 (m)")->delimiter(',');
+  plan->add_option("--size", plan_args.size, "circle radius / polygon half-width (m)")->capture_default_str();
+  plan->add_option("--out", plan_args.out, "write the Plan JSON here instead of standard output");
+  plan->add_option("--csv", plan_args.csv, "write the steps as CSV");
+  plan->add_option("--plot", plan_args.plot, "draw the plan (.svg or .png, with gnuplot)");
 
   if (argc > 1 && argv[1][0] != '-') {
     // CLI11 would only say "a subcommand is required": name the unknown one.
@@ -128,6 +270,12 @@ int Main(int argc, char** argv) {
   try {
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
+    if (plan->parsed()) {
+      if (plan_args.trajectory.empty() && plan_args.via.empty()) {
+        throw BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv");
+      }
+      return RunPlan(plan_args, plan);
+    }
   } catch (const BadInput& e) {
     std::cerr << "cathplan: " << e.what() << "\n";
     return kExitBadInput;

@@ -25,8 +25,9 @@ namespace cathplan {
 
 enum class KktBackend { kAuto, kDense, kSparse };
 
-/// Below this many joints kAuto picks the dense path (measured: benchmarks/README.md).
-inline constexpr int kSparseKktMinJoints = 40;
+/// Below this many joints kAuto picks the dense path. Measured (README § Benchmarks): at
+/// n = 50 dense is faster (warm re-solve 0.38 vs 0.48 ms), at n = 100 sparse (0.95 vs 2.0).
+inline constexpr int kSparseKktMinJoints = 75;
 
 class KktSystem {
  public:

@@ -1,5 +1,6 @@
 #include <chrono>
 #include <cmath>
+#include <algorithm>
 #include <mutex>
 
 #include <IpIpoptApplication.hpp>
@@ -53,10 +54,13 @@ class EquilibriumNlp : public Ipopt::TNLP {
     return true;
   }
 
-  bool get_starting_point(Index n, bool init_x, Number* x, bool init_z, Number*, Number*,
-                          Index m, bool init_lambda, Number* lambda) override {
+  bool get_starting_point(Index n, bool init_x, Number* x, bool init_z, Number* z_L,
+                          Number* z_U, Index m, bool init_lambda, Number* lambda) override {
     if (init_x) Eigen::Map<VectorXd>(x, n) = start_;
-    if (init_z) return false;  // no bounds on theta: nothing to give
+    if (init_z) {  // theta has no bounds: their multipliers are zero
+      std::fill(z_L, z_L + n, 0.0);
+      std::fill(z_U, z_U + n, 0.0);
+    }
     if (init_lambda && m == 1) lambda[0] = warm_.lambda;
     return true;
   }
