@@ -8,5 +8,4 @@ bash scripts/build.sh
 if [ $# -gt 0 ]; then
   exec ./build/cli/cathplan "$@"
 fi
-./build/cli/cathplan equilibrium paper-catheter --currents=0.3,0,0,0.3,0,0
-exec ./build/cli/cathplan plan paper-catheter --trajectory circle --out circle-plan.json --plot circle-plan.svg
+exec ./build/cli/cathplan equilibrium paper-catheter --currents=0.3,0,0,0.3,0,0
