@@ -129,7 +129,7 @@ VectorXd Currents(std::initializer_list<double> v) {
   return u;
 }
 
-const VectorXd kPaperContactU = Currents({0.3, 0, 0, 0.3, 0, 0});  // the tip on the plane
+const VectorXd kPaperContactU = Currents({-0.036, 0.133, 0.017, 0.036, -0.149, -0.050});  // the tip on the plane
 const VectorXd kPaperFreeU = Currents({0, 0.1, 0, 0, 0.1, 0});     // free space
 constexpr double kWarmDu = 1e-3;  // paper catheter: warm start from the equilibrium at u - du
 

@@ -6,6 +6,7 @@ Uses only the standard library; every number's source is in models/README.md.
 """
 import json
 import math
+import os
 import sys
 
 # Body: the authors' parameter file (data/parameters_2coilsets.yml), SI units.
@@ -27,8 +28,8 @@ FIELD = 3.0                  # T, along the bore
 GRAVITY = 9.81
 
 # Geometry of the set-up (models/README.md § Set-up).
-TILT = math.radians(30.0)    # base tilted from the vertical about the world x axis
-PLANE_DEPTH = 0.095          # plane below the base (m)
+TILT = math.radians(float(os.environ.get("CATHPLAN_TILT_DEG", "40")))  # base tilt from the vertical, about world x
+PLANE_DEPTH = float(os.environ.get("CATHPLAN_PLANE_DEPTH", "0.090"))  # plane below the base (m)
 
 # Links: link 0 has zero length (joint 1 at the base); the two coil sets are rigid links
 # of their own; the three flexible spans (0-50, 60-80, 90-104 mm) are cut into 4, 2 and 1
@@ -86,6 +87,11 @@ actuators = [{"link": j, "coil_axes": [1, 0, 0, 0, 1, 0, 0, 0, 1],
 c, s = math.cos(TILT), math.sin(TILT)
 # R_0 = Rx(pi + TILT): columns are the link axes in the world.
 R0 = [[1, 0, 0], [0, -c, s], [0, -s, -c]]
+FIELD_ALONG = os.environ.get("CATHPLAN_FIELD", "axis")
+if FIELD_ALONG == "axis":
+    FIELD_VECTOR = [round(FIELD * R0[r][2], 15) + 0.0 for r in range(3)]
+else:
+    FIELD_VECTOR = [0, FIELD, 0]
 model = {
     "name": "paper-catheter",
     "base": {"position": [0, 0, 0], "rotation": [round(v, 15) + 0.0 for row in R0 for v in row]},
@@ -93,7 +99,7 @@ model = {
     "joints": joints,
     "actuators": actuators,
     "forces": [],
-    "field": [0, FIELD, 0],
+    "field": FIELD_VECTOR,
     "gravity": [0, 0, -GRAVITY],
     "surface": {"plane": {"point": [0, 0, -PLANE_DEPTH], "normal": [0, 0, 1], "axis": [1, 0, 0]}},
 }

@@ -53,9 +53,9 @@ bool PlotPlan(const PlanResult& plan, const std::vector<Eigen::Vector2d>& via,
   const std::string ext = fs::path(path).extension().string();
   std::string terminal;
   if (ext == ".svg") {
-    terminal = "svg size 1100,480 dynamic background rgb 'white'";
+    terminal = "svg size 1100,480 dynamic noenhanced background rgb 'white'";
   } else if (ext == ".png") {
-    terminal = "png size 1100,480";
+    terminal = "png size 1100,480 noenhanced";
   } else {
     *why = "--plot: the file must end in .svg or .png (got '" + path + "')";
     return false;
@@ -80,8 +80,8 @@ bool PlotPlan(const PlanResult& plan, const std::vector<Eigen::Vector2d>& via,
   gp << "set terminal " << terminal << "\n"
      << "set output '" << path << "'\n"
      << "set multiplot layout 1,2 title '" << title << "'\n"
-     << "set title 'tip on the surface'\nset xlabel 'y_1 (mm)'\nset ylabel 'y_2 (mm)'\n"
-     << "set size ratio -1\nset grid\nset key bottom right\n"
+     << "set title 'tip on the surface'\nset xlabel 'y1 (mm)'\nset ylabel 'y2 (mm)'\n"
+     << "set size ratio -1\nset grid\nset key top left\n"
      << "plot '" << (dir / "via.dat").string() << "' using 1:2 with linespoints lw 2 pt 7 ps 0.5 lc rgb '#1f77b4' title 'desired path', "
      << "'" << (dir / "path.dat").string() << "' using ($3==0?$1:1/0):2 with lines dt 2 lc rgb '#999999' title 'approach', "
      << "'" << (dir / "path.dat").string() << "' using ($3==1?$1:1/0):2 with lines lw 1.5 lc rgb '#d62728' title 'simulated tip'\n"
@@ -89,7 +89,7 @@ bool PlotPlan(const PlanResult& plan, const std::vector<Eigen::Vector2d>& via,
      << "plot ";
   for (int k = 0; k < m; ++k) {
     gp << (k ? ", " : "") << "'" << (dir / "currents.dat").string() << "' using 1:" << k + 2
-       << " with lines lw 1.5 title 'u_" << k + 1 << "'";
+       << " with lines lw 1.5 title 'u" << k + 1 << "'";
   }
   gp << "\nunset multiplot\n";
   const fs::path script = dir / "plot.gp";

@@ -101,7 +101,7 @@ std::vector<Eigen::Vector2d> Trajectory(const std::string& kind, const Eigen::Ve
                                         double size, double spacing);
 
 /// The bundled catheter's workspace centre and a size that fits it (m).
-inline Eigen::Vector2d DefaultTrajectoryCenter() { return {-0.02, 0.03}; }
+inline Eigen::Vector2d DefaultTrajectoryCenter() { return {-0.025, 0.018}; }
 inline constexpr double kDefaultTrajectorySize = 0.008;
 
 }  // namespace cathplan

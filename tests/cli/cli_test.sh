@@ -114,8 +114,8 @@ assert d["contact_force"] == 0
 '
 cp "$OUT" "$TMP/previous.json"
 
-run equilibrium paper-catheter --currents=0.3,0,0,0.3,0,0
-expect_ok "equilibrium --currents=0.3,0,0,0.3,0,0: in contact, contact_force > 0" '
+run equilibrium paper-catheter --currents=-0.036,0.133,0.017,0.036,-0.149,-0.050
+expect_ok "equilibrium --currents=-0.036,0.133,0.017,0.036,-0.149,-0.050: in contact, contact_force > 0" '
 assert d["status"] == "STATUS_OK", d["status"]
 assert d["in_contact"] is True, d["in_contact"]
 assert d["contact_force"] > 0, d["contact_force"]

@@ -105,8 +105,8 @@ INSTANTIATE_TEST_SUITE_P(
     PaperCatheter, JacobiansTest,
     ::testing::Values(Case{"free_dense", {0.05, 0.02, 0, 0.05, 0.02, 0}, false, KktBackend::kDense},
                       Case{"free_sparse", {0.05, 0.02, 0, 0.05, 0.02, 0}, false, KktBackend::kSparse},
-                      Case{"contact_dense", {0.3, 0, 0, 0.3, 0, 0}, true, KktBackend::kDense},
-                      Case{"contact_sparse", {0.3, 0, 0, 0.3, 0, 0}, true, KktBackend::kSparse},
+                      Case{"contact_dense", {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true, KktBackend::kDense},
+                      Case{"contact_sparse", {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true, KktBackend::kSparse},
                       Case{"contact_mixed", {0.05, -0.05, 0, 0.05, -0.05, 0.02}, true,
                            KktBackend::kDense}),
     [](const ::testing::TestParamInfo<Case>& param) { return param.param.name; });

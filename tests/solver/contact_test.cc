@@ -65,9 +65,9 @@ INSTANTIATE_TEST_SUITE_P(
     Currents, PaperCatheterContactTest,
     ::testing::Values(Case{"free_zero", {0, 0, 0, 0, 0, 0}, false},
                       Case{"free_bent", {0, 0.1, 0, 0, 0.1, 0}, false},
-                      Case{"contact_x", {0.3, 0, 0, 0.3, 0, 0}, true},
+                      Case{"contact_c1", {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true},
                       Case{"contact_mixed", {0.05, -0.05, 0, 0.05, -0.05, 0.02}, true},
-                      Case{"free_large", {0, 0, -0.3, 0, 0, -0.3}, false}),
+                      Case{"free_x", {0.1, 0, 0, 0.1, 0, 0}, false}),
     [](const ::testing::TestParamInfo<Case>& param) { return param.param.name; });
 
 TEST(ContactTest, FreeSpaceModelHasNoContactForce) {
