@@ -12,6 +12,8 @@ namespace {
 // |h| below this (m) after a contact step counts as on the plane for the active set; the
 // final point is projected far tighter than kContactTolerance.
 constexpr double kOnPlane = 1e-7;
+// A warm start with a contact force this close to the plane (m) starts in contact.
+constexpr double kWarmContactGap = 1e-4;
 
 struct Point {
   VectorXd theta;
@@ -47,7 +49,9 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   if (model.plane) {
     ForwardKinematics(model, x.theta, data);
     const double h0 = ContactFunction(model, data);
-    if (h0 > -kOnPlane) {
+    // A start from an equilibrium in contact (lambda_start > 0), e.g. a first-order
+    // prediction, is off the plane only to second order: begin on the plane.
+    if (h0 > -kOnPlane || (lambda_start > 0.0 && h0 > -kWarmContactGap)) {
       x.active = ProjectOntoPlane(model, x.theta, data, a);
       if (!x.active) {
         result.message = "the start penetrates the plane and cannot be moved onto it";
@@ -62,7 +66,11 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   int iter = 0;
   const int max_iter = std::min(options.max_iterations, newton.max_iterations);
   for (; iter <= max_iter; ++iter) {
-    ForwardKinematics(model, x.theta, data);
+    // The line search leaves the accepted point's kinematics in data.
+    if (data.theta.size() != x.theta.size() || data.theta != x.theta) {
+      ForwardKinematics(model, x.theta, data);
+    }
+    const double U0 = Energy(model, u, data);
     ComputeLoads(model, u, Vec3::Zero(), data);
     Gradient(model, data, grad);
     if (x.active) ContactGradient(model, data, a);
@@ -134,7 +142,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
 
     // Backtracking on the energy (free) or the l1 merit (contact).
     const double rho = x.active ? 2.0 * std::abs(lambda_new) + 1e-8 : 0.0;
-    const double phi0 = Merit(model, u, x.theta, rho, data);
+    const double phi0 = U0 + rho * std::abs(h);
     const double dphi = grad.dot(d) - rho * std::abs(h);
     double alpha = 1.0;
     bool accepted = false;
@@ -149,6 +157,19 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         accepted = true;
         break;
       }
+      if (k == 0 && std::isfinite(phi)) {
+        // In Newton's basin the merit's change drowns in round-off; a full step that
+        // halves the KKT residual is taken all the same.
+        ComputeLoads(model, u, Vec3::Zero(), data);
+        VectorXd g_trial(N), a_trial = VectorXd::Zero(N);
+        Gradient(model, data, g_trial);
+        if (x.active) ContactGradient(model, data, a_trial);
+        const double r_trial = (g_trial + lambda_new * a_trial).norm() / std::max(1.0, g_trial.norm());
+        if (r_trial < 0.5 * residual && (!x.active || std::abs(ContactFunction(model, data)) < kOnPlane)) {
+          accepted = true;
+          break;
+        }
+      }
     }
     if (!accepted) {
       result.message = "line search failed at Newton iteration " + std::to_string(iter);
@@ -156,15 +177,32 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     }
 
     if (!x.active && model.plane) {
-      ForwardKinematics(model, trial, data);
-      if (ContactFunction(model, data) > 0.0) {
+      if (ContactFunction(model, data) > 0.0) {  // data holds the trial's kinematics
         // The step crosses the plane: cut it where it meets the plane (bisection on h),
         // project onto the plane and make the contact active.
-        double lo = 0.0, hi = alpha;
-        for (int k = 0; k < 60; ++k) {
-          const double mid = 0.5 * (lo + hi);
-          ForwardKinematics(model, VectorXd(x.theta + mid * d), data);
-          (ContactFunction(model, data) > 0.0 ? hi : lo) = mid;
+        // Regula falsi (Illinois) on h(s), s in [0, alpha]: h is smooth, so a few steps do.
+        double lo = 0.0, hi = alpha, h_lo = h, h_hi = ContactFunction(model, data);
+        int side = 0;
+        for (int k = 0; k < 60 && hi - lo > 1e-15; ++k) {
+          const double mid = std::clamp(lo - h_lo * (hi - lo) / (h_hi - h_lo), lo, hi);
+          trial = x.theta + mid * d;
+          ForwardKinematics(model, trial, data);
+          const double h_mid = ContactFunction(model, data);
+          if (std::abs(h_mid) < 1e-13) {
+            lo = hi = mid;
+            break;
+          }
+          if (h_mid > 0.0) {
+            hi = mid;
+            h_hi = h_mid;
+            if (side == 1) h_lo *= 0.5;
+            side = 1;
+          } else {
+            lo = mid;
+            h_lo = h_mid;
+            if (side == -1) h_hi *= 0.5;
+            side = -1;
+          }
         }
         trial = x.theta + hi * d;
         if (!ProjectOntoPlane(model, trial, data, a)) {
@@ -181,8 +219,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     x.theta = trial;
     if (x.active) {
       x.lambda = lambda_new;
-      // Keep the tip on the plane against the drift of curvature.
-      ForwardKinematics(model, x.theta, data);
+      // Keep the tip on the plane against the drift of curvature (data holds x.theta).
       if (std::abs(ContactFunction(model, data)) > kOnPlane) ProjectOntoPlane(model, x.theta, data, a);
     }
   }

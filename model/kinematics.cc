@@ -14,7 +14,7 @@ double Model::length() const {
 
 Data::Data(const Model& model) {
   const int n = model.num_joints();
-  theta = VectorXd::Zero(3 * n);
+  // theta stays empty until ForwardKinematics: code may test it to skip a recomputation.
   R.assign(n + 1, Mat3::Identity());
   p.assign(n + 1, Vec3::Zero());
   S.assign(n + 1, Mat3::Identity());

@@ -139,3 +139,37 @@ TEST(PlannerTest, BadRequestsNameTheField) {
 
 }  // namespace
 }  // namespace cathplan
+
+namespace cathplan {
+namespace {
+
+class PaperTrajectoryTest : public ::testing::TestWithParam<const char*> {};
+
+TEST_P(PaperTrajectoryTest, CompletesWithinThePathErrorBounds) {
+  // sigma = 2 mm, alpha = 0.5 (the paper's), the default trajectory of the bundled catheter.
+  const Model model = testing::PaperCatheter();
+  const auto via = Trajectory(GetParam(), DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+  PlanOptions options;
+  options.step = 0.002;
+  options.alpha = 0.5;
+  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, options);
+  ASSERT_EQ(plan.status, Status::kOk) << plan.message;
+  std::printf("  %s: %zu steps, rms %.3f mm, max %.3f mm\n", GetParam(), plan.steps.size(),
+              1e3 * plan.rms_error, 1e3 * plan.max_error);
+  EXPECT_LT(plan.rms_error, 0.3e-3);
+  EXPECT_LT(plan.max_error, 1e-3);
+  // Independent of the plan's own bookkeeping: every path step is in contact, near the
+  // polyline, and the closed path ends where it began.
+  ASSERT_GE(plan.first_path_step, 0);
+  for (size_t s = plan.first_path_step; s < plan.steps.size(); ++s) {
+    EXPECT_TRUE(plan.steps[s].in_contact) << "step " << s;
+    EXPECT_LT(DistanceToPolyline(via, plan.steps[s].surface), 1e-3) << "step " << s;
+  }
+  EXPECT_LT((plan.steps.back().surface - via.front()).norm(), options.alpha * options.step + 1e-12);
+}
+
+INSTANTIATE_TEST_SUITE_P(Paper, PaperTrajectoryTest,
+                         ::testing::Values("circle", "rectangle", "rhomboid"));
+
+}  // namespace
+}  // namespace cathplan
