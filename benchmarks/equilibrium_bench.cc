@@ -408,7 +408,7 @@ void BM_Equilibrium(benchmark::State& state, Backend backend, std::string case_n
 
 // ---------------------------------------- 3. Newton warm re-solve and Jacobian vs n
 
-const char* KktName(KktBackend b) { return b == KktBackend::kDense ? "dense" : "sparse"; }
+const char* KktName(KktBackend b) { return KktBackendName(b); }
 
 void BM_NewtonWarm(benchmark::State& state, KktBackend kkt_backend) {
   const int n = static_cast<int>(state.range(0));
@@ -438,7 +438,7 @@ void BM_NewtonWarm(benchmark::State& state, KktBackend kkt_backend) {
   // that they time the KKT backend and not that check (at n = 50 it is ~1.3 ms, more than
   // the whole solve). The dense path proves stability with its own Cholesky
   // factorisation, which is included in its time.
-  if (kkt_backend == KktBackend::kSparse) options.check_stability = false;
+  if (kkt_backend != KktBackend::kDense) options.check_stability = false;
   NewtonOptions newton;
   newton.backend = kkt_backend;
   NewtonWorkspace ws(*p.model, kkt_backend);
@@ -483,7 +483,7 @@ void BM_Jacobians(benchmark::State& state, KktBackend kkt_backend) {
     return;
   }
   // Both backends solve the same system: check against the dense one where it is cheap.
-  if (kkt_backend == KktBackend::kSparse && n <= 200) {
+  if (kkt_backend != KktBackend::kDense && n <= 200) {
     Data data2(model);
     KktSystem dense(model, KktBackend::kDense);
     Jacobians ref;
@@ -540,7 +540,7 @@ void RegisterAll() {
     }
   }
 
-  for (KktBackend kkt : {KktBackend::kDense, KktBackend::kSparse}) {
+  for (KktBackend kkt : {KktBackend::kDense, KktBackend::kSparse, KktBackend::kStructured}) {
     for (auto [prefix, fn] :
          std::vector<std::pair<const char*, void (*)(benchmark::State&, KktBackend)>>{
              {"BM_NewtonWarm/", BM_NewtonWarm}, {"BM_Jacobians/", BM_Jacobians}}) {

@@ -46,13 +46,69 @@ struct KktSystem::Sparse {
   }
 };
 
+// --------------------------------------------------------------------------- structured
+// Unknowns z_i = [dtheta_i; W_i; V_i] (9), rows as in AssembleLifted:
+//   A_i z_{i-1} + B_i z_i + C_i z_{i+1} = d_i,
+// A_i only in the W rows (-S_{i-1} on dtheta_{i-1}, -I on W_{i-1}), C_i only in the V rows
+// (-T_{i+1} S_{i+1} on dtheta_{i+1}, -I on V_{i+1}). Block Thomas elimination with
+// partially pivoted 9 x 9 LUs of the Schur complements M_i = B_i - A_i M_{i-1}^-1 C_{i-1}.
+struct KktSystem::Structured {
+  using Mat9 = Eigen::Matrix<double, 9, 9>;
+  using Vec9 = Eigen::Matrix<double, 9, 1>;
+  std::vector<Eigen::PartialPivLU<Mat9>> lu;  // of M_i
+  std::vector<Mat9> Cp;                       // M_i^-1 C_i
+  std::vector<Mat3> S_prev;                   // S_{i-1} (the A_i block), i >= 2
+  std::vector<Vec9> dp;                       // forward-substituted right-hand side
+  std::vector<Vec9> z;
+  VectorXd a, y2;                             // contact row, and K0^-1 [a; 0]
+  double a_y2 = 0.0;
+  int n = 0;
+
+  void Forward(const VectorXd& r) {
+    for (int i = 1; i <= n; ++i) {
+      Vec9 d = Vec9::Zero();
+      d.head<3>() = r.segment<3>(3 * (i - 1));
+      if (i > 1) {
+        // d_i - A_i d'_{i-1}: only the W rows of A_i are non-zero.
+        d.segment<3>(3) += S_prev[i] * dp[i - 1].head<3>() + dp[i - 1].segment<3>(3);
+      }
+      dp[i] = lu[i].solve(d);
+    }
+    z[n] = dp[n];
+    for (int i = n - 1; i >= 1; --i) {
+      // Cp's W columns are zero.
+      z[i] = dp[i] - Cp[i].leftCols<3>() * z[i + 1].head<3>() - Cp[i].rightCols<3>() * z[i + 1].tail<3>();
+    }
+  }
+};
+
+const char* KktBackendName(KktBackend backend) {
+  switch (backend) {
+    case KktBackend::kAuto: return "auto";
+    case KktBackend::kDense: return "dense";
+    case KktBackend::kSparse: return "sparse";
+    case KktBackend::kStructured: return "structured";
+  }
+  return "unknown";
+}
+
 KktSystem::KktSystem(const Model& model, KktBackend backend)
     : backend_(backend), N_(model.num_dofs()) {
   if (backend_ == KktBackend::kAuto) {
-    backend_ = model.num_joints() < kSparseKktMinJoints ? KktBackend::kDense : KktBackend::kSparse;
+    backend_ = model.num_joints() < kStructuredKktMinJoints ? KktBackend::kDense : KktBackend::kStructured;
   }
   if (backend_ == KktBackend::kDense) {
     dense_ = std::make_unique<Dense>();
+  } else if (backend_ == KktBackend::kStructured) {
+    structured_ = std::make_unique<Structured>();
+    const int n = model.num_joints();
+    Structured& st = *structured_;
+    st.n = n;
+    st.lu.resize(n + 1);
+    st.Cp.assign(n + 1, Structured::Mat9::Zero());
+    st.S_prev.assign(n + 1, Mat3::Zero());
+    st.dp.assign(n + 1, Structured::Vec9::Zero());
+    st.z.assign(n + 1, Structured::Vec9::Zero());
   } else {
     sparse_ = std::make_unique<Sparse>();
   }
@@ -156,6 +212,57 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
     return d.lu.isInvertible();
   }
 
+  if (structured_) {
+    Structured& st = *structured_;
+    const int n = st.n;
+    using Mat9 = Structured::Mat9;
+    const Mat3 I = Mat3::Identity();
+    nonzeros_ = 0;
+    for (int i = 1; i <= n; ++i) {
+      // B_i.
+      Mat9 M = Mat9::Zero();
+      const Mat3 St = data.S[i].transpose();
+      M.block<3, 3>(0, 0) = HessianDiagonalBlock(model, data, i);
+      M.block<3, 3>(0, 3) = -St * data.T[i].transpose();
+      M.block<3, 3>(0, 6) = -St;
+      M.block<3, 3>(3, 3) = I;
+      M.block<3, 3>(6, 6) = I;
+      if (i > 1) {
+        // - A_i C'_{i-1}: A_i's W rows are [-S_{i-1}, -I, 0].
+        st.S_prev[i] = data.S[i - 1];
+        M.middleRows<3>(3) += st.S_prev[i] * st.Cp[i - 1].topRows<3>() + st.Cp[i - 1].middleRows<3>(3);
+      }
+      st.lu[i].compute(M);
+      // A pivot ratio beyond 1/eps is singular to working precision.
+      const auto& LU = st.lu[i].matrixLU();
+      const double dmax = LU.diagonal().cwiseAbs().maxCoeff(), dmin = LU.diagonal().cwiseAbs().minCoeff();
+      if (!(dmin > 1e-13 * dmax) || !std::isfinite(dmax)) return false;
+      if (i < n) {
+        // C_i: V rows [-T_{i+1} S_{i+1}, 0, -I] in the columns of z_{i+1}, so
+        // M_i^-1 C_i = [-X TS, 0, -X] with X = M_i^-1 [0; 0; I]: three solves, not nine.
+        Eigen::Matrix<double, 9, 3> E = Eigen::Matrix<double, 9, 3>::Zero();
+        E.bottomRows<3>() = I;
+        const Eigen::Matrix<double, 9, 3> X = st.lu[i].solve(E);
+        st.Cp[i].leftCols<3>() = -X * (data.T[i + 1] * data.S[i + 1]);
+        st.Cp[i].middleCols<3>(3).setZero();
+        st.Cp[i].rightCols<3>() = -X;
+      } else {
+        st.Cp[i].setZero();
+      }
+      nonzeros_ += 9 * 9 + 2 * 9 * 3;
+    }
+    if (active) {
+      st.a = a;
+      st.Forward(a);
+      st.y2.resize(N_);
+      for (int i = 1; i <= n; ++i) st.y2.segment<3>(3 * (i - 1)) = st.z[i].head<3>();
+      st.a_y2 = a.dot(st.y2);
+      if (!(std::abs(st.a_y2) > 1e-300) || !std::isfinite(st.a_y2)) return false;
+      nonzeros_ += 2 * N_;
+    }
+    return true;
+  }
+
   Sparse& s = *sparse_;
   const int n = model.num_joints();
   const int dim = 9 * n + (active ? 1 : 0);
@@ -246,6 +353,18 @@ void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {
     const double y = (d.a.dot(Hinv_r) - rhs[N_]) / d.a_Hinv_a;
     x->head(N_) = Hinv_r - d.Hinv_a * y;
     (*x)[N_] = y;
+    return;
+  }
+  if (structured_) {
+    Structured& st = *structured_;
+    st.Forward(rhs.head(N_));
+    for (int i = 1; i <= st.n; ++i) x->segment<3>(3 * (i - 1)) = st.z[i].head<3>();
+    if (active_) {
+      // Bordering: x = y1 - lambda y2, a^T x = s.
+      const double lambda = (st.a.dot(x->head(N_)) - rhs[N_]) / st.a_y2;
+      x->head(N_) -= lambda * st.y2;
+      (*x)[N_] = lambda;
+    }
     return;
   }
   Sparse& s = *sparse_;

@@ -10,6 +10,9 @@
 // Two backends behind one interface:
 //  - kDense: the N x N Hessian, Cholesky of H_L + rho a a^T (which also proves the reduced
 //    Hessian positive definite), or a full-pivot LU when it is indefinite. O(n^3).
+//  - kStructured: the same lifted system solved by block elimination from base to tip
+//    (block-tridiagonal in per-joint 9-vectors z_i = [dtheta_i, W_i, V_i], 9 x 9 pivots),
+//    and the contact row by bordering: O(n), no allocation after the first call.
 //  - kSparse: the Hessian's nested structure H_ij = -S_i^T T_max(i,j)^(T) S_j lifted into
 //    per-joint unknowns W_i = sum_{j<i} S_j dtheta_j and V_i = sum_{j>i} T_j S_j dtheta_j,
 //    which makes the system block-banded plus one dense row and column: O(n) non-zeros,
@@ -23,11 +26,15 @@
 
 namespace cathplan {
 
-enum class KktBackend { kAuto, kDense, kSparse };
+enum class KktBackend { kAuto, kDense, kSparse, kStructured };
 
-/// Below this many joints kAuto picks the dense path. Measured (README § Benchmarks): at
-/// n = 50 dense is faster (warm re-solve 0.38 vs 0.48 ms), at n = 100 sparse (0.95 vs 2.0).
-inline constexpr int kSparseKktMinJoints = 75;
+const char* KktBackendName(KktBackend backend);
+
+/// From this many joints on kAuto picks the structured path, below it the dense one.
+/// Measured (README § Benchmarks): at n = 9 dense is faster (Jacobians 9.5 vs 16 us), at
+/// n = 25 and beyond structured. The sparse (UMFPACK) path is never the fastest: it is kept
+/// as the general-purpose reference that the structured elimination is checked against.
+inline constexpr int kStructuredKktMinJoints = 20;
 
 class KktSystem {
  public:
@@ -55,6 +62,7 @@ class KktSystem {
  private:
   struct Dense;
   struct Sparse;
+  struct Structured;
   KktBackend backend_;
   int N_;
   bool active_ = false;
@@ -62,6 +70,7 @@ class KktSystem {
   long nonzeros_ = 0;
   std::unique_ptr<Dense> dense_;
   std::unique_ptr<Sparse> sparse_;
+  std::unique_ptr<Structured> structured_;
 };
 
 }  // namespace cathplan

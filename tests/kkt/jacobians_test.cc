@@ -107,11 +107,14 @@ INSTANTIATE_TEST_SUITE_P(
                       Case{"free_sparse", {0.05, 0.02, 0, 0.05, 0.02, 0}, false, KktBackend::kSparse},
                       Case{"contact_dense", {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true, KktBackend::kDense},
                       Case{"contact_sparse", {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true, KktBackend::kSparse},
+                      Case{"contact_structured", {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true,
+                           KktBackend::kStructured},
+                      Case{"free_structured", {0.05, 0.02, 0, 0.05, 0.02, 0}, false, KktBackend::kStructured},
                       Case{"contact_mixed", {0.05, -0.05, 0, 0.05, -0.05, 0.02}, true,
                            KktBackend::kDense}),
     [](const ::testing::TestParamInfo<Case>& param) { return param.param.name; });
 
-TEST(KktSystemTest, DenseAndSparseBackendsSolveTheSameSystem) {
+TEST(KktSystemTest, EveryBackendSolvesTheSameSystem) {
   // A large-deflection rod with a plane, both backends at the same point, free and active.
   const Model model = testing::Validated(testing::RichProto(12));
   Data data(model);
@@ -120,14 +123,23 @@ TEST(KktSystemTest, DenseAndSparseBackendsSolveTheSameSystem) {
   ComputeLoads(model, testing::RandomVector(model.num_currents(), 0.2, rng),
                0.003 * model.plane->normal, data);
   for (bool active : {false, true}) {
-    KktSystem dense(model, KktBackend::kDense), sparse(model, KktBackend::kSparse);
+    KktSystem dense(model, KktBackend::kDense), sparse(model, KktBackend::kSparse),
+        structured(model, KktBackend::kStructured);
     ASSERT_TRUE(dense.Factorize(model, data, active));
     ASSERT_TRUE(sparse.Factorize(model, data, active));
+    ASSERT_TRUE(structured.Factorize(model, data, active));
     const VectorXd rhs = testing::RandomVector(model.num_dofs() + active, 1.0, rng);
-    VectorXd xd, xs;
+    VectorXd xd, xs, xt;
     dense.Solve(rhs, &xd);
     sparse.Solve(rhs, &xs);
+    structured.Solve(rhs, &xt);
     EXPECT_LT(RelativeError(xs, xd), 1e-9) << "active " << active;
+    EXPECT_LT(RelativeError(xt, xd), 1e-9) << "active " << active;
+    // A second solve with the same factorisation (the planner's pattern).
+    const VectorXd rhs2 = testing::RandomVector(model.num_dofs() + active, 1.0, rng);
+    dense.Solve(rhs2, &xd);
+    structured.Solve(rhs2, &xt);
+    EXPECT_LT(RelativeError(xt, xd), 1e-9) << "active " << active;
     // And it is the KKT solution: check the residual with the dense Hessian.
     MatrixXd H(model.num_dofs(), model.num_dofs());
     Hessian(model, data, H);
