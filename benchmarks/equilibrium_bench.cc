@@ -438,7 +438,7 @@ void BM_NewtonWarm(benchmark::State& state, KktBackend kkt_backend) {
   // that they time the KKT backend and not that check (at n = 50 it is ~1.3 ms, more than
   // the whole solve). The dense path proves stability with its own Cholesky
   // factorisation, which is included in its time.
-  if (kkt_backend != KktBackend::kDense) options.check_stability = false;
+  if (kkt_backend == KktBackend::kSparse) options.check_stability = false;  // dense and structured prove it
   NewtonOptions newton;
   newton.backend = kkt_backend;
   NewtonWorkspace ws(*p.model, kkt_backend);

@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <suitesparse/umfpack.h>
 
@@ -251,6 +252,32 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
       }
       nonzeros_ += 9 * 9 + 2 * 9 * 3;
     }
+    // Inertia, by Sylvester's law, from a symmetric block LDL^T of H itself, eliminated
+    // from the tip inwards: with u_j = S_j and v_j = T_j S_j (H_ij = -u_i^T v_j, i < j),
+    // the Schur complements stay of that form with v'_j = v_j + P u_j and pivots
+    // D'_j = H_jj - u_j^T P u_j, where P accumulates v' D'^-1 v'^T. O(n), 3 x 3 pivots.
+    int negative = 0;
+    bool singular = false;
+    {
+      Mat3 P = Mat3::Zero();
+      for (int j = n; j >= 1; --j) {
+        const Mat3& u = data.S[j];
+        Mat3 Dp = HessianDiagonalBlock(model, data, j) - u.transpose() * P * u;
+        Dp = 0.5 * (Dp + Dp.transpose());
+        const Mat3 vp = data.T[j] * u + P * u;
+        const Eigen::SelfAdjointEigenSolver<Mat3> eig(Dp);
+        const Eigen::Vector3d ev = eig.eigenvalues();
+        const double scale = std::max(1e-300, ev.cwiseAbs().maxCoeff());
+        for (int k = 0; k < 3; ++k) {
+          if (std::abs(ev[k]) <= 1e-12 * scale) singular = true;
+          if (ev[k] < 0.0) ++negative;
+        }
+        if (singular) break;
+        const Mat3 Dinv = eig.eigenvectors() * ev.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
+        P += vp * Dinv * vp.transpose();
+      }
+    }
+    known_pd_ = !singular && negative == 0;
     if (active) {
       st.a = a;
       st.Forward(a);
@@ -258,6 +285,9 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
       for (int i = 1; i <= n; ++i) st.y2.segment<3>(3 * (i - 1)) = st.z[i].head<3>();
       st.a_y2 = a.dot(st.y2);
       if (!(std::abs(st.a_y2) > 1e-300) || !std::isfinite(st.a_y2)) return false;
+      // In(KKT) = In(H) + In(-a^T H^-1 a): the reduced Hessian is positive definite when H
+      // is, or when H has one negative eigenvalue and a^T H^-1 a < 0.
+      known_pd_ = !singular && (negative == 0 || (negative == 1 && st.a_y2 < 0.0));
       nonzeros_ += 2 * N_;
     }
     return true;

@@ -51,8 +51,9 @@ class KktSystem {
   void Solve(const MatrixXd& rhs, MatrixXd* x);
   void Solve(const VectorXd& rhs, VectorXd* x);
 
-  /// Dense path: whether H_L (free) or the reduced Hessian (contact) is positive definite,
-  /// proven by the Cholesky factorisation. Sparse path: unknown (returns false).
+  /// Whether H_L (free) or the reduced Hessian (contact) is positive definite, proven by
+  /// the factorisation: dense by Cholesky, structured by the inertia of a block LDL^T.
+  /// Sparse path: unknown (returns false).
   bool known_positive_definite() const { return known_pd_; }
   bool active() const { return active_; }
   KktBackend backend() const { return backend_; }

@@ -227,10 +227,10 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     result.message = "Newton did not converge in " + std::to_string(max_iter) + " iterations";
   }
   result.iterations = iter;
-  // Stability: a Cholesky factorisation at the solution proves it (dense path); otherwise
-  // FinishEquilibrium measures it.
+  // Stability: the factorisation at the solution proves it (dense: Cholesky; structured:
+  // inertia); otherwise FinishEquilibrium measures it.
   bool proven_stable = false;
-  if (converged && kkt.backend() == KktBackend::kDense) {
+  if (converged && kkt.backend() != KktBackend::kSparse) {
     ForwardKinematics(model, x.theta, data);
     ComputeLoads(model, u, x.active ? Vec3(x.lambda * normal) : Vec3::Zero(), data);
     proven_stable = kkt.Factorize(model, data, x.active) && kkt.known_positive_definite();

@@ -35,15 +35,18 @@ PLANE_DEPTH = float(os.environ.get("CATHPLAN_PLANE_DEPTH", "0.090"))  # plane be
 # of their own; the three flexible spans (0-50, 60-80, 90-104 mm) are cut into 4, 2 and 1
 # links, the nearest to equal lengths that keeps the coil sets where they are (paper §V-A:
 # 9 joints).
-spans = [(0.0, COIL_START[0], 4), (COIL_START[0] + COIL_LENGTH, COIL_START[1], 2),
-         (COIL_START[1] + COIL_LENGTH, LENGTH, 1)]
+# CATHPLAN_SUBDIVIDE=k cuts every flexible link into k (n = 7k + 2 joints): the same
+# catheter, finer, for convergence and scaling studies.
+SUBDIVIDE = int(os.environ.get("CATHPLAN_SUBDIVIDE", "1"))
+spans = [(0.0, COIL_START[0], 4 * SUBDIVIDE), (COIL_START[0] + COIL_LENGTH, COIL_START[1], 2 * SUBDIVIDE),
+         (COIL_START[1] + COIL_LENGTH, LENGTH, 1 * SUBDIVIDE)]
 links = [(0.0, False)]  # (length, is_coil)
 for k, (a, b, count) in enumerate(spans):
     links += [((b - a) / count, False)] * count
     if k < 2:
         links.append((COIL_LENGTH, True))
 n = len(links) - 1
-assert n == 9
+assert n == 7 * SUBDIVIDE + 2
 
 I = math.pi / 4 * (R_OUT ** 4 - R_IN ** 4)      # second moment of area (m^4)
 J = 2 * I                                       # polar moment (m^4)
@@ -93,7 +96,7 @@ if FIELD_ALONG == "axis":
 else:
     FIELD_VECTOR = [0, FIELD, 0]
 model = {
-    "name": "paper-catheter",
+    "name": "paper-catheter" if SUBDIVIDE == 1 else "paper-catheter-n%d" % n,
     "base": {"position": [0, 0, 0], "rotation": [round(v, 15) + 0.0 for row in R0 for v in row]},
     "links": link_objs,
     "joints": joints,

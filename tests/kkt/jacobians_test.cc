@@ -154,3 +154,44 @@ TEST(KktSystemTest, EveryBackendSolvesTheSameSystem) {
 
 }  // namespace
 }  // namespace cathplan
+
+namespace cathplan {
+namespace {
+
+TEST(KktSystemTest, StructuredInertiaDecidesStabilityLikeTheEigenvalues) {
+  // Random configurations and loads, many of them indefinite: the O(n) block LDL^T's
+  // verdict equals the dense eigenvalue check's, free and with the contact row.
+  // RichProto with gravity and the point force scaled down, so that gentle currents give
+  // stable points and strong ones unstable.
+  v1::Model proto = testing::RichProto(10);
+  for (auto& link : *proto.mutable_links()) link.set_mass(0.01 * link.mass());
+  for (double& f : *proto.mutable_forces(0)->mutable_force()) f *= 0.01;
+  const Model model = testing::Validated(proto);
+  Data data(model);
+  std::mt19937 rng(11);
+  int agree = 0, stable = 0, unstable = 0;
+  for (int trial = 0; trial < 60; ++trial) {
+    // Load scales from gentle (stable) to strong (unstable).
+    const double scale = std::pow(10.0, -3.0 + 2.5 * (trial % 10) / 9.0);
+    ForwardKinematics(model, testing::RandomVector(model.num_dofs(), 0.8, rng), data);
+    const double load = std::uniform_real_distribution<double>(-1.0, 1.0)(rng) * 10 * scale;
+    ComputeLoads(model, testing::RandomVector(model.num_currents(), scale, rng),
+                 load * model.plane->normal, data);
+    for (bool active : {false, true}) {
+      KktSystem structured(model, KktBackend::kStructured);
+      if (!structured.Factorize(model, data, active)) continue;
+      const double min_eig = ReducedHessianMinEigenvalue(model, data, active);
+      if (std::abs(min_eig) < 1e-9) continue;  // too close to call in floating point
+      EXPECT_EQ(structured.known_positive_definite(), min_eig > 0.0)
+          << "trial " << trial << " active " << active << " min eigenvalue " << min_eig;
+      ++agree;
+      (min_eig > 0.0 ? stable : unstable) += 1;
+    }
+  }
+  std::printf("  %d verdicts compared: %d stable, %d unstable\n", agree, stable, unstable);
+  EXPECT_GT(stable, 5);
+  EXPECT_GT(unstable, 5);
+}
+
+}  // namespace
+}  // namespace cathplan
