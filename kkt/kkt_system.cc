@@ -184,8 +184,11 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
     // when the reduced Hessian is (Finsler's lemma): both prove stability.
     const double scale = std::max(1e-300, d.H.diagonal().cwiseAbs().maxCoeff());
     d.llt.compute(d.H);
-    if (d.llt.info() != Eigen::Success && active && a.squaredNorm() > 0.0) {
-      d.rho = 1e2 * scale / a.squaredNorm();
+    // Finsler: some rho makes H + rho a a^T positive definite exactly when the reduced
+    // Hessian is; try a few, each a hundred times the last.
+    for (double f = 1e2; d.llt.info() != Eigen::Success && active && a.squaredNorm() > 0.0 && f <= 1e8;
+         f *= 1e2) {
+      d.rho = f * scale / a.squaredNorm();
       d.llt.compute(d.H + d.rho * a * a.transpose());
     }
     if (d.llt.info() == Eigen::Success) {

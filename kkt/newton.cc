@@ -42,7 +42,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   result.solver = SolverKind::kNewton;
 
   Point x{start, 0.0, false};
-  VectorXd grad(N), grad_L(N), a = VectorXd::Zero(N), rhs, step;
+  VectorXd grad(N), grad_L(N), a = VectorXd::Zero(N), rhs, step, a_trial_(N);
   const Vec3 normal = model.plane ? model.plane->normal : Vec3::Zero();
 
   // The start is in contact when it lies on (or past) the plane.
@@ -111,6 +111,10 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const double rho_d = x.active ? 2.0 * std::abs(lambda_new) + 1e-8 : 0.0;
     const bool descent = grad.dot(d) - rho_d * std::abs(h) < 0.0 ||
                          (x.active && kkt.known_positive_definite());
+    if (newton.verbose) {
+      std::cerr << "  step |d| " << d.norm() << " lambda_new " << lambda_new << " descent " << descent
+                << " pd " << kkt.known_positive_definite() << "\n";
+    }
     if (!descent || !d.allFinite()) {
       MatrixXd H(N, N);
       Hessian(model, data, H);
@@ -149,6 +153,10 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     VectorXd trial(N);
     for (int k = 0; k < 40; ++k, alpha *= 0.5) {
       trial = x.theta + alpha * d;
+      // In contact, a second-order correction: the step is tangent to the plane only to
+      // first order, so move the trial back onto it before judging it; otherwise the
+      // curvature of h makes the merit reject good steps (the Maratos effect).
+      if (x.active) ProjectOntoPlane(model, trial, data, a_trial_);
       const double phi = Merit(model, u, trial, rho, data);
       // Near the solution the merit is flat to round-off: accept a step that does not
       // raise it beyond that.
@@ -171,6 +179,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         }
       }
     }
+    if (newton.verbose) std::cerr << "  alpha " << alpha << (accepted ? "" : " rejected") << "\n";
     if (!accepted) {
       result.message = "line search failed at Newton iteration " + std::to_string(iter);
       break;

@@ -1,0 +1,99 @@
+// The planner's costs against the paper's MATLAB (0.133 s per actuation update, 1.045 s
+// per simulation step, 2.8 GHz i7): one actuation update (Jacobians and eq. 12), one
+// simulate step (the warm re-solve from the first-order prediction), and whole paths.
+#include <benchmark/benchmark.h>
+
+#include "kkt/solve.h"
+#include "model/model_io.h"
+#include "planner/planner.h"
+
+namespace cathplan {
+namespace {
+
+Model Paper() {
+  v1::Model proto;
+  Model model;
+  std::string error;
+  if (!ParseModelJson(BundledModelJson("paper-catheter"), &proto, &model, &error)) std::abort();
+  return model;
+}
+
+// A contact equilibrium on the circle's path, and its Jacobians.
+struct ContactState {
+  Model model = Paper();
+  VectorXd u = (VectorXd(6) << -0.036, 0.133, 0.017, 0.036, -0.149, -0.050).finished();
+  EquilibriumResult eq;
+  Jacobians J;
+  ContactState() {
+    eq = SolveEquilibrium(model, u, VectorXd::Zero(model.num_dofs()), {});
+    Data data(model);
+    KktSystem kkt(model);
+    std::string why;
+    if (!eq.in_contact || !ComputeJacobians(model, u, eq, data, kkt, &J, &why)) std::abort();
+  }
+};
+
+void BM_ActuationUpdate(benchmark::State& state) {
+  ContactState c;
+  Data data(c.model);
+  KktSystem kkt(c.model);
+  PlanOptions options;
+  Jacobians J;
+  VectorXd du;
+  double dv;
+  std::string why;
+  const Eigen::Vector2d dy(0.0015, -0.001);
+  for (auto _ : state) {
+    ComputeJacobians(c.model, c.u, c.eq, data, kkt, &J, &why);
+    if (!ActuationUpdate(J.J_surface_u, J, dy, c.u, options, &du, &dv, &why)) {
+      state.SkipWithError(why.c_str());
+      return;
+    }
+    benchmark::DoNotOptimize(du.data());
+  }
+}
+BENCHMARK(BM_ActuationUpdate)->Unit(benchmark::kMicrosecond);
+
+void BM_SimulateStep(benchmark::State& state) {
+  ContactState c;
+  PlanOptions options;
+  VectorXd du;
+  double dv;
+  std::string why;
+  ActuationUpdate(c.J.J_surface_u, c.J, Eigen::Vector2d(0.0015, -0.001), c.u, options, &du, &dv, &why);
+  NewtonWorkspace ws(c.model);
+  const VectorXd predicted = c.eq.theta + c.J.dtheta_du * du;
+  const double lambda = c.eq.contact_force + c.J.dlambda_du.dot(du);
+  for (auto _ : state) {
+    const EquilibriumResult r = SolveWithNewton(c.model, c.u + du, predicted, lambda, {}, ws);
+    if (!r.is_success() || !r.in_contact) {
+      state.SkipWithError("the simulate step failed");
+      return;
+    }
+    benchmark::DoNotOptimize(r.theta.data());
+  }
+}
+BENCHMARK(BM_SimulateStep)->Unit(benchmark::kMicrosecond);
+
+void BM_Plan(benchmark::State& state, const char* trajectory) {
+  const Model model = Paper();
+  const auto via = Trajectory(trajectory, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+  size_t steps = 0;
+  for (auto _ : state) {
+    const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
+    if (!plan.is_success()) {
+      state.SkipWithError(plan.message.c_str());
+      return;
+    }
+    steps = plan.steps.size();
+  }
+  state.counters["steps"] = static_cast<double>(steps);
+}
+BENCHMARK_CAPTURE(BM_Plan, circle, "circle")->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_Plan, rectangle, "rectangle")->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_Plan, rhomboid, "rhomboid")->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace cathplan
+
+BENCHMARK_MAIN();
