@@ -415,6 +415,19 @@ void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {
 
 void KktSystem::Solve(const MatrixXd& rhs, MatrixXd* x) {
   x->resize(rhs.rows(), rhs.cols());
+  if (dense_ && !dense_->use_lu) {
+    // All columns at once: one blocked triangular solve instead of k.
+    Dense& d = *dense_;
+    if (!active_) {
+      *x = d.llt.solve(rhs);
+      return;
+    }
+    const MatrixXd Hinv_r = d.llt.solve(rhs.topRows(N_) + d.rho * d.a * rhs.row(N_));
+    const Eigen::RowVectorXd y = (d.a.transpose() * Hinv_r - rhs.row(N_)) / d.a_Hinv_a;
+    x->topRows(N_) = Hinv_r - d.Hinv_a * y;
+    x->row(N_) = y;
+    return;
+  }
   VectorXd col;
   for (int c = 0; c < rhs.cols(); ++c) {
     Solve(VectorXd(rhs.col(c)), &col);
