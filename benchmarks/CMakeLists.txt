@@ -1,6 +1,11 @@
 # Google Benchmark programs. Run with --benchmark_repetitions=5 for medians, e.g.
 #   build/benchmarks/cathplan_bench_equilibrium --benchmark_repetitions=5 \
 #       --benchmark_report_aggregates_only=true
+# (The harness of `cathplan bench` is benchmarks/harness/, built with the command line.)
 add_executable(cathplan_bench_equilibrium equilibrium_bench.cc)
 cathplan_target(cathplan_bench_equilibrium)
 target_link_libraries(cathplan_bench_equilibrium PRIVATE cathplan::kkt benchmark::benchmark)
+
+add_executable(cathplan_bench_planner planner_bench.cc)
+cathplan_target(cathplan_bench_planner)
+target_link_libraries(cathplan_bench_planner PRIVATE cathplan::planner benchmark::benchmark)

@@ -7,6 +7,7 @@
 
 #include <CLI/CLI.hpp>
 
+#include "benchmarks/harness/bench_flags.h"
 #include "cli/cli_common.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
@@ -247,6 +248,10 @@ int Main(int argc, char** argv) {
   plan->add_option("--csv", plan_args.csv, "write the steps as CSV");
   plan->add_option("--plot", plan_args.plot, "draw the plan (.svg or .png, with gnuplot)");
 
+  bench::BenchOptions bench_options;
+  CLI::App* bench_cmd = app.add_subcommand("bench", "every equilibrium backend on a suite of problems: table, JSON, CSV, plots");
+  bench::AddBenchFlags(bench_cmd, &bench_options);
+
   if (argc > 1 && argv[1][0] != '-') {
     // CLI11 would only say "a subcommand is required": name the unknown one.
     bool known = false;
@@ -270,6 +275,7 @@ int Main(int argc, char** argv) {
   try {
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
+    if (bench_cmd->parsed()) return bench::RunBench(bench_options);
     if (plan->parsed()) {
       if (plan_args.trajectory.empty() && plan_args.via.empty()) {
         throw BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv");
