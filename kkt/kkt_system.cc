@@ -3,7 +3,6 @@
 #include <cmath>
 
 #include <Eigen/Cholesky>
-#include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <suitesparse/umfpack.h>
 
@@ -56,9 +55,21 @@ struct KktSystem::Sparse {
 struct KktSystem::Structured {
   using Mat9 = Eigen::Matrix<double, 9, 9>;
   using Vec9 = Eigen::Matrix<double, 9, 1>;
-  std::vector<Eigen::PartialPivLU<Mat9>> lu;  // of M_i
+  using Mat6 = Eigen::Matrix<double, 6, 6>;
+  // M_i's V rows are always [0 0 I] (no update reaches them), so M_i z = d is solved as
+  // z_V = d_V, then the 6 x 6 system of its [dtheta, W] rows.
+  std::vector<Eigen::PartialPivLU<Mat6>> lu;  // of M_i's leading 6 x 6 block
+  std::vector<Eigen::Matrix<double, 6, 3>> M12;  // M_i's [dtheta, W] rows, V columns
+
+  Vec9 SolveM(int i, const Vec9& d) const {
+    Vec9 z;
+    z.tail<3>() = d.tail<3>();
+    z.head<6>() = lu[i].solve(d.head<6>() - M12[i] * d.tail<3>());
+    return z;
+  }
   std::vector<Mat9> Cp;                       // M_i^-1 C_i
   std::vector<Mat3> S_prev;                   // S_{i-1} (the A_i block), i >= 2
+  std::vector<Mat3> H_diag;                   // H_ii
   std::vector<Vec9> dp;                       // forward-substituted right-hand side
   std::vector<Vec9> z;
   VectorXd a, y2;                             // contact row, and K0^-1 [a; 0]
@@ -73,7 +84,7 @@ struct KktSystem::Structured {
         // d_i - A_i d'_{i-1}: only the W rows of A_i are non-zero.
         d.segment<3>(3) += S_prev[i] * dp[i - 1].head<3>() + dp[i - 1].segment<3>(3);
       }
-      dp[i] = lu[i].solve(d);
+      dp[i] = SolveM(i, d);
     }
     z[n] = dp[n];
     for (int i = n - 1; i >= 1; --i) {
@@ -82,6 +93,38 @@ struct KktSystem::Structured {
     }
   }
 };
+
+namespace {
+
+// Inertia of H, by Sylvester's law, from a symmetric block LDL^T of H itself eliminated
+// from the tip inwards: with u_j = S_j and v_j = T_j S_j (H_ij = -u_i^T v_j, i < j), the
+// Schur complements stay of that form with v'_j = v_j + P u_j and pivots
+// D'_j = H_jj - u_j^T P u_j, where P accumulates v' D'^-1 v'^T. O(n), 3 x 3 pivots.
+void StructuredInertia(const Data& data, const std::vector<Mat3>& H_diag, int* negative,
+                       bool* singular) {
+  const int n = static_cast<int>(H_diag.size()) - 1;
+  *negative = 0;
+  *singular = false;
+  Mat3 P = Mat3::Zero();
+  for (int j = n; j >= 1; --j) {
+    const Mat3& u = data.S[j];
+    Mat3 Dp = H_diag[j] - u.transpose() * P * u;
+    Dp = 0.5 * (Dp + Dp.transpose());
+    const Mat3 vp = data.T[j] * u + P * u;
+    // Pivoted LDL^T of the 3 x 3 pivot: its D has the pivot's inertia (Sylvester).
+    const Eigen::LDLT<Mat3> ldlt(Dp);
+    const Eigen::Vector3d dv = ldlt.vectorD();
+    const double scale = std::max(1e-300, Dp.cwiseAbs().maxCoeff());
+    for (int k = 0; k < 3; ++k) {
+      if (!(std::abs(dv[k]) > 1e-12 * scale)) *singular = true;
+      if (dv[k] < 0.0) ++*negative;
+    }
+    if (*singular) return;
+    P += vp * ldlt.solve(vp.transpose());
+  }
+}
+
+}  // namespace
 
 const char* KktBackendName(KktBackend backend) {
   switch (backend) {
@@ -106,6 +149,8 @@ KktSystem::KktSystem(const Model& model, KktBackend backend)
     Structured& st = *structured_;
     st.n = n;
     st.lu.resize(n + 1);
+    st.M12.assign(n + 1, Eigen::Matrix<double, 6, 3>::Zero());
+    st.H_diag.assign(n + 1, Mat3::Zero());
     st.Cp.assign(n + 1, Structured::Mat9::Zero());
     st.S_prev.assign(n + 1, Mat3::Zero());
     st.dp.assign(n + 1, Structured::Vec9::Zero());
@@ -226,7 +271,8 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
       // B_i.
       Mat9 M = Mat9::Zero();
       const Mat3 St = data.S[i].transpose();
-      M.block<3, 3>(0, 0) = HessianDiagonalBlock(model, data, i);
+      st.H_diag[i] = HessianDiagonalBlock(model, data, i);
+      M.block<3, 3>(0, 0) = st.H_diag[i];
       M.block<3, 3>(0, 3) = -St * data.T[i].transpose();
       M.block<3, 3>(0, 6) = -St;
       M.block<3, 3>(3, 3) = I;
@@ -236,7 +282,8 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
         st.S_prev[i] = data.S[i - 1];
         M.middleRows<3>(3) += st.S_prev[i] * st.Cp[i - 1].topRows<3>() + st.Cp[i - 1].middleRows<3>(3);
       }
-      st.lu[i].compute(M);
+      st.lu[i].compute(M.topLeftCorner<6, 6>());
+      st.M12[i] = M.topRightCorner<6, 3>();
       // A pivot ratio beyond 1/eps is singular to working precision.
       const auto& LU = st.lu[i].matrixLU();
       const double dmax = LU.diagonal().cwiseAbs().maxCoeff(), dmin = LU.diagonal().cwiseAbs().minCoeff();
@@ -244,9 +291,9 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
       if (i < n) {
         // C_i: V rows [-T_{i+1} S_{i+1}, 0, -I] in the columns of z_{i+1}, so
         // M_i^-1 C_i = [-X TS, 0, -X] with X = M_i^-1 [0; 0; I]: three solves, not nine.
-        Eigen::Matrix<double, 9, 3> E = Eigen::Matrix<double, 9, 3>::Zero();
-        E.bottomRows<3>() = I;
-        const Eigen::Matrix<double, 9, 3> X = st.lu[i].solve(E);
+        Eigen::Matrix<double, 9, 3> X;
+        X.bottomRows<3>() = I;
+        X.topRows<6>() = -st.lu[i].solve(st.M12[i]);
         st.Cp[i].leftCols<3>() = -X * (data.T[i + 1] * data.S[i + 1]);
         st.Cp[i].middleCols<3>(3).setZero();
         st.Cp[i].rightCols<3>() = -X;
@@ -255,31 +302,9 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
       }
       nonzeros_ += 9 * 9 + 2 * 9 * 3;
     }
-    // Inertia, by Sylvester's law, from a symmetric block LDL^T of H itself, eliminated
-    // from the tip inwards: with u_j = S_j and v_j = T_j S_j (H_ij = -u_i^T v_j, i < j),
-    // the Schur complements stay of that form with v'_j = v_j + P u_j and pivots
-    // D'_j = H_jj - u_j^T P u_j, where P accumulates v' D'^-1 v'^T. O(n), 3 x 3 pivots.
     int negative = 0;
     bool singular = false;
-    {
-      Mat3 P = Mat3::Zero();
-      for (int j = n; j >= 1; --j) {
-        const Mat3& u = data.S[j];
-        Mat3 Dp = HessianDiagonalBlock(model, data, j) - u.transpose() * P * u;
-        Dp = 0.5 * (Dp + Dp.transpose());
-        const Mat3 vp = data.T[j] * u + P * u;
-        const Eigen::SelfAdjointEigenSolver<Mat3> eig(Dp);
-        const Eigen::Vector3d ev = eig.eigenvalues();
-        const double scale = std::max(1e-300, ev.cwiseAbs().maxCoeff());
-        for (int k = 0; k < 3; ++k) {
-          if (std::abs(ev[k]) <= 1e-12 * scale) singular = true;
-          if (ev[k] < 0.0) ++negative;
-        }
-        if (singular) break;
-        const Mat3 Dinv = eig.eigenvectors() * ev.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
-        P += vp * Dinv * vp.transpose();
-      }
-    }
+    StructuredInertia(data, st.H_diag, &negative, &singular);
     known_pd_ = !singular && negative == 0;
     if (active) {
       st.a = a;
@@ -365,6 +390,19 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
   s.b.assign(dim, 0.0);
   s.x.assign(dim, 0.0);
   return true;
+}
+
+bool KktSystem::ProveStable(const Model& model, const Data& data, bool active) {
+  if (structured_ && !active) {
+    // Free space needs only the inertia, not the elimination.
+    Structured& st = *structured_;
+    for (int i = 1; i <= st.n; ++i) st.H_diag[i] = HessianDiagonalBlock(model, data, i);
+    int negative = 0;
+    bool singular = false;
+    StructuredInertia(data, st.H_diag, &negative, &singular);
+    return !singular && negative == 0;
+  }
+  return Factorize(model, data, active) && known_pd_;
 }
 
 void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {

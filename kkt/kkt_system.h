@@ -47,6 +47,11 @@ class KktSystem {
   /// when the matrix is singular (to working precision).
   bool Factorize(const Model& model, const Data& data, bool active);
 
+  /// Whether the point is a strict minimum (H_L, or the reduced Hessian in contact,
+  /// positive definite), proven by a factorisation; false when it cannot be proven. May
+  /// replace the current factorisation.
+  bool ProveStable(const Model& model, const Data& data, bool active);
+
   /// Solves for the columns of rhs ((N + active) x k) into *x (same shape).
   void Solve(const MatrixXd& rhs, MatrixXd* x);
   void Solve(const VectorXd& rhs, VectorXd* x);

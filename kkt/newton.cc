@@ -242,7 +242,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   if (converged && kkt.backend() != KktBackend::kSparse) {
     ForwardKinematics(model, x.theta, data);
     ComputeLoads(model, u, x.active ? Vec3(x.lambda * normal) : Vec3::Zero(), data);
-    proven_stable = kkt.Factorize(model, data, x.active) && kkt.known_positive_definite();
+    proven_stable = kkt.ProveStable(model, data, x.active);
   }
   FinishEquilibrium(model, u, x.theta, x.active ? x.lambda : 0.0, converged, options, data,
                     &result, &proven_stable);

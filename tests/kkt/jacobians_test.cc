@@ -184,6 +184,8 @@ TEST(KktSystemTest, StructuredInertiaDecidesStabilityLikeTheEigenvalues) {
       if (std::abs(min_eig) < 1e-9) continue;  // too close to call in floating point
       EXPECT_EQ(structured.known_positive_definite(), min_eig > 0.0)
           << "trial " << trial << " active " << active << " min eigenvalue " << min_eig;
+      KktSystem prover(model, KktBackend::kStructured);
+      EXPECT_EQ(prover.ProveStable(model, data, active), min_eig > 0.0) << "trial " << trial;
       ++agree;
       (min_eig > 0.0 ? stable : unstable) += 1;
     }
