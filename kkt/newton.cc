@@ -42,7 +42,9 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   result.solver = SolverKind::kNewton;
 
   Point x{start, 0.0, false};
-  VectorXd grad(N), grad_L(N), a = VectorXd::Zero(N), rhs, step, a_trial_(N);
+  // Every vector of the iteration, allocated once.
+  VectorXd grad(N), grad_L(N), a = VectorXd::Zero(N), rhs(N + 1), step(N + 1), a_trial_(N);
+  VectorXd d(N), trial(N), g_trial(N), a_trial(N);
   const Vec3 normal = model.plane ? model.plane->normal : Vec3::Zero();
 
   // The start is in contact when it lies on (or past) the plane.
@@ -104,7 +106,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     rhs.head(N) = -grad;
     if (x.active) rhs[N] = -h;
     kkt.Solve(rhs, &step);
-    VectorXd d = step.head(N);
+    d = step.head(N);
     double lambda_new = x.active ? step[N] : 0.0;
 
     // A step that does not descend (an indefinite Hessian): shift the Hessian instead.
@@ -150,7 +152,6 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const double dphi = grad.dot(d) - rho * std::abs(h);
     double alpha = 1.0;
     bool accepted = false;
-    VectorXd trial(N);
     for (int k = 0; k < 40; ++k, alpha *= 0.5) {
       trial = x.theta + alpha * d;
       // In contact, a second-order correction: the step is tangent to the plane only to
@@ -169,7 +170,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         // In Newton's basin the merit's change drowns in round-off; a full step that
         // halves the KKT residual is taken all the same.
         ComputeLoads(model, u, Vec3::Zero(), data);
-        VectorXd g_trial(N), a_trial = VectorXd::Zero(N);
+        a_trial.setZero();
         Gradient(model, data, g_trial);
         if (x.active) ContactGradient(model, data, a_trial);
         const double r_trial = (g_trial + lambda_new * a_trial).norm() / std::max(1.0, g_trial.norm());
