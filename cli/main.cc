@@ -14,6 +14,8 @@
 #include "planner/plan_output.h"
 #include "planner/planner.h"
 #include "proto/json.h"
+#include "server/serve_flags.h"
+#include "server/server.h"
 #include "solver/proto_conversions.h"
 
 namespace cathplan::cli {
@@ -251,6 +253,9 @@ int Main(int argc, char** argv) {
   bench::BenchOptions bench_options;
   CLI::App* bench_cmd = app.add_subcommand("bench", "every equilibrium backend on a suite of problems: table, JSON, CSV, plots");
   bench::AddBenchFlags(bench_cmd, &bench_options);
+  server::ServerOptions serve_options;
+  CLI::App* serve = app.add_subcommand("serve", "the gRPC service cathplan.v1.CatheterPlanner, with health checking and reflection");
+  server::AddServeFlags(serve, &serve_options);
 
   if (argc > 1 && argv[1][0] != '-') {
     // CLI11 would only say "a subcommand is required": name the unknown one.
@@ -273,6 +278,7 @@ int Main(int argc, char** argv) {
     return kExitBadInput;
   }
   try {
+    if (serve->parsed()) return server::RunServer(serve_options);
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);

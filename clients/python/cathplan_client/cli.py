@@ -1,0 +1,290 @@
+"""`python3 -m cathplan_client`: the `cathplan` command line, answered by a server.
+
+    python3 -m cathplan_client [--server 127.0.0.1:50051] [--timeout S] COMMAND ...
+      equilibrium MODEL.json|NAME [--currents=u1,...] [--start THETA.json] [--solver ...]
+      jacobian    MODEL.json|NAME [--currents=...] [--start ...] [--solver ...]
+      plan        MODEL.json|NAME (--trajectory circle|rectangle|rhomboid | --via VIA.csv)
+                  [--step 0.002] [--alpha 0.5] [--gamma 1] [--start-currents=...]
+                  [--max-current A] [--max-steps N] [--center=y1,y2] [--size m] [--out PLAN.json]
+      put-model   MODEL.json          prints the model_id
+      get-model   MODEL_ID            prints the Model
+      health                          prints the server's health status
+
+MODEL is a model file (sent with the request) or, when no such file exists, the id of a
+model the server holds (a bundled name such as paper-catheter, a preloaded file's name, or
+PutModel's id). The answer goes to standard output as the same JSON as `cathplan` prints
+(protobuf's JSON printer, field names as in the .proto, every field present). Exit status:
+0 for STATUS_OK, 1 for a result that is not OK, 2 for bad input (INVALID_ARGUMENT,
+NOT_FOUND, or a bad file or flag), 3 for any other RPC error (UNAVAILABLE, a deadline).
+"""
+
+import argparse
+import base64
+import json
+import math
+import os
+import sys
+
+import grpc
+from google.protobuf import json_format
+
+from cathplan.v1 import cathplan_pb2 as pb
+
+from .client import Client, PlanCancelled
+from .trajectory import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_GAMMA, DEFAULT_MAX_STEPS, DEFAULT_SIZE,
+                         DEFAULT_STEP, read_via_csv, trajectory)
+
+EXIT_OK, EXIT_NOT_OK, EXIT_BAD_INPUT, EXIT_RPC = 0, 1, 2, 3
+
+SOLVERS = {
+    "default": pb.SOLVER_UNSPECIFIED,
+    "newton": pb.SOLVER_NEWTON,
+    "ipopt": pb.SOLVER_IPOPT,
+    "ipopt-lbfgs": pb.SOLVER_IPOPT_LBFGS,
+    "nlopt": pb.SOLVER_NLOPT,
+}
+
+
+class BadInput(Exception):
+    pass
+
+
+def _double(x):
+    # protobuf's C++ printer (SimpleDtoa): 15 significant digits, 17 when 15 do not round-trip.
+    if math.isnan(x):
+        return '"NaN"'
+    if math.isinf(x):
+        return '"Infinity"' if x > 0 else '"-Infinity"'
+    text = "%.15g" % x
+    return text if float(text) == x else "%.17g" % x
+
+
+def _value(field, value, indent):
+    fd = field.__class__
+    if field.type == fd.TYPE_MESSAGE:
+        return _message(value, indent)
+    if field.type in (fd.TYPE_DOUBLE, fd.TYPE_FLOAT):
+        return _double(value)
+    if field.type == fd.TYPE_BOOL:
+        return "true" if value else "false"
+    if field.type == fd.TYPE_ENUM:
+        named = field.enum_type.values_by_number.get(value)
+        return json.dumps(named.name) if named else str(value)
+    if field.type in (fd.TYPE_INT64, fd.TYPE_UINT64, fd.TYPE_SINT64, fd.TYPE_FIXED64, fd.TYPE_SFIXED64):
+        return '"%d"' % value
+    if field.type in (fd.TYPE_STRING,):
+        return json.dumps(value, ensure_ascii=False)
+    if field.type == fd.TYPE_BYTES:
+        return json.dumps(base64.b64encode(value).decode())
+    return str(value)
+
+
+def _message(message, indent):
+    items = []
+    for field in message.DESCRIPTOR.fields:
+        if field.label == field.LABEL_REPEATED:
+            values = getattr(message, field.name)
+            if not values:
+                text = "[]"
+            else:
+                pad = " " * (indent + 2)
+                text = "[\n" + ",\n".join(pad + _value(field, v, indent + 2) for v in values) + \
+                       "\n" + " " * (indent + 1) + "]"
+        elif (field.message_type is not None or field.containing_oneof is not None) and \
+                not message.HasField(field.name):
+            continue
+        else:
+            text = _value(field, getattr(message, field.name), indent + 1)
+        items.append(" " * (indent + 1) + json.dumps(field.name) + ": " + text)
+    if not items:
+        return "{}"
+    return "{\n" + ",\n".join(items) + "\n" + " " * indent + "}"
+
+
+def to_json(message):
+    """The JSON that `cathplan` prints (proto/json.h: protobuf's JSON printer with field
+    names as in the .proto and every field present, json_format.MessageToJson with
+    preserving_proto_field_name and including_default_value_fields), laid out as the C++
+    printer lays it out, so that the two outputs are equal as text."""
+    return _message(message, 0) + "\n"
+
+
+def numbers(text, flag):
+    """A comma-separated list of finite numbers."""
+    try:
+        values = [float(x) for x in text.split(",")] if text.strip() else []
+    except ValueError:
+        raise BadInput("%s must be comma-separated numbers, got '%s'" % (flag, text))
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise BadInput("%s[%d] must be a finite number" % (flag, i))
+    return values
+
+
+def read_model(arg):
+    """A model file as a Model message, or else the argument as a model id."""
+    if not os.path.isfile(arg):
+        return arg
+    with open(arg) as f:
+        text = f.read()
+    if not text.strip():
+        raise BadInput("%s: the JSON document is empty" % arg)
+    try:
+        return json_format.Parse(text, pb.Model(), ignore_unknown_fields=False)
+    except json_format.ParseError as e:
+        raise BadInput("%s: not a valid Model JSON document: %s" % (arg, e))
+
+
+def read_start(path):
+    """--start: an Equilibrium JSON document (its theta) or a bare JSON list of numbers."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError:
+        raise BadInput("cannot read file '%s'" % path)
+    try:
+        return list(json_format.Parse(text, pb.Equilibrium()).theta)
+    except json_format.ParseError as e:
+        try:
+            values = json.loads(text)
+        except ValueError:
+            values = None
+        if not isinstance(values, list) or not all(isinstance(v, (int, float)) for v in values):
+            raise BadInput("--start %s: expected an Equilibrium JSON document or a list of numbers (%s)" % (path, e))
+        return [float(v) for v in values]
+
+
+def print_status(status, message):
+    if status != pb.STATUS_OK:
+        print("cathplan_client: %s: %s" % (pb.Status.Name(status), message), file=sys.stderr)
+    return EXIT_OK if status == pb.STATUS_OK else EXIT_NOT_OK
+
+
+def run_equilibrium(client, args, jacobian):
+    model = read_model(args.model)
+    currents = numbers(args.currents, "--currents") if args.currents is not None else []
+    start = read_start(args.start) if args.start else []
+    call = client.jacobian if jacobian else client.equilibrium
+    answer = call(model, currents=currents, start_theta=start, solver=SOLVERS[args.solver])
+    print(to_json(answer))
+    eq = answer.equilibrium if jacobian else answer
+    return print_status(eq.status, eq.message)
+
+
+def run_plan(client, args):
+    model = read_model(args.model)
+    if args.via:
+        try:
+            via = read_via_csv(args.via)
+        except OSError:
+            raise BadInput("cannot read file '%s'" % args.via)
+        except ValueError as e:
+            raise BadInput(str(e))
+    elif args.trajectory:
+        center = numbers(args.center, "--center") if args.center is not None else list(DEFAULT_CENTER)
+        if len(center) != 2:
+            raise BadInput("--center must have 2 numbers (y1,y2 in metres)")
+        if not (args.size > 0 and math.isfinite(args.size)):
+            raise BadInput("--size must be a number > 0 (m)")
+        via = trajectory(args.trajectory, center, args.size, 2.0 * args.step)
+    else:
+        raise BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv")
+    request = pb.PlanRequest(
+        start_currents=numbers(args.start_currents, "--start-currents") if args.start_currents else [],
+        via_points=[pb.Point2(y1=y1, y2=y2) for y1, y2 in via],
+        step=args.step, alpha=args.alpha, gamma=args.gamma, max_steps=args.max_steps,
+        max_current=args.max_current)
+    if isinstance(model, str):
+        request.model_id = model
+    else:
+        request.model.CopyFrom(model)
+    tty = sys.stderr.isatty()
+
+    def progress(p):
+        if tty:
+            sys.stderr.write("\rcathplan_client plan: step %d, via point %d/%d" % (p.step, p.via_index + 1, p.via_count))
+        return True
+
+    plan = client.plan(request, on_progress=progress)
+    if tty:
+        sys.stderr.write("\r\033[K")
+    text = to_json(plan)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    else:
+        print(text)
+    print("cathplan_client plan: %s, %d steps, rms error %.3f mm, max error %.3f mm"
+          % (pb.Status.Name(plan.status), len(plan.steps), 1e3 * plan.rms_error, 1e3 * plan.max_error),
+          file=sys.stderr)
+    return print_status(plan.status, plan.message)
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="python3 -m cathplan_client",
+                                description="cathplan's command line, answered by a cathplan server")
+    p.add_argument("--server", default="127.0.0.1:50051", help="host:port of the server")
+    p.add_argument("--timeout", type=float, default=None, help="deadline of the call (s)")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, what in (("equilibrium", "quasistatic equilibrium of eq. (3)"),
+                       ("jacobian", "the Jacobians at the equilibrium")):
+        e = sub.add_parser(name, help=what)
+        e.add_argument("model", help="model file (JSON) or a model id the server holds (paper-catheter)")
+        e.add_argument("--currents", help="coil currents u (A), comma-separated, 3 per actuator")
+        e.add_argument("--start", help="starting theta: an Equilibrium JSON file or a JSON list")
+        e.add_argument("--solver", default="default", choices=sorted(SOLVERS))
+    pl = sub.add_parser("plan", help="Algorithm 1: currents that steer the tip along a path on the surface")
+    pl.add_argument("model")
+    group = pl.add_mutually_exclusive_group()
+    group.add_argument("--trajectory", choices=["circle", "rectangle", "rhomboid"])
+    group.add_argument("--via", help="CSV of via points, one 'y1,y2' (m) a line")
+    pl.add_argument("--step", type=float, default=DEFAULT_STEP, help="sigma (m)")
+    pl.add_argument("--alpha", type=float, default=DEFAULT_ALPHA)
+    pl.add_argument("--gamma", type=float, default=DEFAULT_GAMMA)
+    pl.add_argument("--start-currents", help="currents at the start (A)")
+    pl.add_argument("--max-current", type=float, default=0.0)
+    pl.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS)
+    pl.add_argument("--center", help="trajectory centre y1,y2 (m)")
+    pl.add_argument("--size", type=float, default=DEFAULT_SIZE, help="circle radius / polygon half-width (m)")
+    pl.add_argument("--out", help="write the Plan JSON here instead of standard output")
+    put = sub.add_parser("put-model", help="store a model on the server; prints its model_id")
+    put.add_argument("model")
+    get = sub.add_parser("get-model", help="print a model the server holds")
+    get.add_argument("model_id")
+    sub.add_parser("health", help="the server's health (grpc.health.v1)")
+    return p
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    try:
+        with Client(args.server, timeout=args.timeout) as client:
+            if args.command in ("equilibrium", "jacobian"):
+                return run_equilibrium(client, args, args.command == "jacobian")
+            if args.command == "plan":
+                return run_plan(client, args)
+            if args.command == "put-model":
+                model = read_model(args.model)
+                if isinstance(model, str):
+                    raise BadInput("cannot read model file '%s'" % args.model)
+                print(client.put_model(model))
+                return EXIT_OK
+            if args.command == "get-model":
+                print(to_json(client.get_model(args.model_id)))
+                return EXIT_OK
+            if args.command == "health":
+                status = client.health()
+                print(status)
+                return EXIT_OK if status == "SERVING" else EXIT_NOT_OK
+    except BadInput as e:
+        print("cathplan_client: %s" % e, file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except PlanCancelled as e:
+        print("cathplan_client: %s" % e, file=sys.stderr)
+        return EXIT_RPC
+    except grpc.RpcError as e:
+        print("cathplan_client: %s: %s" % (e.code().name, e.details()), file=sys.stderr)
+        if e.code() in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.NOT_FOUND):
+            return EXIT_BAD_INPUT
+        return EXIT_RPC
+    return EXIT_BAD_INPUT

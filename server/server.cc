@@ -1,0 +1,220 @@
+#include "server/server.h"
+
+#include <fcntl.h>
+#include <signal.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <sstream>
+
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
+
+#include "model/bundled_models.h"
+#include "model/model_io.h"
+#include "server/service.h"
+
+namespace cathplan::server {
+namespace {
+
+// "host:port" with the picked port, and a host one can connect to.
+std::string ConnectAddress(const std::string& listen, int port) {
+  const size_t colon = listen.rfind(':');
+  std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  if (host.empty() || host == "0.0.0.0") host = "127.0.0.1";
+  if (host == "[::]") host = "[::1]";
+  return host + ":" + std::to_string(port);
+}
+
+bool AddModel(ModelStore* store, const v1::Model& proto, Model model, const std::string& name,
+              const std::string& where, std::string* error) {
+  std::string id, why;
+  if (store->Put(proto, std::move(model), &id) == ModelStore::PutResult::kFull) {
+    *error = where + ": more models than --max-models allows";
+    return false;
+  }
+  if (!store->AddAlias(name, id, &why)) {
+    *error = where + ": " + why;
+    return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+bool LoadModels(const ServerOptions& options, ModelStore* store, std::string* error) {
+  for (const BundledModel& bundled : BundledModels()) {
+    v1::Model proto;
+    Model model;
+    std::string why;
+    if (!ParseModelJson(bundled.json, &proto, &model, &why)) {
+      *error = std::string("bundled model ") + bundled.name + ": " + why;
+      return false;
+    }
+    // A bundled model over this server's limits is not offered (its id would bypass them).
+    if (!ModelLimitError(options, proto, "model").empty()) continue;
+    if (!AddModel(store, proto, std::move(model), bundled.name, std::string("bundled model ") + bundled.name, error)) {
+      return false;
+    }
+  }
+  if (options.models_dir.empty()) return true;
+
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  std::vector<fs::path> files;
+  for (fs::directory_iterator it(options.models_dir, ec), end; !ec && it != end; it.increment(ec)) {
+    if (it->path().extension() == ".json") files.push_back(it->path());
+  }
+  if (ec) {
+    *error = "--models " + options.models_dir + ": " + ec.message();
+    return false;
+  }
+  std::sort(files.begin(), files.end());
+  for (const fs::path& file : files) {
+    std::ifstream in(file, std::ios::binary);
+    std::ostringstream text;
+    text << in.rdbuf();
+    if (!in) {
+      *error = file.string() + ": cannot read the file";
+      return false;
+    }
+    v1::Model proto;
+    Model model;
+    std::string why;
+    if (!ParseModelJson(text.str(), &proto, &model, &why)) {
+      *error = file.string() + ": " + why;
+      return false;
+    }
+    const std::string over = ModelLimitError(options, proto, "model");
+    if (!over.empty()) {
+      *error = file.string() + ": " + over;
+      return false;
+    }
+    if (!AddModel(store, proto, std::move(model), file.stem().string(), file.string(), error)) return false;
+  }
+  return true;
+}
+
+std::unique_ptr<Server> Server::Start(const ServerOptions& options, std::string* error) {
+  if (!options.IsValid(error)) return nullptr;
+  std::unique_ptr<Server> s(new Server);
+  s->options_ = options;
+  s->models_ = std::make_shared<ModelStore>(options.max_models);
+  if (!LoadModels(options, s->models_.get(), error)) return nullptr;
+  s->service_ = std::make_unique<CatheterPlannerService>(options, s->models_);
+
+  // Process-wide switches of gRPC: the default health service and reflection, for every
+  // server built from here on.
+  static std::once_flag once;
+  std::call_once(once, [] {
+    grpc::EnableDefaultHealthCheckService(true);
+    grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  });
+
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &s->port_);
+  builder.RegisterService(s->service_.get());
+  builder.SetMaxReceiveMessageSize(options.max_message_bytes);
+  builder.SetMaxSendMessageSize(options.max_message_bytes);
+  grpc::ResourceQuota quota("cathplan-serve");
+  quota.SetMaxThreads(options.max_threads);
+  builder.SetResourceQuota(quota);
+  // Linux lets a second server bind the same port and share its traffic: refuse that.
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  s->server_ = builder.BuildAndStart();
+  if (!s->server_ || s->port_ == 0) {
+    *error = "cannot listen on '" + options.listen + "' (is the address valid and the port free?)";
+    return nullptr;
+  }
+  s->address_ = ConnectAddress(options.listen, s->port_);
+  s->server_->GetHealthCheckService()->SetServingStatus(true);  // the server ("")
+  s->server_->GetHealthCheckService()->SetServingStatus(v1::CatheterPlanner::service_full_name(), true);
+  return s;
+}
+
+Server::~Server() { Shutdown(); }
+
+int Server::in_flight() const { return service_ ? service_->in_flight() : 0; }
+
+void Server::Shutdown() {
+  if (shut_down_ || !server_) return;
+  shut_down_ = true;
+  server_->GetHealthCheckService()->SetServingStatus(false);
+  const auto grace = std::chrono::duration_cast<std::chrono::system_clock::duration>(
+      std::chrono::duration<double>(options_.shutdown_grace_seconds));
+  server_->Shutdown(std::chrono::system_clock::now() + grace);
+  server_->Wait();
+}
+
+namespace {
+
+// SIGINT / SIGTERM: the handler only writes a byte to a pipe (async-signal-safe); the
+// main thread, blocked on the pipe, shuts down. A second signal has the default effect.
+int g_signal_pipe[2] = {-1, -1};
+
+void OnSignal(int signo) {
+  const unsigned char byte = static_cast<unsigned char>(signo);
+  const int saved = errno;
+  (void)!::write(g_signal_pipe[1], &byte, 1);
+  errno = saved;
+}
+
+}  // namespace
+
+int RunServer(const ServerOptions& options) {
+  if (::pipe(g_signal_pipe) != 0) {
+    std::perror("cathplan serve: pipe");
+    return 2;
+  }
+  struct sigaction action {};
+  action.sa_handler = OnSignal;
+  action.sa_flags = SA_RESETHAND | SA_RESTART;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, nullptr);
+  sigaction(SIGTERM, &action, nullptr);
+
+  std::string error;
+  std::unique_ptr<Server> server = Server::Start(options, &error);
+  if (!server) {
+    std::fprintf(stderr, "cathplan serve: %s\n", error.c_str());
+    return 2;
+  }
+  std::string names;
+  for (const std::string& name : server->models().Aliases()) names += (names.empty() ? "" : ", ") + name;
+  std::fprintf(stderr, "cathplan serve: listening on %s; models held: %d (named: %s)\n", server->address().c_str(),
+               server->models().size(), names.c_str());
+  if (!IsLoopback(options.listen)) {
+    std::fprintf(stderr, "cathplan serve: warning: %s is not a loopback address; the service has no "
+                         "authentication\n", options.listen.c_str());
+  }
+  if (!options.port_file.empty()) {
+    // Written whole under a temporary name, then renamed: a reader never sees half of it.
+    const std::string tmp = options.port_file + ".tmp";
+    std::error_code ec;
+    std::ofstream(tmp) << server->port() << "\n";
+    std::filesystem::rename(tmp, options.port_file, ec);
+    if (ec) {
+      std::fprintf(stderr, "cathplan serve: --port-file %s: %s\n", options.port_file.c_str(), ec.message().c_str());
+      server->Shutdown();
+      return 2;
+    }
+  }
+
+  unsigned char signo = 0;
+  while (::read(g_signal_pipe[0], &signo, 1) < 0 && errno == EINTR) {
+  }
+  std::fprintf(stderr, "cathplan serve: signal %d: NOT_SERVING, finishing %d requests in flight\n", signo,
+               server->in_flight());
+  server->Shutdown();
+  std::fprintf(stderr, "cathplan serve: stopped\n");
+  return 0;
+}
+
+}  // namespace cathplan::server

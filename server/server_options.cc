@@ -1,0 +1,66 @@
+#include "server/server_options.h"
+
+namespace cathplan::server {
+
+bool ServerOptions::IsValid(std::string* why) const {
+  auto positive = [&](int value, const char* flag) {
+    if (value >= 1) return true;
+    *why = std::string(flag) + " must be >= 1 (it is " + std::to_string(value) + ")";
+    return false;
+  };
+  if (listen.empty()) {
+    *why = "--listen must be host:port";
+    return false;
+  }
+  if (!positive(max_joints, "--max-joints") || !positive(max_actuators, "--max-actuators") ||
+      !positive(max_forces, "--max-forces") || !positive(max_via_points, "--max-via-points") ||
+      !positive(max_steps, "--max-steps") || !positive(max_batch, "--max-batch") ||
+      !positive(max_models, "--max-models") || !positive(plan_progress_every, "--plan-progress-every")) {
+    return false;
+  }
+  if (max_message_bytes < 1024) {
+    *why = "--max-message-bytes must be >= 1024";
+    return false;
+  }
+  // The synchronous server needs a polling thread beside the ones that run requests.
+  if (max_threads < 2) {
+    *why = "--max-threads must be >= 2 (one of them polls for requests)";
+    return false;
+  }
+  // Bounded so that a time point this far ahead cannot overflow (about 116 days).
+  constexpr double kLongest = 1e7;
+  if (!(default_deadline_seconds > 0.0 && default_deadline_seconds <= kLongest)) {
+    *why = "--deadline must be a number of seconds in (0, 1e7]";
+    return false;
+  }
+  if (!(shutdown_grace_seconds >= 0.0 && shutdown_grace_seconds <= kLongest)) {
+    *why = "--shutdown-grace must be a number of seconds in [0, 1e7]";
+    return false;
+  }
+  return true;
+}
+
+bool IsLoopback(const std::string& listen) {
+  const size_t colon = listen.rfind(':');
+  const std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  return host == "localhost" || host == "[::1]" || host.rfind("127.", 0) == 0 ||
+         host.rfind("ipv4:127.", 0) == 0 || host == "ipv6:[::1]";
+}
+
+std::string ModelLimitError(const ServerOptions& o, const v1::Model& model, const std::string& field) {
+  auto over = [&](const std::string& what, int count, int limit, const char* flag) {
+    return field + "." + what + " has " + std::to_string(count) +
+           " entries, more than this server's limit of " + std::to_string(limit) + " (" + flag + ")";
+  };
+  if (model.joints_size() > o.max_joints) return over("joints", model.joints_size(), o.max_joints, "--max-joints");
+  if (model.links_size() > o.max_joints + 1) {
+    return over("links", model.links_size(), o.max_joints + 1, "--max-joints + 1");
+  }
+  if (model.actuators_size() > o.max_actuators) {
+    return over("actuators", model.actuators_size(), o.max_actuators, "--max-actuators");
+  }
+  if (model.forces_size() > o.max_forces) return over("forces", model.forces_size(), o.max_forces, "--max-forces");
+  return {};
+}
+
+}  // namespace cathplan::server

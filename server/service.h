@@ -1,0 +1,56 @@
+// cathplan.v1.CatheterPlanner on gRPC's synchronous API: each request runs on one of the
+// server's threads (bounded by the thread quota, server.h), start to finish.
+//
+// The handlers are thin: resolve the model (inline or held), check the request against
+// the limits, call the same library functions as the command line with the same options
+// (so that the answers are the command line's), and map the outcome:
+//   bad input (a field, a limit)          -> INVALID_ARGUMENT naming the field
+//   unknown model_id                      -> NOT_FOUND
+//   models held, answer over the limit    -> RESOURCE_EXHAUSTED
+//   deadline passed / client cancelled    -> DEADLINE_EXCEEDED / CANCELLED
+//   a numerical outcome (not converged, unstable, unreachable): an OK RPC whose message
+//   carries the status.
+// The Ipopt fallback is serialised by the solver library's own mutex; the Newton path and
+// everything else run in parallel.
+#pragma once
+
+#include <memory>
+
+#include "cathplan/v1/cathplan.grpc.pb.h"
+#include "server/model_store.h"
+#include "server/server_options.h"
+
+namespace cathplan::server {
+
+class CatheterPlannerService final : public v1::CatheterPlanner::Service {
+ public:
+  CatheterPlannerService(const ServerOptions& options, std::shared_ptr<ModelStore> models);
+  ~CatheterPlannerService() override;
+
+  grpc::Status Equilibrium(grpc::ServerContext* context, const v1::EquilibriumRequest* request,
+                           v1::Equilibrium* response) override;
+  grpc::Status Jacobian(grpc::ServerContext* context, const v1::JacobianRequest* request,
+                        v1::Jacobians* response) override;
+  grpc::Status Plan(grpc::ServerContext* context, const v1::PlanRequest* request,
+                    grpc::ServerWriter<v1::PlanUpdate>* writer) override;
+  grpc::Status PutModel(grpc::ServerContext* context, const v1::PutModelRequest* request,
+                        v1::PutModelResponse* response) override;
+  grpc::Status GetModel(grpc::ServerContext* context, const v1::GetModelRequest* request,
+                        v1::Model* response) override;
+  grpc::Status EquilibriumBatch(grpc::ServerContext* context,
+                                const v1::EquilibriumBatchRequest* request,
+                                v1::EquilibriumBatch* response) override;
+
+  /// Requests running now.
+  int in_flight() const;
+
+ private:
+  class Call;
+  class Watchdog;
+
+  const ServerOptions options_;
+  const std::shared_ptr<ModelStore> models_;
+  std::unique_ptr<Watchdog> watchdog_;
+};
+
+}  // namespace cathplan::server

@@ -1,0 +1,221 @@
+"""The server end to end from the Python client (Debian's /usr/bin/python3), against the
+server program started on an ephemeral loopback port: every RPC, health and reflection,
+the Python command line's output equal to `cathplan`'s, bad requests, and a graceful
+shutdown on SIGTERM with a request in flight.
+
+    PYTHONPATH=build/clients/python /usr/bin/python3 tests/server/python_e2e.py \\
+        --server build/server/cathplan_test_server --cli build/cli/cathplan
+"""
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import unittest
+
+import grpc
+
+from cathplan.v1 import cathplan_pb2 as pb
+from cathplan_client import Client, PlanCancelled
+from grpc_std import reflection_pb2, reflection_pb2_grpc
+
+ARGS = None
+SOURCE = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+PRESSED = [0.3, 0, 0, 0.3, 0, 0]
+
+
+def start_server(tmp, *flags):
+    """The server on port 0; returns (process, "127.0.0.1:port", stderr file)."""
+    port_file = os.path.join(tmp, "port")
+    if os.path.exists(port_file):
+        os.remove(port_file)
+    log = open(os.path.join(tmp, "server.log"), "w+")
+    proc = subprocess.Popen([ARGS.server, "--listen", "127.0.0.1:0", "--port-file", port_file] + list(flags),
+                            stdout=subprocess.DEVNULL, stderr=log)
+    deadline = time.time() + 20
+    while not os.path.exists(port_file):
+        if proc.poll() is not None or time.time() > deadline:
+            log.seek(0)
+            raise RuntimeError("the server did not start: " + log.read())
+        time.sleep(0.01)
+    with open(port_file) as f:
+        return proc, "127.0.0.1:" + f.read().strip(), log
+
+
+def without_times(text):
+    return "\n".join(line for line in text.splitlines() if '"solve_seconds"' not in line)
+
+
+class PythonEndToEnd(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.mkdtemp(prefix="cathplan-py-e2e-")
+        models = os.path.join(cls.tmp, "models")
+        os.mkdir(models)
+        with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:
+            catheter = json.load(f)
+        catheter["name"] = "preloaded"
+        with open(os.path.join(models, "preloaded.json"), "w") as f:
+            json.dump(catheter, f)
+        free = dict(catheter, name="free")
+        del free["surface"]
+        cls.free_model = os.path.join(cls.tmp, "free.json")
+        with open(cls.free_model, "w") as f:
+            json.dump(free, f)
+        cls.via = os.path.join(cls.tmp, "via.csv")
+        with open(cls.via, "w") as f:
+            f.write("# y1,y2 (m)\n-0.017,0.018\n-0.019,0.020\n-0.021,0.018\n")
+        cls.proc, cls.target, cls.log = start_server(cls.tmp, "--models", models)
+        cls.client = Client(cls.target, timeout=30)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.client.close()
+        cls.proc.send_signal(signal.SIGTERM)
+        cls.proc.wait(timeout=30)
+        cls.log.close()
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+    def cli(self, *args):
+        return subprocess.run([ARGS.cli] + list(args), capture_output=True, text=True, timeout=120)
+
+    def py_cli(self, *args):
+        return subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target] + list(args),
+                              capture_output=True, text=True, timeout=120)
+
+    def test_health_is_serving(self):
+        self.assertEqual(self.client.health(), "SERVING")
+        self.assertEqual(self.client.health("cathplan.v1.CatheterPlanner"), "SERVING")
+        self.assertEqual(self.py_cli("health").stdout.strip(), "SERVING")
+
+    def test_reflection_lists_and_describes_the_service(self):
+        stub = reflection_pb2_grpc.ServerReflectionStub(self.client.channel)
+        requests = [reflection_pb2.ServerReflectionRequest(list_services=""),
+                    reflection_pb2.ServerReflectionRequest(file_containing_symbol="cathplan.v1.CatheterPlanner")]
+        responses = list(stub.ServerReflectionInfo(iter(requests), timeout=10))
+        names = {s.name for s in responses[0].list_services_response.service}
+        self.assertIn("cathplan.v1.CatheterPlanner", names)
+        self.assertIn("grpc.health.v1.Health", names)
+        self.assertTrue(responses[1].file_descriptor_response.file_descriptor_proto)
+
+    def test_command_line_output_equals_cathplans(self):
+        for args in (["equilibrium", "paper-catheter", "--currents=0.3,0,0,0.3,0,0"],
+                     ["equilibrium", self.free_model, "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
+                     ["equilibrium", "paper-catheter", "--currents=0.3,0,0,0.3,0,0", "--solver", "ipopt"],
+                     ["jacobian", "paper-catheter", "--currents=0.3,0,0,0.3,0,0"],
+                     ["jacobian", self.free_model],
+                     ["plan", "paper-catheter", "--trajectory", "circle"],
+                     ["plan", "paper-catheter", "--trajectory", "rhomboid", "--step", "0.001"],
+                     ["plan", "paper-catheter", "--via", self.via]):
+            with self.subTest(args=" ".join(args)):
+                expected, got = self.cli(*args), self.py_cli(*args)
+                self.assertEqual(got.returncode, expected.returncode, got.stderr)
+                self.assertEqual(without_times(got.stdout), without_times(expected.stdout))
+
+    def test_command_line_bad_input_exits_2_naming_it(self):
+        for args, words in ((["equilibrium", "paper-catheter", "--currents=0.3,0,0"], "currents must have"),
+                            (["equilibrium", "no-such-model"], "no-such-model"),
+                            (["plan", "paper-catheter"], "--trajectory")):
+            with self.subTest(args=" ".join(args)):
+                got = self.py_cli(*args)
+                self.assertEqual(got.returncode, 2, got.stderr)
+                self.assertEqual(self.cli(*args).returncode, 2)
+                self.assertIn(words, got.stderr)
+
+    def test_every_rpc(self):
+        c = self.client
+        with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:
+            from google.protobuf import json_format
+            model = json_format.Parse(f.read(), pb.Model())
+        model_id = c.put_model(model)
+        self.assertEqual(len(model_id), 16)
+        self.assertEqual(c.get_model(model_id), model)
+        self.assertEqual(c.get_model("paper-catheter"), model)
+        self.assertEqual(c.get_model("preloaded").name, "preloaded")
+        by_id = c.equilibrium(model_id, PRESSED)
+        inline = c.equilibrium(model, PRESSED)
+        by_name = c.equilibrium("preloaded", PRESSED)
+        self.assertEqual(by_id.status, pb.STATUS_OK)
+        self.assertEqual(list(by_id.theta), list(inline.theta))
+        self.assertEqual(list(by_id.theta), list(by_name.theta))
+        warm = c.equilibrium(model_id, [0.31, 0, 0, 0.3, 0, 0], start_theta=by_id.theta)
+        self.assertEqual(warm.status, pb.STATUS_OK)
+        self.assertLess(warm.iterations, by_id.iterations)
+        jac = c.jacobian(model_id, PRESSED)
+        self.assertEqual((jac.quasistatic.rows, jac.quasistatic.cols), (27, 6))
+        self.assertEqual(list(jac.equilibrium.theta), list(by_id.theta))
+        batch = c.equilibrium_batch(model_id, [PRESSED, [0.31, 0, 0, 0.3, 0, 0]], warm_start=True)
+        self.assertEqual([e.status for e in batch], [pb.STATUS_OK, pb.STATUS_OK])
+        self.assertEqual(list(batch[0].theta), list(by_id.theta))
+        progress = []
+        request = pb.PlanRequest(model_id="paper-catheter",
+                                 via_points=[pb.Point2(y1=-0.017, y2=0.018), pb.Point2(y1=-0.019, y2=0.02)])
+        plan = c.plan(request, on_progress=progress.append)
+        self.assertEqual(plan.status, pb.STATUS_OK, plan.message)
+        self.assertTrue(progress)
+        self.assertEqual(progress[0].step, 0)
+
+    def test_bad_requests_are_rpc_errors_and_the_server_still_serves(self):
+        c = self.client
+        cases = ((lambda: c.equilibrium("paper-catheter", [0.3, 0, float("nan"), 0, 0, 0]),
+                  grpc.StatusCode.INVALID_ARGUMENT, "currents[2] must be a finite number"),
+                 (lambda: c.equilibrium("missing", []), grpc.StatusCode.NOT_FOUND, "'missing'"),
+                 (lambda: c.plan(pb.PlanRequest(model_id="paper-catheter")), grpc.StatusCode.INVALID_ARGUMENT,
+                  "via_points must not be empty"),
+                 (lambda: c.equilibrium_batch("paper-catheter", [PRESSED] * 10000, timeout=0.05),
+                  grpc.StatusCode.DEADLINE_EXCEEDED, "eadline"))
+        for call, code, words in cases:
+            with self.subTest(words=words):
+                with self.assertRaises(grpc.RpcError) as caught:
+                    call()
+                self.assertEqual(caught.exception.code(), code)
+                self.assertIn(words, caught.exception.details())
+        with self.assertRaises(PlanCancelled):
+            c.plan(pb.PlanRequest(model_id="paper-catheter", via_points=[pb.Point2(y1=-0.017, y2=0.018)]),
+                   on_progress=lambda p: False)
+        self.assertEqual(c.health(), "SERVING")
+        self.assertEqual(c.equilibrium("paper-catheter", PRESSED).status, pb.STATUS_OK)
+
+
+class GracefulShutdown(unittest.TestCase):
+    def test_sigterm_finishes_the_request_in_flight_and_exits_0(self):
+        tmp = tempfile.mkdtemp(prefix="cathplan-py-shutdown-")
+        try:
+            proc, target, log = start_server(tmp)
+            client = Client(target, timeout=60)
+            client.wait_ready(10)
+            result = {}
+
+            def batch():  # about a second of work
+                currents = [[0.3 + 1e-5 * i, 0, 0, 0.3, 0, 0] for i in range(5000)]
+                result["answers"] = client.equilibrium_batch("paper-catheter", currents)
+
+            worker = threading.Thread(target=batch)
+            worker.start()
+            time.sleep(0.2)
+            proc.send_signal(signal.SIGTERM)
+            worker.join(timeout=60)
+            self.assertEqual(proc.wait(timeout=60), 0)
+            self.assertEqual(len(result.get("answers", [])), 5000)
+            log.seek(0)
+            text = log.read()
+            log.close()
+            self.assertIn("NOT_SERVING, finishing 1 requests in flight", text)
+            self.assertIn("EquilibriumBatch", text)
+            client.close()
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--server", required=True, help="cathplan_test_server")
+    parser.add_argument("--cli", required=True, help="cathplan")
+    ARGS, rest = parser.parse_known_args()
+    unittest.main(argv=[sys.argv[0]] + rest, verbosity=2)
