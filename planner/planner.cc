@@ -345,10 +345,14 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
         return finish(Status::kUnreachable, ViaName(0, via[0]) + " not reached: max_steps ran out before the tip reached the surface");
       }
       const double gap = -eq.contact_gap;  // >= 0 (m)
-      Eigen::Vector2d toward = via[0] - eq.surface_coords;
-      if (toward.norm() > sigma) toward *= sigma / toward.norm();
-      const VectorXd dx = -n * std::min(sigma, gap + 0.25 * sigma) +
-                          model.plane->e1 * toward[0] + model.plane->e2 * toward[1];
+      // Aim at the first via point itself, a quarter step below the plane: the tip lands
+      // near it, where the path starts (landing far from it can leave a fold between).
+      const Vec3 target = model.plane->point + model.plane->e1 * via[0][0] +
+                          model.plane->e2 * via[0][1] - n * (0.25 * sigma);
+      Vec3 dx3 = target - eq.tip;
+      if (dx3.norm() > sigma) dx3 *= sigma / dx3.norm();
+      (void)gap;
+      const VectorXd dx = dx3;
       double internal = 0.0;
       std::string fail;
       if (!update(MatrixXd(3, 1), dx, &internal, &fail)) {
