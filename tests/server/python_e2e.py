@@ -27,7 +27,7 @@ from grpc_std import reflection_pb2, reflection_pb2_grpc
 
 ARGS = None
 SOURCE = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-PRESSED = [0.3, 0, 0, 0.3, 0, 0]
+PRESSED = [0.05, -0.05, 0, 0.05, -0.05, 0.02]  # the tip on the plane, 0.78 mN
 
 
 def start_server(tmp, *flags):
@@ -105,10 +105,10 @@ class PythonEndToEnd(unittest.TestCase):
         self.assertTrue(responses[1].file_descriptor_response.file_descriptor_proto)
 
     def test_command_line_output_equals_cathplans(self):
-        for args in (["equilibrium", "paper-catheter", "--currents=0.3,0,0,0.3,0,0"],
+        for args in (["equilibrium", "paper-catheter", "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
                      ["equilibrium", self.free_model, "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
-                     ["equilibrium", "paper-catheter", "--currents=0.3,0,0,0.3,0,0", "--solver", "ipopt"],
-                     ["jacobian", "paper-catheter", "--currents=0.3,0,0,0.3,0,0"],
+                     ["equilibrium", "paper-catheter", "--currents=0.05,-0.05,0,0.05,-0.05,0.02", "--solver", "ipopt"],
+                     ["jacobian", "paper-catheter", "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
                      ["jacobian", self.free_model],
                      ["plan", "paper-catheter", "--trajectory", "circle"],
                      ["plan", "paper-catheter", "--trajectory", "rhomboid", "--step", "0.001"],
@@ -144,13 +144,13 @@ class PythonEndToEnd(unittest.TestCase):
         self.assertEqual(by_id.status, pb.STATUS_OK)
         self.assertEqual(list(by_id.theta), list(inline.theta))
         self.assertEqual(list(by_id.theta), list(by_name.theta))
-        warm = c.equilibrium(model_id, [0.31, 0, 0, 0.3, 0, 0], start_theta=by_id.theta)
+        warm = c.equilibrium(model_id, [0.051, -0.05, 0, 0.05, -0.05, 0.02], start_theta=by_id.theta)
         self.assertEqual(warm.status, pb.STATUS_OK)
         self.assertLess(warm.iterations, by_id.iterations)
         jac = c.jacobian(model_id, PRESSED)
         self.assertEqual((jac.quasistatic.rows, jac.quasistatic.cols), (27, 6))
         self.assertEqual(list(jac.equilibrium.theta), list(by_id.theta))
-        batch = c.equilibrium_batch(model_id, [PRESSED, [0.31, 0, 0, 0.3, 0, 0]], warm_start=True)
+        batch = c.equilibrium_batch(model_id, [PRESSED, [0.051, -0.05, 0, 0.05, -0.05, 0.02]], warm_start=True)
         self.assertEqual([e.status for e in batch], [pb.STATUS_OK, pb.STATUS_OK])
         self.assertEqual(list(batch[0].theta), list(by_id.theta))
         progress = []

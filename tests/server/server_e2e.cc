@@ -181,13 +181,13 @@ TEST(ServerEndToEnd, PlanProgressEveryKSteps) {
 TEST(ServerEndToEnd, AnswersEqualTheCommandLine) {
   TestServer t;
   v1::Equilibrium cli_eq, server_eq;
-  RunCli("equilibrium paper-catheter --currents=0.3,0,0,0.3,0,0", &cli_eq);
+  RunCli("equilibrium paper-catheter --currents=0.05,-0.05,0,0.05,-0.05,0.02", &cli_eq);
   ASSERT_TRUE(t.client->Equilibrium(ModelRef::Id("paper-catheter"), PressedCurrents(), &server_eq).ok());
   EXPECT_TRUE(SameAnswer(server_eq, cli_eq));
 
   v1::Jacobians cli_jac, server_jac;
   RunCli("jacobian paper-catheter --currents=0.05,-0.05,0,0.05,-0.05,0.02", &cli_jac);
-  ASSERT_TRUE(t.client->Jacobian(ModelRef::Id("paper-catheter"), FreeCurrents(), &server_jac).ok());
+  ASSERT_TRUE(t.client->Jacobian(ModelRef::Id("paper-catheter"), PressedCurrents(), &server_jac).ok());
   EXPECT_TRUE(SameAnswer(server_jac, cli_jac));
 
   v1::Plan cli_plan, server_plan;

@@ -48,8 +48,8 @@ inline v1::Model PaperCatheterProto() {
 }
 
 /// The contact case of the README's main job, and a free one.
-inline std::vector<double> PressedCurrents() { return {0.3, 0, 0, 0.3, 0, 0}; }
-inline std::vector<double> FreeCurrents() { return {0.05, -0.05, 0, 0.05, -0.05, 0.02}; }
+inline std::vector<double> PressedCurrents() { return {0.05, -0.05, 0, 0.05, -0.05, 0.02}; }  // on the plane
+inline std::vector<double> FreeCurrents() { return {0.05, 0.02, 0, 0.05, 0.02, 0}; }  // above it
 
 inline v1::EquilibriumRequest EquilibriumRequestFor(const std::string& model_id, const std::vector<double>& u,
                                                     v1::Solver solver = v1::SOLVER_UNSPECIFIED) {
