@@ -62,10 +62,10 @@ struct KktSystem::Structured {
   std::vector<Eigen::Matrix<double, 6, 3>> M12;  // M_i's [dtheta, W] rows, V columns
 
   Vec9 SolveM(int i, const Vec9& d) const {
-    Vec9 z;
-    z.tail<3>() = d.tail<3>();
-    z.head<6>() = lu[i].solve(d.head<6>() - M12[i] * d.tail<3>());
-    return z;
+    Vec9 out;
+    out.tail<3>() = d.tail<3>();
+    out.head<6>() = lu[i].solve(d.head<6>() - M12[i] * d.tail<3>());
+    return out;
   }
   std::vector<Mat9> Cp;                       // M_i^-1 C_i
   std::vector<Mat3> S_prev;                   // S_{i-1} (the A_i block), i >= 2
