@@ -7,6 +7,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "planner/gnuplot.h"
 #include "solver/proto_conversions.h"
 
 namespace cathplan {
@@ -60,9 +61,7 @@ bool PlotPlan(const PlanResult& plan, const std::vector<Eigen::Vector2d>& via,
     *why = "--plot: the file must end in .svg or .png (got '" + path + "')";
     return false;
   }
-  std::error_code ec;
-  const fs::path dir = fs::temp_directory_path() / ("cathplan-plot-" + std::to_string(::getpid()));
-  fs::create_directories(dir, ec);
+  const fs::path dir = MakePlotDirectory("plot");
   {
     std::ofstream v(dir / "via.dat"), p(dir / "path.dat"), c(dir / "currents.dat");
     for (const Eigen::Vector2d& y : via) v << 1e3 * y[0] << " " << 1e3 * y[1] << "\n";
@@ -92,23 +91,7 @@ bool PlotPlan(const PlanResult& plan, const std::vector<Eigen::Vector2d>& via,
        << " with lines lw 1.5 title 'u" << k + 1 << "'";
   }
   gp << "\nunset multiplot\n";
-  const fs::path script = dir / "plot.gp";
-  std::ofstream(script) << gp.str();
-  const std::string cmd = "gnuplot '" + script.string() + "' 2>'" + (dir / "gnuplot.log").string() + "'";
-  const int rc = std::system(cmd.c_str());
-  std::string log;
-  {
-    std::ifstream l(dir / "gnuplot.log");
-    std::ostringstream ss;
-    ss << l.rdbuf();
-    log = ss.str();
-  }
-  fs::remove_all(dir, ec);
-  if (rc != 0) {
-    *why = "gnuplot failed (is it installed? scripts/setup.sh installs gnuplot-nox): " + log;
-    return false;
-  }
-  return true;
+  return RunGnuplot(dir, gp.str(), why);
 }
 
 }  // namespace cathplan

@@ -7,7 +7,7 @@ add_library(cathplan::bench_harness ALIAS cathplan_bench_harness)
 cathplan_target(cathplan_bench_harness)
 target_include_directories(cathplan_bench_harness PUBLIC ${CMAKE_CURRENT_BINARY_DIR}/gen
   PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/gen/benchmarks/harness)
-target_link_libraries(cathplan_bench_harness PUBLIC cathplan::kkt CLI11::CLI11)
+target_link_libraries(cathplan_bench_harness PUBLIC cathplan::planner CLI11::CLI11)
 # Generated as gen/benchmarks/harness/bench.pb.h: included as "benchmarks/harness/bench.pb.h".
 file(MAKE_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}/gen/benchmarks/harness)
 protobuf_generate(TARGET cathplan_bench_harness LANGUAGE cpp

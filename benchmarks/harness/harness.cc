@@ -23,6 +23,7 @@
 #include "kkt/kkt_system.h"
 #include "kkt/newton.h"
 #include "model/model_io.h"
+#include "planner/gnuplot.h"
 #include "proto/json.h"
 #include "solver/backends.h"
 #include "solver/equilibrium.h"
@@ -804,9 +805,7 @@ bool PlotReport(const BenchReport& report, const std::string& path, std::string*
     *why = "--plot: the file must end in .svg or .png (got '" + path + "')";
     return false;
   }
-  std::error_code ec;
-  const fs::path dir = fs::temp_directory_path() / ("cathplan-bench-plot-" + std::to_string(::getpid()));
-  fs::create_directories(dir, ec);
+  const fs::path dir = MakePlotDirectory("bench-plot");
 
   std::vector<std::string> names = AllBackends();
   names.push_back(kScipyBackend);
@@ -882,23 +881,7 @@ bool PlotReport(const BenchReport& report, const std::string& path, std::string*
     gp << "set xrange [1:10]\nset yrange [1:10]\nplot 1/0 notitle\n";
   }
   gp << "unset multiplot\n";
-  const fs::path script = dir / "bench.gp";
-  std::ofstream(script) << gp.str();
-  const std::string cmd = "gnuplot " + ShellQuote(script.string()) + " 2>" + ShellQuote((dir / "gnuplot.log").string());
-  const int rc = std::system(cmd.c_str());
-  std::string log;
-  {
-    std::ifstream l(dir / "gnuplot.log");
-    std::ostringstream ss;
-    ss << l.rdbuf();
-    log = ss.str();
-  }
-  fs::remove_all(dir, ec);
-  if (rc != 0) {
-    *why = "gnuplot failed (is it installed? scripts/setup.sh installs gnuplot-nox): " + log;
-    return false;
-  }
-  return true;
+  return RunGnuplot(dir, gp.str(), why);
 }
 
 int RunBench(const BenchOptions& options, std::ostream& out, std::ostream& err) {
