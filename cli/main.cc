@@ -75,25 +75,8 @@ int RunJacobian(const EquilibriumArgs& a, const CLI::App* cmd) {
   Problem p = ReadProblem(a, cmd);
   const EquilibriumResult r = SolveEquilibrium(p.model, p.u, p.start, p.options);
   v1::Jacobians out;
-  ToProto(p.model, r, out.mutable_equilibrium());
-  Status status = r.status;
-  if (r.is_success()) {
-    Data data(p.model);
-    KktSystem kkt(p.model);
-    Jacobians J;
-    std::string why;
-    if (ComputeJacobians(p.model, p.u, r, data, kkt, &J, &why)) {
-      *out.mutable_kinematic() = ToProtoMatrix(J.J_tip_theta);
-      *out.mutable_quasistatic() = ToProtoMatrix(J.dtheta_du);
-      *out.mutable_tip() = ToProtoMatrix(J.J_tip_u);
-      *out.mutable_surface() = ToProtoMatrix(J.J_surface_u);
-      for (int i = 0; i < J.dlambda_du.size(); ++i) out.add_contact_force_gradient(J.dlambda_du[i]);
-    } else {
-      status = Status::kNotConverged;
-      out.mutable_equilibrium()->set_status(ToProto(status));
-      out.mutable_equilibrium()->set_message(why);
-    }
-  }
+  ToProto(p.model, p.u, r, &out);
+  const Status status = FromProto(out.equilibrium().status());
   std::cout << proto::PrintJson(out) << std::endl;
   if (status != Status::kOk) {
     std::cerr << "cathplan: " << StatusName(status) << ": " << out.equilibrium().message() << "\n";

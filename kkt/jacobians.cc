@@ -1,5 +1,7 @@
 #include "kkt/jacobians.h"
 
+#include "solver/proto_conversions.h"
+
 namespace cathplan {
 
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
@@ -39,6 +41,26 @@ bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumRe
     return false;
   }
   return true;
+}
+
+void ToProto(const Model& model, const VectorXd& u, const EquilibriumResult& eq, v1::Jacobians* out) {
+  out->Clear();
+  ToProto(model, eq, out->mutable_equilibrium());
+  if (!eq.is_success()) return;
+  Data data(model);
+  KktSystem kkt(model);
+  Jacobians J;
+  std::string why;
+  if (!ComputeJacobians(model, u, eq, data, kkt, &J, &why)) {
+    out->mutable_equilibrium()->set_status(ToProto(Status::kNotConverged));
+    out->mutable_equilibrium()->set_message(why);
+    return;
+  }
+  *out->mutable_kinematic() = ToProtoMatrix(J.J_tip_theta);
+  *out->mutable_quasistatic() = ToProtoMatrix(J.dtheta_du);
+  *out->mutable_tip() = ToProtoMatrix(J.J_tip_u);
+  *out->mutable_surface() = ToProtoMatrix(J.J_surface_u);
+  for (int i = 0; i < J.dlambda_du.size(); ++i) out->add_contact_force_gradient(J.dlambda_du[i]);
 }
 
 }  // namespace cathplan

@@ -9,6 +9,7 @@
 // df/du = ActuationMatrix (Appendix A); it does not depend on u.
 #pragma once
 
+#include "cathplan/v1/cathplan.pb.h"
 #include "kkt/kkt_system.h"
 #include "solver/equilibrium.h"
 
@@ -27,5 +28,10 @@ struct Jacobians {
 /// false with a message when the KKT matrix is singular there (no Jacobian exists).
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
                       Data& data, KktSystem& kkt, Jacobians* out, std::string* why);
+
+/// The `Jacobians` message of an equilibrium, as every interface answers it: the
+/// equilibrium, and at a successful one the four Jacobians and dlambda/du; where the KKT
+/// matrix is singular the status becomes NOT_CONVERGED with the reason.
+void ToProto(const Model& model, const VectorXd& u, const EquilibriumResult& eq, v1::Jacobians* out);
 
 }  // namespace cathplan

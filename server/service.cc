@@ -321,22 +321,7 @@ grpc::Status CatheterPlannerService::Jacobian(grpc::ServerContext* context,
     if (r.status == Status::kInvalidRequest) return Invalid(r.message);
     if (call.Expired()) return call.StoppedStatus("the equilibrium");
     // As `cathplan jacobian`: the Jacobians at a successful equilibrium only.
-    ToProto(*model, r, response->mutable_equilibrium());
-    if (r.is_success()) {
-      Data data(*model);
-      KktSystem kkt(*model);
-      Jacobians J;
-      if (ComputeJacobians(*model, u, r, data, kkt, &J, &why)) {
-        *response->mutable_kinematic() = ToProtoMatrix(J.J_tip_theta);
-        *response->mutable_quasistatic() = ToProtoMatrix(J.dtheta_du);
-        *response->mutable_tip() = ToProtoMatrix(J.J_tip_u);
-        *response->mutable_surface() = ToProtoMatrix(J.J_surface_u);
-        for (int i = 0; i < J.dlambda_du.size(); ++i) response->add_contact_force_gradient(J.dlambda_du[i]);
-      } else {
-        response->mutable_equilibrium()->set_status(ToProto(Status::kNotConverged));
-        response->mutable_equilibrium()->set_message(why);
-      }
-    }
+    ToProto(*model, u, r, response);
     return grpc::Status::OK;
   });
   return call.Finish(status, status.ok() ? v1::Status_Name(response->equilibrium().status()).c_str() : nullptr);

@@ -35,6 +35,17 @@ SolverKind FromProto(v1::Solver solver) {
   }
 }
 
+Status FromProto(v1::Status status) {
+  switch (status) {
+    case v1::STATUS_OK: return Status::kOk;
+    case v1::STATUS_UNSTABLE: return Status::kUnstable;
+    case v1::STATUS_UNREACHABLE: return Status::kUnreachable;
+    case v1::STATUS_INVALID_MODEL: return Status::kInvalidModel;
+    case v1::STATUS_INVALID_REQUEST: return Status::kInvalidRequest;
+    default: return Status::kNotConverged;
+  }
+}
+
 void ToProto(const Model& model, const EquilibriumResult& r, v1::Equilibrium* out) {
   out->Clear();
   out->set_status(ToProto(r.status));

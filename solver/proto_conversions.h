@@ -11,6 +11,7 @@ namespace cathplan {
 v1::Status ToProto(Status status);
 v1::Solver ToProto(SolverKind solver);
 SolverKind FromProto(v1::Solver solver);
+Status FromProto(v1::Status status);
 void ToProto(const Model& model, const EquilibriumResult& result, v1::Equilibrium* out);
 v1::Matrix ToProtoMatrix(const MatrixXd& m);
 
