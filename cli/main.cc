@@ -88,8 +88,10 @@ struct PlanArgs {
   std::string model;
   std::string trajectory;
   std::string via;
-  double step = 0.002, alpha = 0.5, gamma = 1.0, max_current = 0.0;
-  int max_steps = 5000;
+  // The library's defaults, one source for every interface.
+  double step = PlanOptions().step, alpha = PlanOptions().alpha, gamma = PlanOptions().gamma,
+         max_current = PlanOptions().max_current;
+  int max_steps = PlanOptions().max_steps;
   std::vector<double> start_currents, center;
   double size = kDefaultTrajectorySize;
   std::string out, plot, csv;

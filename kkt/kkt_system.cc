@@ -35,6 +35,8 @@ struct KktSystem::Sparse {
   std::vector<double> b, x;
   // Triplets before compression: kept to reuse the sort order.
   std::vector<long> slot;  // position in Ax of each assembled triplet, in assembly order
+  std::vector<long> rows, cols;  // the triplets of the last assembly
+  std::vector<double> vals;
 
   Sparse() { umfpack_dl_defaults(control); }
   ~Sparse() { Release(true); }
@@ -326,12 +328,13 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
   const int dim = 9 * n + (active ? 1 : 0);
   const bool same_pattern = s.have_pattern && s.pattern_active == active && s.dim == dim;
   // Triplets, then CSC. The assembly order is fixed, so the permutation into CSC is too.
-  std::vector<long> rows, cols;
-  std::vector<double> vals;
-  const long reserve = 90L * n + 6L * n + 1;
-  rows.reserve(reserve);
-  cols.reserve(reserve);
-  vals.reserve(reserve);
+  // The triplet buffers are kept between calls: no allocation after the first.
+  std::vector<long>& rows = s.rows;
+  std::vector<long>& cols = s.cols;
+  std::vector<double>& vals = s.vals;
+  rows.clear();
+  cols.clear();
+  vals.clear();
   AssembleLifted(model, data, active ? &a : nullptr, [&](int r, int c, double v) {
     rows.push_back(r);
     cols.push_back(c);

@@ -27,6 +27,14 @@ std::string ViaName(int i, const Eigen::Vector2d& y) {
   return "via point " + std::to_string(i) + " " + FormatPoint(y);
 }
 
+// J_q^T P J_q with P = I - J_k^T (J_k J_k^T)^-1 J_k, the projector onto the internal
+// motions: |dv|^2 = du^T (J_q^T P J_q) du (eq. 12).
+MatrixXd InternalMotionGram(const Jacobians& J) {
+  const Eigen::Matrix3d G = J.J_tip_theta * J.J_tip_theta.transpose();
+  const MatrixXd JkJq = J.J_tip_theta * J.dtheta_du;
+  return J.dtheta_du.transpose() * J.dtheta_du - JkJq.transpose() * G.ldlt().solve(JkJq);
+}
+
 // min 1/2 du^T W du  s.t.  A du = b, du_k = fixed_k for k in `fixed`. False if singular.
 bool SolveEquality(const MatrixXd& W, const MatrixXd& A, const VectorXd& b,
                    const std::vector<int>& free_idx, const VectorXd& du_fixed, VectorXd* du) {
@@ -76,10 +84,7 @@ bool ActuationUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& d
                      double* internal_motion, std::string* why) {
   const int M = static_cast<int>(u.size());
   // W = I + gamma J_q^T P J_q, P = I - J_k^T (J_k J_k^T)^-1 J_k: the internal motions.
-  const MatrixXd& Jq = J.dtheta_du;
-  const Eigen::Matrix3d G = J.J_tip_theta * J.J_tip_theta.transpose();
-  const MatrixXd JkJq = J.J_tip_theta * Jq;
-  const MatrixXd JqPJq = Jq.transpose() * Jq - JkJq.transpose() * G.ldlt().solve(JkJq);
+  const MatrixXd JqPJq = InternalMotionGram(J);
   const MatrixXd W = MatrixXd::Identity(M, M) + options.gamma * JqPJq;
 
   // The unbounded closed form, through the same solve with no bound active.
@@ -273,7 +278,9 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 
   Jacobians J;
   VectorXd du;
-  auto update = [&](const MatrixXd& task, VectorXd target, double* internal,
+  // The actuation update: `approach` aims the tip in space (free-space tip Jacobian), else
+  // on the surface (eq. 12).
+  auto update = [&](bool approach, VectorXd target, double* internal,
                     std::string* fail) -> bool {
     const auto tu = Clock::now();
     bool ok = false;
@@ -281,14 +288,12 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       plan.update_seconds += Seconds(tu);
       return false;
     }
-    if (task.rows() == 3) {
+    if (approach) {
       // The approach: the straight tip cannot move along itself (J_tip has a tiny singular
       // value there), so aim for dx in the least-squares sense, damped in the metric W of
       // eq. (12) (Levenberg-Marquardt), rather than as a hard constraint.
       const MatrixXd& T = J.J_tip_u;
-      const Eigen::Matrix3d G = J.J_tip_theta * J.J_tip_theta.transpose();
-      const MatrixXd JkJq = J.J_tip_theta * J.dtheta_du;
-      const MatrixXd JqPJq = J.dtheta_du.transpose() * J.dtheta_du - JkJq.transpose() * G.ldlt().solve(JkJq);
+      const MatrixXd JqPJq = InternalMotionGram(J);
       const MatrixXd W = MatrixXd::Identity(u.size(), u.size()) + options.gamma * JqPJq;
       const Eigen::JacobiSVD<MatrixXd> svd(T);
       const double mu = 1e-4 * svd.singularValues()[0] * svd.singularValues()[0];
@@ -312,7 +317,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       return true;
     }
     MatrixXd A = J.J_surface_u;
-    if (task.rows() == 2 && options.contact_force > 0.0) {
+    if (options.contact_force > 0.0) {
       // Hold the contact force near its target while sliding.
       A.conservativeResize(3, Eigen::NoChange);
       A.row(2) = J.dlambda_du.transpose() * (options.step / options.contact_force);
@@ -322,7 +327,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       target[2] = dlambda * (options.step / options.contact_force);  // scaled like dy
     }
     // Under current limits a shorter step may still be possible.
-    for (int k = 0; k < 6 && !ok; ++k, target.head(task.rows()) *= 0.5) {
+    for (int k = 0; k < 6 && !ok; ++k, target.head<2>() *= 0.5) {
       ok = ActuationUpdate(A, J, target, u, options, &du, internal, fail);
       if (options.max_current <= 0.0) break;
     }
@@ -344,18 +349,16 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       if (static_cast<int>(plan.steps.size()) > options.max_steps) {
         return finish(Status::kUnreachable, ViaName(0, via[0]) + " not reached: max_steps ran out before the tip reached the surface");
       }
-      const double gap = -eq.contact_gap;  // >= 0 (m)
       // Aim at the first via point itself, a quarter step below the plane: the tip lands
       // near it, where the path starts (landing far from it can leave a fold between).
       const Vec3 target = model.plane->point + model.plane->e1 * via[0][0] +
                           model.plane->e2 * via[0][1] - n * (0.25 * sigma);
       Vec3 dx3 = target - eq.tip;
       if (dx3.norm() > sigma) dx3 *= sigma / dx3.norm();
-      (void)gap;
       const VectorXd dx = dx3;
       double internal = 0.0;
       std::string fail;
-      if (!update(MatrixXd(3, 1), dx, &internal, &fail)) {
+      if (!update(/*approach=*/true, dx, &internal, &fail)) {
         return finish(Status::kUnreachable, "approaching the surface towards " + ViaName(0, via[0]) + ": " + fail);
       }
       const EquilibriumResult next = simulate(eq, &J, du, u + du);
@@ -398,7 +401,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       // fold, a snap): retry with shorter steps.
       bool followed = false;
       for (int k = 0; k < 5 && !followed; ++k, dy *= 0.5) {
-        if (!update(MatrixXd(2, 1), dy, &internal, &fail)) {
+        if (!update(/*approach=*/false, dy, &internal, &fail)) {
           return finish(Status::kUnreachable, ViaName(i, via[i]) + " is out of reach: " + fail);
         }
         next = simulate(eq, &J, du, u + du);

@@ -79,6 +79,14 @@ grpc::Status CheckAnswerSize(size_t bytes, int limit, const std::string& hint) {
               std::to_string(limit) + " (--max-message-bytes): " + hint};
 }
 
+// The options of an equilibrium request: the command line's, within the deadline.
+EquilibriumOptions RequestOptions(v1::Solver solver, double seconds_left) {
+  EquilibriumOptions options;
+  options.solver = FromProto(solver);
+  options.max_seconds = std::min(options.max_seconds, std::max(seconds_left, 1e-3));
+  return options;
+}
+
 }  // namespace
 
 // Every request in flight, with its deadline: the client's, or the server's default when
@@ -189,6 +197,28 @@ class CatheterPlannerService::Call {
                 ") passed during " + what};
   }
 
+  /// The equilibrium an EquilibriumRequest or a JacobianRequest asks for (the two carry the
+  /// same fields): its model, currents and result; a status for bad input or an overrun.
+  template <typename Request>
+  grpc::Status SolveRequested(const Request& request, std::shared_ptr<const Model>* model,
+                              VectorXd* u, EquilibriumResult* result) const {
+    grpc::Status s = ResolveModel(request.has_model(), request.model(), request.model_id(), model);
+    if (!s.ok()) return s;
+    if (!(s = CheckSolver(request.solver())).ok()) return s;
+    std::string why;
+    VectorXd start;
+    if (!VectorOrZeros(request.currents(), (*model)->num_currents(), "currents", u, &why) ||
+        !VectorOrZeros(request.start_theta(), (*model)->num_dofs(), "start_theta", &start, &why) ||
+        !CheckEquilibriumInput(**model, *u, start, &why)) {
+      return Invalid(why);
+    }
+    *result = SolveEquilibrium(**model, *u, start, RequestOptions(request.solver(), SecondsLeft()),
+                               0.0, cancel_flag());
+    if (result->status == Status::kInvalidRequest) return Invalid(result->message);
+    if (Expired()) return StoppedStatus("the equilibrium");
+    return grpc::Status::OK;
+  }
+
   /// Resolves the model of a request: inline (validated now) or held (validated when put).
   grpc::Status ResolveModel(bool has_model, const v1::Model& inline_model,
                             const std::string& model_id, std::shared_ptr<const Model>* out) const {
@@ -256,14 +286,6 @@ grpc::Status Guarded(F&& body) {
   }
 }
 
-// The options of an equilibrium request: the command line's, within the deadline.
-EquilibriumOptions RequestOptions(v1::Solver solver, double seconds_left) {
-  EquilibriumOptions options;
-  options.solver = FromProto(solver);
-  options.max_seconds = std::min(options.max_seconds, std::max(seconds_left, 1e-3));
-  return options;
-}
-
 }  // namespace
 
 CatheterPlannerService::CatheterPlannerService(const ServerOptions& options,
@@ -280,22 +302,11 @@ grpc::Status CatheterPlannerService::Equilibrium(grpc::ServerContext* context,
   Call call(this, context, "Equilibrium", *request);
   const grpc::Status status = Guarded([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
-    if (!s.ok()) return s;
-    if (!(s = CheckSolver(request->solver())).ok()) return s;
-    std::string why;
-    VectorXd u, start;
-    if (!VectorOrZeros(request->currents(), model->num_currents(), "currents", &u, &why) ||
-        !VectorOrZeros(request->start_theta(), model->num_dofs(), "start_theta", &start, &why) ||
-        !CheckEquilibriumInput(*model, u, start, &why)) {
-      return Invalid(why);
-    }
-    const EquilibriumResult r = SolveEquilibrium(
-        *model, u, start, RequestOptions(request->solver(), call.SecondsLeft()), 0.0, call.cancel_flag());
-    if (r.status == Status::kInvalidRequest) return Invalid(r.message);
-    if (call.Expired()) return call.StoppedStatus("the equilibrium");
-    ToProto(*model, r, response);
-    return grpc::Status::OK;
+    VectorXd u;
+    EquilibriumResult r;
+    const grpc::Status s = call.SolveRequested(*request, &model, &u, &r);
+    if (s.ok()) ToProto(*model, r, response);
+    return s;
   });
   return call.Finish(status, status.ok() ? v1::Status_Name(response->status()).c_str() : nullptr);
 }
@@ -306,23 +317,12 @@ grpc::Status CatheterPlannerService::Jacobian(grpc::ServerContext* context,
   Call call(this, context, "Jacobian", *request);
   const grpc::Status status = Guarded([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
-    if (!s.ok()) return s;
-    if (!(s = CheckSolver(request->solver())).ok()) return s;
-    std::string why;
-    VectorXd u, start;
-    if (!VectorOrZeros(request->currents(), model->num_currents(), "currents", &u, &why) ||
-        !VectorOrZeros(request->start_theta(), model->num_dofs(), "start_theta", &start, &why) ||
-        !CheckEquilibriumInput(*model, u, start, &why)) {
-      return Invalid(why);
-    }
-    const EquilibriumResult r = SolveEquilibrium(
-        *model, u, start, RequestOptions(request->solver(), call.SecondsLeft()), 0.0, call.cancel_flag());
-    if (r.status == Status::kInvalidRequest) return Invalid(r.message);
-    if (call.Expired()) return call.StoppedStatus("the equilibrium");
+    VectorXd u;
+    EquilibriumResult r;
+    const grpc::Status s = call.SolveRequested(*request, &model, &u, &r);
     // As `cathplan jacobian`: the Jacobians at a successful equilibrium only.
-    ToProto(*model, u, r, response);
-    return grpc::Status::OK;
+    if (s.ok()) ToProto(*model, u, r, response);
+    return s;
   });
   return call.Finish(status, status.ok() ? v1::Status_Name(response->equilibrium().status()).c_str() : nullptr);
 }
