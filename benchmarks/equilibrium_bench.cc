@@ -239,7 +239,7 @@ void BM_StabilityCheck(benchmark::State& state) {
   Data data(*c.model);
   ForwardKinematics(*c.model, c.theta, data);
   ComputeLoads(*c.model, c.u, Vec3::Zero(), data);
-  const bool active = c.model->has_surface();
+  const std::vector<int> active = c.model->has_surface() ? std::vector<int>{0} : std::vector<int>{};
   if (!std::isfinite(ReducedHessianMinEigenvalue(*c.model, data, active))) {
     state.SkipWithError("ReducedHessianMinEigenvalue is not finite");
     return;
@@ -336,7 +336,7 @@ EquilibriumResult Solve(Backend backend, const SolveProblem& p, const Equilibriu
   switch (backend) {
     case Backend::kIpopt: {
       WarmStart warm;
-      if (p.warm) warm = WarmStart{true, p.lambda};
+      if (p.warm) warm = WarmStart{true, VectorXd::Constant(p.model->num_contacts(), p.lambda)};
       return SolveWithIpopt(*p.model, p.u, p.start, options, warm);
     }
     case Backend::kIpoptPrimal:

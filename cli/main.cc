@@ -134,7 +134,7 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
   v1::Model proto;
   Model model;
   LoadModelOrThrow(a.model, &proto, &model);
-  if (!model.plane) throw BadInput(a.model + ": the model has no surface to plan on");
+  if (!model.has_surface()) throw BadInput(a.model + ": the model has no surface to plan on");
   const VectorXd u0 = cmd->count("--start-currents")
                           ? CheckedList(a.start_currents, model.num_currents(), "--start-currents")
                           : VectorXd::Zero(model.num_currents());

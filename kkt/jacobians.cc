@@ -1,5 +1,7 @@
 #include "kkt/jacobians.h"
 
+#include <algorithm>
+
 #include "solver/proto_conversions.h"
 
 namespace cathplan {
@@ -7,32 +9,33 @@ namespace cathplan {
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
                       Data& data, KktSystem& kkt, Jacobians* out, std::string* why) {
   const int N = model.num_dofs(), M = model.num_currents();
-  const bool active = model.plane && eq.in_contact;
-  out->contact_active = active;
   ForwardKinematics(model, eq.theta, data);
   out->J_tip_theta.resize(3, N);
   TipJacobian(model, data, out->J_tip_theta);
-  const double lambda = active ? eq.contact_force : 0.0;
-  ComputeLoads(model, u, active ? Vec3(lambda * model.plane->normal) : Vec3::Zero(), data);
-  if (!kkt.Factorize(model, data, active)) {
+  const VectorXd lambda = eq.contacts.size() == static_cast<size_t>(model.num_contacts())
+                              ? eq.lambda()
+                              : VectorXd::Zero(model.num_contacts());
+  out->active = IndependentContacts(model, data, eq.active_contacts());
+  const int a = static_cast<int>(out->active.size());
+  out->contact_active = a > 0 && out->active.front() == 0;
+  ComputeLagrangianLoads(model, u, lambda, data);
+  if (!kkt.Factorize(model, data, out->active)) {
     *why = std::string("singular KKT matrix at the equilibrium") +
-           (active ? " (in contact)" : " (free space)") + ": the quasistatic Jacobian does not exist";
+           (a > 0 ? " (in contact)" : " (free space)") + ": the quasistatic Jacobian does not exist";
     return false;
   }
-  MatrixXd rhs = MatrixXd::Zero(N + (active ? 1 : 0), M);
+  MatrixXd rhs = MatrixXd::Zero(N + a, M);
   MatrixXd df_du(N, M);
   ActuationMatrix(model, data, df_du);
   rhs.topRows(N) = -df_du;
   MatrixXd sol;
   kkt.Solve(rhs, &sol);
   out->dtheta_du = sol.topRows(N);
-  out->dlambda_du = active ? VectorXd(sol.row(N).transpose()) : VectorXd::Zero(M);
+  out->dlambdas_du = sol.bottomRows(a);
+  out->dlambda_du = out->contact_active ? VectorXd(sol.row(N).transpose()) : VectorXd::Zero(M);
   out->J_tip_u = out->J_tip_theta * out->dtheta_du;
-  if (model.plane) {
-    Eigen::Matrix<double, 2, 3> E;
-    E.row(0) = model.plane->e1.transpose();
-    E.row(1) = model.plane->e2.transpose();
-    out->J_surface_u = E * out->J_tip_u;
+  if (model.chart) {
+    out->J_surface_u = model.chart->Tangents() * out->J_tip_u;
   } else {
     out->J_surface_u.resize(0, M);
   }
@@ -61,6 +64,15 @@ void ToProto(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
   *out->mutable_tip() = ToProtoMatrix(J.J_tip_u);
   *out->mutable_surface() = ToProtoMatrix(J.J_surface_u);
   for (int i = 0; i < J.dlambda_du.size(); ++i) out->add_contact_force_gradient(J.dlambda_du[i]);
+  // One row per listed contact (the equilibrium's in-contact points); a contact held by the
+  // others (dependent gradient) has no force of its own to differentiate: zeros.
+  const std::vector<int> listed = eq.active_contacts();
+  MatrixXd rows = MatrixXd::Zero(static_cast<int>(listed.size()), u.size());
+  for (size_t r = 0; r < listed.size(); ++r) {
+    const auto it = std::find(J.active.begin(), J.active.end(), listed[r]);
+    if (it != J.active.end()) rows.row(r) = J.dlambdas_du.row(it - J.active.begin());
+  }
+  *out->mutable_contact_force_gradients() = ToProtoMatrix(rows);
 }
 
 }  // namespace cathplan

@@ -2,9 +2,10 @@
 //
 //   J_k = dx/dtheta                                     (3 x 3n, eq. 7e)
 //   free:     H dtheta/du = -df/du                      (eq. 10, f = grad U)
-//   contact:  [H_L a; a^T 0] [dtheta/du; dlambda/du] = [-df/du; 0]
-//             (eq. 8 differentiated together with h = 0: the tip stays on the plane)
-//   tip:      J_k J_q;   surface: [e1 e2]^T J_k J_q     (2 x 3m; 0 rows without a plane)
+//   contact:  [H_L A; A^T 0] [dtheta/du; dlambda/du] = [-df/du; 0]
+//             (eq. 8 differentiated together with h_k = 0 for every active contact k: the
+//             contacts stay on the surface; H_L has the surface's curvature term)
+//   tip:      J_k J_q;   surface: [e1 e2]^T J_k J_q     (2 x 3m; 0 rows without a chart)
 //
 // df/du = ActuationMatrix (Appendix A); it does not depend on u.
 #pragma once
@@ -18,14 +19,18 @@ namespace cathplan {
 struct Jacobians {
   MatrixXd J_tip_theta;    // J_k
   MatrixXd dtheta_du;      // J_q
-  VectorXd dlambda_du;     // zeros off the contact
+  VectorXd dlambda_du;     // the tip's dlambda/du; zeros off the contact
   MatrixXd J_tip_u;        // J_k J_q
   MatrixXd J_surface_u;    // d y / d u
-  bool contact_active = false;
+  bool contact_active = false;  // the tip is among the active contacts
+  /// The contacts differentiated with (in contact, gradients independent), and each one's
+  /// dlambda_k/du (a row per entry of `active`).
+  std::vector<int> active;
+  MatrixXd dlambdas_du;
 };
 
-/// At the equilibrium `eq` (theta, contact_force, in_contact) for currents u. Returns
-/// false with a message when the KKT matrix is singular there (no Jacobian exists).
+/// At the equilibrium `eq` (theta, contacts) for currents u. Returns false with a message
+/// when the KKT matrix is singular there (no Jacobian exists).
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
                       Data& data, KktSystem& kkt, Jacobians* out, std::string* why);
 

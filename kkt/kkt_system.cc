@@ -3,21 +3,82 @@
 #include <cmath>
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <suitesparse/umfpack.h>
 
 namespace cathplan {
 
+// ------------------------------------------------------------------------------ border
+// The constraint columns A and the curvature factors U, L of the header's bordered system:
+// B = [U A], D = diag(-1 / L, 0). Column c is non-zero in its first rows[c] rows only (the
+// joints up to its contact point's link).
+struct KktSystem::Border {
+  MatrixXd A;             // N x a
+  MatrixXd B;             // N x (r + a)
+  VectorXd D;             // r + a
+  VectorXd L;             // r
+  std::vector<int> rows;  // r + a
+  int r = 0, a = 0;
+
+  void Build(const Model& model, const Data& data, const std::vector<int>& active,
+             bool curvature, double hessian_scale) {
+    const int N = model.num_dofs(), n = model.num_joints();
+    ContactGradients(model, data, active, &A);
+    a = static_cast<int>(active.size());
+    std::vector<VectorXd> u_cols;
+    std::vector<double> l_vals;
+    std::vector<int> u_rows;
+    if (curvature && HasContactCurvature(model, data)) {
+      MatrixXd J(3, N);
+      for (int k = 0; k < model.num_contacts(); ++k) {
+        const double lk = data.contact_lambda[k];
+        if (lk == 0.0) continue;
+        const int cols = 3 * std::min(model.contacts[k].link, n);
+        if (cols == 0) continue;
+        ContactPointJacobian(model, data, k, J);
+        const Eigen::SelfAdjointEigenSolver<Mat3> eig(lk * data.contact[k].hess);
+        const double emax = eig.eigenvalues().cwiseAbs().maxCoeff();
+        for (int e = 0; e < 3; ++e) {
+          const double ev = eig.eigenvalues()[e];
+          if (!(std::abs(ev) > 1e-12 * emax)) continue;
+          VectorXd col = J.transpose() * eig.eigenvectors().col(e);
+          // A term below round-off of the Hessian is left out (a contact force ~0).
+          if (std::abs(ev) * col.squaredNorm() <= 1e-15 * hessian_scale) continue;
+          u_cols.push_back(std::move(col));
+          l_vals.push_back(ev);
+          u_rows.push_back(cols);
+        }
+      }
+    }
+    r = static_cast<int>(u_cols.size());
+    B.resize(N, r + a);
+    D.resize(r + a);
+    L.resize(r);
+    rows.assign(r + a, 0);
+    for (int c = 0; c < r; ++c) {
+      B.col(c) = u_cols[c];
+      L[c] = l_vals[c];
+      D[c] = -1.0 / l_vals[c];
+      rows[c] = u_rows[c];
+    }
+    for (int c = 0; c < a; ++c) {
+      B.col(r + c) = A.col(c);
+      D[r + c] = 0.0;
+      rows[r + c] = 3 * std::min(model.contacts[active[c]].link, n);
+    }
+  }
+};
+
 // ------------------------------------------------------------------------------- dense
 struct KktSystem::Dense {
-  MatrixXd H;              // H_L, then H_L + rho a a^T
-  VectorXd a;
+  MatrixXd H;              // H_L, then H_L + rho A A^T
   Eigen::LLT<MatrixXd> llt;
   Eigen::FullPivLU<MatrixXd> lu;  // of the whole KKT matrix, when H_L is indefinite
   bool use_lu = false;
   double rho = 0.0;
-  VectorXd Hinv_a;
-  double a_Hinv_a = 0.0;
+  MatrixXd Minv_A;         // (H + rho A A^T)^-1 A
+  Eigen::LLT<MatrixXd> schur;  // of A^T (H + rho A A^T)^-1 A
 };
 
 // ------------------------------------------------------------------------------ sparse
@@ -26,7 +87,6 @@ struct KktSystem::Sparse {
   std::vector<SuiteSparse_long> Ap, Ai;
   std::vector<double> Ax;
   int dim = 0;
-  bool pattern_active = false;
   bool have_pattern = false;
   void* symbolic = nullptr;
   void* numeric = nullptr;
@@ -37,6 +97,8 @@ struct KktSystem::Sparse {
   std::vector<long> slot;  // position in Ax of each assembled triplet, in assembly order
   std::vector<long> rows, cols;  // the triplets of the last assembly
   std::vector<double> vals;
+  std::vector<int> border_rows;  // the border's pattern the symbolic analysis is of
+  int border_r = 0;
 
   Sparse() { umfpack_dl_defaults(control); }
   ~Sparse() { Release(true); }
@@ -74,11 +136,19 @@ struct KktSystem::Structured {
   std::vector<Mat3> H_diag;                   // H_ii
   std::vector<Vec9> dp;                       // forward-substituted right-hand side
   std::vector<Vec9> z;
-  VectorXd a, y2;                             // contact row, and K0^-1 [a; 0]
-  double a_y2 = 0.0;
+  MatrixXd Y;                                 // H_0^-1 B
+  MatrixXd schur_vectors;                     // of the border's Schur complement D - B^T Y
+  VectorXd schur_values;
+  VectorXd y, t;                              // scratch of Solve
   int n = 0;
 
-  void Forward(const VectorXd& r) {
+  // x = H_0^-1 r (3n), by the elimination.
+  void SolveH0(const Eigen::Ref<const VectorXd>& r, Eigen::Ref<VectorXd> x) {
+    Forward(r);
+    for (int i = 1; i <= n; ++i) x.segment<3>(3 * (i - 1)) = z[i].head<3>();
+  }
+
+  void Forward(const Eigen::Ref<const VectorXd>& r) {
     for (int i = 1; i <= n; ++i) {
       Vec9 d = Vec9::Zero();
       d.head<3>() = r.segment<3>(3 * (i - 1));
@@ -138,8 +208,19 @@ const char* KktBackendName(KktBackend backend) {
   return "unknown";
 }
 
+bool ParseKktBackendName(const std::string& name, KktBackend* backend) {
+  for (KktBackend b : {KktBackend::kAuto, KktBackend::kDense, KktBackend::kSparse,
+                       KktBackend::kStructured}) {
+    if (name == KktBackendName(b)) {
+      *backend = b;
+      return true;
+    }
+  }
+  return false;
+}
+
 KktSystem::KktSystem(const Model& model, KktBackend backend)
-    : backend_(backend), N_(model.num_dofs()) {
+    : backend_(backend), N_(model.num_dofs()), border_(std::make_unique<Border>()) {
   if (backend_ == KktBackend::kAuto) {
     backend_ = model.num_joints() < kStructuredKktMinJoints ? KktBackend::kDense : KktBackend::kStructured;
   }
@@ -167,14 +248,15 @@ KktSystem::~KktSystem() = default;
 namespace {
 
 // Assembles the lifted matrix as (row, col, value) in a fixed order, so that the pattern
-// and the order are the same on every call with the same n and `active`.
+// and the order are the same on every call with the same n and border pattern. The border
+// (columns B, diagonal D) follows the 9n lifted unknowns.
 template <typename Emit>
-void AssembleLifted(const Model& model, const Data& data, const VectorXd* a, Emit&& emit) {
+void AssembleLifted(const Model& model, const Data& data, const MatrixXd& B, const VectorXd& D,
+                    const std::vector<int>& border_rows, Emit&& emit) {
   const int n = model.num_joints();
   auto th = [](int i) { return 9 * (i - 1); };      // dtheta_i
   auto W = [](int i) { return 9 * (i - 1) + 3; };   // W_i
   auto V = [](int i) { return 9 * (i - 1) + 6; };   // V_i
-  const int lam = 9 * n;
   auto block = [&](int r0, int c0, const Mat3& M) {
     for (int c = 0; c < 3; ++c)
       for (int r = 0; r < 3; ++r) emit(r0 + r, c0 + c, M(r, c));
@@ -182,13 +264,10 @@ void AssembleLifted(const Model& model, const Data& data, const VectorXd* a, Emi
   const Mat3 I = Mat3::Identity();
   for (int i = 1; i <= n; ++i) {
     const Mat3 St = data.S[i].transpose();
-    // Row dtheta_i: H_ii dtheta_i - S_i^T V_i - S_i^T T_i^T W_i + a_i dlambda = r_i.
+    // Row dtheta_i: H_ii dtheta_i - S_i^T V_i - S_i^T T_i^T W_i + B_i z = r_i.
     block(th(i), th(i), HessianDiagonalBlock(model, data, i));
     block(th(i), V(i), -St);
     block(th(i), W(i), -St * data.T[i].transpose());
-    if (a) {
-      for (int r = 0; r < 3; ++r) emit(th(i) + r, lam, (*a)[3 * (i - 1) + r]);
-    }
     // Row W_i: W_i - W_{i-1} - S_{i-1} dtheta_{i-1} = 0  (W_1 = 0).
     block(W(i), W(i), I);
     if (i > 1) {
@@ -201,62 +280,102 @@ void AssembleLifted(const Model& model, const Data& data, const VectorXd* a, Emi
       block(V(i), V(i + 1), -I);
       block(V(i), th(i + 1), -data.T[i + 1] * data.S[i + 1]);
     }
-    if (a) {
-      for (int c = 0; c < 3; ++c) emit(lam, th(i) + c, (*a)[3 * (i - 1) + c]);
+  }
+  const int base = 9 * n;
+  for (int c = 0; c < B.cols(); ++c) {
+    for (int row = 0; row < border_rows[c]; ++row) {
+      const int lifted = 9 * (row / 3) + row % 3;
+      emit(lifted, base + c, B(row, c));
+      emit(base + c, lifted, B(row, c));
     }
+    emit(base + c, base + c, D[c]);
+  }
+}
+
+// The inertia (negative, zero counts) of a small symmetric matrix from its eigenvalues, and
+// whether it is singular to working precision.
+void SmallInertia(const VectorXd& eigenvalues, int* negative, bool* singular) {
+  const double scale = eigenvalues.size() ? eigenvalues.cwiseAbs().maxCoeff() : 0.0;
+  *negative = 0;
+  *singular = false;
+  for (int k = 0; k < eigenvalues.size(); ++k) {
+    if (!(std::abs(eigenvalues[k]) > 1e-13 * scale)) *singular = true;
+    if (eigenvalues[k] < 0.0) ++*negative;
   }
 }
 
 }  // namespace
 
-bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
+std::vector<int> IndependentContacts(const Model& model, const Data& data,
+                                     const std::vector<int>& candidates, double tolerance) {
+  std::vector<int> kept;
+  std::vector<VectorXd> basis;  // orthonormal, of the kept gradients
+  VectorXd g(model.num_dofs());
+  for (int k : candidates) {
+    ContactGradient(model, data, k, g);
+    const double norm = g.norm();
+    if (!(norm > 0.0)) continue;
+    VectorXd r = g;
+    for (int pass = 0; pass < 2; ++pass) {  // Gram-Schmidt, twice for orthogonality
+      for (const VectorXd& q : basis) r -= q * q.dot(r);
+    }
+    const double rn = r.norm();
+    if (rn < tolerance * norm) continue;
+    basis.push_back(r / rn);
+    kept.push_back(k);
+  }
+  return kept;
+}
+
+bool KktSystem::Factorize(const Model& model, const Data& data, const std::vector<int>& active) {
   active_ = active;
   known_pd_ = false;
-  VectorXd a;
-  if (active) {
-    a.resize(N_);
-    ContactGradient(model, data, a);
-  }
+  const int a = static_cast<int>(active.size());
+  Border& bd = *border_;
 
   if (dense_) {
     Dense& d = *dense_;
     d.H.resize(N_, N_);
-    Hessian(model, data, d.H);
-    nonzeros_ = static_cast<long>(N_ + active) * (N_ + active);
-    if (!d.H.allFinite()) return false;
+    Hessian(model, data, d.H);  // the curvature term included
+    bd.Build(model, data, active, /*curvature=*/false, 0.0);
+    const MatrixXd& A = bd.A;
+    nonzeros_ = static_cast<long>(N_ + a) * (N_ + a);
+    if (!d.H.allFinite() || !A.allFinite()) return false;
     d.use_lu = false;
     d.rho = 0.0;
-    if (active) d.a = a;
-    // H_L positive definite, or, in contact, H_L + rho a a^T for a rho that makes it so
+    // H_L positive definite, or, in contact, H_L + rho A A^T for a rho that makes it so
     // when the reduced Hessian is (Finsler's lemma): both prove stability.
     const double scale = std::max(1e-300, d.H.diagonal().cwiseAbs().maxCoeff());
     d.llt.compute(d.H);
-    // Finsler: some rho makes H + rho a a^T positive definite exactly when the reduced
+    const double AA = a > 0 ? A.squaredNorm() : 0.0;
+    // Finsler: some rho makes H + rho A A^T positive definite exactly when the reduced
     // Hessian is; try a few, each a hundred times the last.
-    for (double f = 1e2; d.llt.info() != Eigen::Success && active && a.squaredNorm() > 0.0 && f <= 1e8;
-         f *= 1e2) {
-      d.rho = f * scale / a.squaredNorm();
-      d.llt.compute(d.H + d.rho * a * a.transpose());
+    for (double f = 1e2; d.llt.info() != Eigen::Success && a > 0 && AA > 0.0 && f <= 1e8; f *= 1e2) {
+      d.rho = f * scale / AA;
+      d.llt.compute(d.H + d.rho * A * A.transpose());
     }
     if (d.llt.info() == Eigen::Success) {
       // A pivot ratio beyond 1/eps is singular to working precision.
       const VectorXd diag = d.llt.matrixLLT().diagonal();
       if (diag.minCoeff() * diag.minCoeff() < 1e-14 * diag.maxCoeff() * diag.maxCoeff()) return false;
-      known_pd_ = true;
-      if (active) {
-        d.Hinv_a = d.llt.solve(a);
-        d.a_Hinv_a = a.dot(d.Hinv_a);
-        if (!(std::abs(d.a_Hinv_a) > 0.0)) return false;
+      if (a > 0) {
+        d.Minv_A = d.llt.solve(A);
+        const MatrixXd S = A.transpose() * d.Minv_A;
+        d.schur.compute(S);
+        if (d.schur.info() != Eigen::Success) return false;
+        const VectorXd sd = d.schur.matrixLLT().diagonal();
+        if (sd.minCoeff() * sd.minCoeff() < 1e-14 * sd.maxCoeff() * sd.maxCoeff()) return false;
       }
+      known_pd_ = true;
       return true;
     }
     // Indefinite: factorise the whole KKT matrix.
     d.use_lu = true;
-    MatrixXd K = MatrixXd::Zero(N_ + active, N_ + active);
+    MatrixXd K = MatrixXd::Zero(N_ + a, N_ + a);
     K.topLeftCorner(N_, N_) = d.H;
-    if (active) {
-      K.topRightCorner(N_, 1) = a;
-      K.bottomLeftCorner(1, N_) = a.transpose();
+    if (a > 0) {
+      K.topRightCorner(N_, a) = A;
+      K.bottomLeftCorner(a, N_) = A.transpose();
     }
     d.lu.compute(K);
     d.lu.setThreshold(1e-12);
@@ -269,11 +388,13 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
     using Mat9 = Structured::Mat9;
     const Mat3 I = Mat3::Identity();
     nonzeros_ = 0;
+    double hessian_scale = 0.0;
     for (int i = 1; i <= n; ++i) {
       // B_i.
       Mat9 M = Mat9::Zero();
       const Mat3 St = data.S[i].transpose();
       st.H_diag[i] = HessianDiagonalBlock(model, data, i);
+      hessian_scale = std::max(hessian_scale, st.H_diag[i].cwiseAbs().maxCoeff());
       M.block<3, 3>(0, 0) = st.H_diag[i];
       M.block<3, 3>(0, 3) = -St * data.T[i].transpose();
       M.block<3, 3>(0, 6) = -St;
@@ -307,26 +428,44 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
     int negative = 0;
     bool singular = false;
     StructuredInertia(data, st.H_diag, &negative, &singular);
-    known_pd_ = !singular && negative == 0;
-    if (active) {
-      st.a = a;
-      st.Forward(a);
-      st.y2.resize(N_);
-      for (int i = 1; i <= n; ++i) st.y2.segment<3>(3 * (i - 1)) = st.z[i].head<3>();
-      st.a_y2 = a.dot(st.y2);
-      if (!(std::abs(st.a_y2) > 1e-300) || !std::isfinite(st.a_y2)) return false;
-      // In(KKT) = In(H) + In(-a^T H^-1 a): the reduced Hessian is positive definite when H
-      // is, or when H has one negative eigenvalue and a^T H^-1 a < 0.
-      known_pd_ = !singular && (negative == 0 || (negative == 1 && st.a_y2 < 0.0));
-      nonzeros_ += 2 * N_;
+    bd.Build(model, data, active, /*curvature=*/true, hessian_scale);
+    const int nb = bd.r + bd.a;
+    if (nb == 0) {
+      known_pd_ = !singular && negative == 0;
+      return true;
     }
+    if (!bd.B.allFinite()) return false;
+    // The border: Y = H_0^-1 B, Schur complement D - B^T Y (symmetric, (r + a) square).
+    st.Y.resize(N_, nb);
+    for (int c = 0; c < nb; ++c) st.SolveH0(bd.B.col(c), st.Y.col(c));
+    MatrixXd S = -bd.B.transpose() * st.Y;
+    S.diagonal() += bd.D;
+    S = 0.5 * (S + S.transpose());
+    const Eigen::SelfAdjointEigenSolver<MatrixXd> eig(S);
+    if (eig.info() != Eigen::Success) return false;
+    st.schur_vectors = eig.eigenvectors();
+    st.schur_values = eig.eigenvalues();
+    int s_negative = 0;
+    bool s_singular = false;
+    SmallInertia(st.schur_values, &s_negative, &s_singular);
+    if (s_singular || !st.schur_values.allFinite()) return false;
+    // In(KKT) = In(H_0) + In(S) - In(-L^-1): the reduced Hessian is positive definite
+    // exactly when the KKT matrix has a negative eigenvalues (one per constraint row).
+    int l_positive = 0;
+    for (int c = 0; c < bd.r; ++c) l_positive += bd.L[c] > 0.0;
+    known_pd_ = !singular && negative + s_negative - l_positive == a;
+    nonzeros_ += 2L * N_ * nb + static_cast<long>(nb) * nb;
     return true;
   }
 
   Sparse& s = *sparse_;
+  bd.Build(model, data, active, /*curvature=*/true, 1.0);
+  if (!bd.B.allFinite()) return false;
   const int n = model.num_joints();
-  const int dim = 9 * n + (active ? 1 : 0);
-  const bool same_pattern = s.have_pattern && s.pattern_active == active && s.dim == dim;
+  const int nb = bd.r + bd.a;
+  const int dim = 9 * n + nb;
+  const bool same_pattern = s.have_pattern && s.dim == dim && s.border_rows == bd.rows &&
+                            s.border_r == bd.r;
   // Triplets, then CSC. The assembly order is fixed, so the permutation into CSC is too.
   // The triplet buffers are kept between calls: no allocation after the first.
   std::vector<long>& rows = s.rows;
@@ -335,7 +474,7 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
   rows.clear();
   cols.clear();
   vals.clear();
-  AssembleLifted(model, data, active ? &a : nullptr, [&](int r, int c, double v) {
+  AssembleLifted(model, data, bd.B, bd.D, bd.rows, [&](int r, int c, double v) {
     rows.push_back(r);
     cols.push_back(c);
     vals.push_back(v);
@@ -345,7 +484,8 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
   if (!same_pattern) {
     s.Release(true);
     s.dim = dim;
-    s.pattern_active = active;
+    s.border_rows = bd.rows;
+    s.border_r = bd.r;
     // Counting sort by column, rows kept in assembly order within a column, then sorted.
     const long nnz = static_cast<long>(vals.size());
     std::vector<long> order(nnz);
@@ -395,8 +535,8 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
   return true;
 }
 
-bool KktSystem::ProveStable(const Model& model, const Data& data, bool active) {
-  if (structured_ && !active) {
+bool KktSystem::ProveStable(const Model& model, const Data& data, const std::vector<int>& active) {
+  if (structured_ && active.empty() && !HasContactCurvature(model, data)) {
     // Free space needs only the inertia, not the elimination.
     Structured& st = *structured_;
     for (int i = 1; i <= st.n; ++i) st.H_diag[i] = HessianDiagonalBlock(model, data, i);
@@ -409,36 +549,45 @@ bool KktSystem::ProveStable(const Model& model, const Data& data, bool active) {
 }
 
 void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {
-  const int m = N_ + (active_ ? 1 : 0);
+  const int a = num_active();
+  const int m = N_ + a;
   x->resize(m);
+  const Border& bd = *border_;
   if (dense_) {
     Dense& d = *dense_;
     if (d.use_lu) {
       *x = d.lu.solve(rhs);
       return;
     }
-    if (!active_) {
+    if (a == 0) {
       *x = d.llt.solve(rhs);
       return;
     }
-    // (H + rho a a^T) dtheta + a y = r + rho a s;  a^T dtheta = s.
-    const VectorXd r = rhs.head(N_) + d.rho * d.a * rhs[N_];
-    const VectorXd Hinv_r = d.llt.solve(r);
-    const double y = (d.a.dot(Hinv_r) - rhs[N_]) / d.a_Hinv_a;
-    x->head(N_) = Hinv_r - d.Hinv_a * y;
-    (*x)[N_] = y;
+    // (H + rho A A^T) dtheta + A y = r + rho A s;  A^T dtheta = s.
+    const VectorXd r = rhs.head(N_) + d.rho * bd.A * rhs.tail(a);
+    const VectorXd Minv_r = d.llt.solve(r);
+    const VectorXd y = d.schur.solve(bd.A.transpose() * Minv_r - rhs.tail(a));
+    x->head(N_) = Minv_r - d.Minv_A * y;
+    x->tail(a) = y;
     return;
   }
   if (structured_) {
     Structured& st = *structured_;
-    st.Forward(rhs.head(N_));
-    for (int i = 1; i <= st.n; ++i) x->segment<3>(3 * (i - 1)) = st.z[i].head<3>();
-    if (active_) {
-      // Bordering: x = y1 - lambda y2, a^T x = s.
-      const double lambda = (st.a.dot(x->head(N_)) - rhs[N_]) / st.a_y2;
-      x->head(N_) -= lambda * st.y2;
-      (*x)[N_] = lambda;
+    const int nb = bd.r + bd.a;
+    st.y.resize(N_);
+    st.SolveH0(rhs.head(N_), st.y);
+    if (nb == 0) {
+      x->head(N_) = st.y;
+      return;
     }
+    // z = S^-1 (t - B^T y), t = [0; s];  dtheta = y - Y z.
+    st.t.setZero(nb);
+    st.t.tail(a) = rhs.tail(a);
+    st.t -= bd.B.transpose() * st.y;
+    const VectorXd z = st.schur_vectors *
+                       (st.schur_values.cwiseInverse().asDiagonal() * (st.schur_vectors.transpose() * st.t));
+    x->head(N_) = st.y - st.Y * z;
+    x->tail(a) = z.tail(a);
     return;
   }
   Sparse& s = *sparse_;
@@ -446,27 +595,29 @@ void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {
   std::fill(s.b.begin(), s.b.end(), 0.0);
   for (int i = 0; i < n; ++i)
     for (int r = 0; r < 3; ++r) s.b[9 * i + r] = rhs[3 * i + r];
-  if (active_) s.b[9 * n] = rhs[N_];
+  for (int c = 0; c < a; ++c) s.b[9 * n + bd.r + c] = rhs[N_ + c];
   umfpack_dl_solve(UMFPACK_A, s.Ap.data(), s.Ai.data(), s.Ax.data(), s.x.data(), s.b.data(),
                    s.numeric, s.control, s.info);
   for (int i = 0; i < n; ++i)
     for (int r = 0; r < 3; ++r) (*x)[3 * i + r] = s.x[9 * i + r];
-  if (active_) (*x)[N_] = s.x[9 * n];
+  for (int c = 0; c < a; ++c) (*x)[N_ + c] = s.x[9 * n + bd.r + c];
 }
 
 void KktSystem::Solve(const MatrixXd& rhs, MatrixXd* x) {
   x->resize(rhs.rows(), rhs.cols());
+  const int a = num_active();
   if (dense_ && !dense_->use_lu) {
     // All columns at once: one blocked triangular solve instead of k.
     Dense& d = *dense_;
-    if (!active_) {
+    if (a == 0) {
       *x = d.llt.solve(rhs);
       return;
     }
-    const MatrixXd Hinv_r = d.llt.solve(rhs.topRows(N_) + d.rho * d.a * rhs.row(N_));
-    const Eigen::RowVectorXd y = (d.a.transpose() * Hinv_r - rhs.row(N_)) / d.a_Hinv_a;
-    x->topRows(N_) = Hinv_r - d.Hinv_a * y;
-    x->row(N_) = y;
+    const MatrixXd& A = border_->A;
+    const MatrixXd Minv_r = d.llt.solve(rhs.topRows(N_) + d.rho * A * rhs.bottomRows(a));
+    const MatrixXd y = d.schur.solve(A.transpose() * Minv_r - rhs.bottomRows(a));
+    x->topRows(N_) = Minv_r - d.Minv_A * y;
+    x->bottomRows(a) = y;
     return;
   }
   VectorXd col;

@@ -2,25 +2,38 @@
 // right-hand sides: the Newton step and the quasistatic Jacobian share it.
 //
 //   free:     H_L dtheta = r                                  (N = 3n unknowns)
-//   contact:  [ H_L  a ] [dtheta ]   [r]                      a = grad h
-//             [ a^T  0 ] [dlambda] = [s]                      (N + 1 unknowns)
+//   contact:  [ H_L  A ] [dtheta ]   [r]                      A = [grad h_k], k active
+//             [ A^T  0 ] [dlambda] = [s]                      (N + a unknowns)
 //
-// H_L = Hess U + lambda Hess h: Data must hold ComputeLoads(f_tip = lambda n).
+// H_L = Hess U + sum_k lambda_k Hess h_k: Data must hold ComputeLagrangianLoads(lambda). On a curved
+// surface H_L has the curvature term sum_k lambda_k J_k^T (Hess h)(q_k) J_k, of rank at most
+// 3 per contact (contact.md); it is carried as a border: with the eigen-decomposition
+// lambda_k Hess h(q_k) = Q_k L_k Q_k^T (non-zero eigenvalues only), U = [J_k^T Q_k] and
+// L = diag(L_k), the symmetric system
 //
-// Two backends behind one interface:
-//  - kDense: the N x N Hessian, Cholesky of H_L + rho a a^T (which also proves the reduced
-//    Hessian positive definite), or a full-pivot LU when it is indefinite. O(n^3).
-//  - kStructured: the same lifted system solved by block elimination from base to tip
-//    (block-tridiagonal in per-joint 9-vectors z_i = [dtheta_i, W_i, V_i], 9 x 9 pivots),
-//    and the contact row by bordering: O(n), no allocation after the first call.
+//   [ H_0  U       A ] [dtheta]   [r]      H_0: H_L without the curvature term
+//   [ U^T -L^-1    0 ] [w     ] = [0]      (w = L U^T dtheta)
+//   [ A^T  0       0 ] [dlambda]  [s]
+//
+// has the same dtheta and dlambda, and In(KKT) = In(H_0) + In(S) - In(-L^-1) with S its
+// Schur complement on the border (Sylvester), which proves stability in O(n).
+//
+// Three backends behind one interface:
+//  - kDense: the N x N Hessian of the Lagrangian (curvature included), Cholesky of
+//    H_L + rho A A^T (which also proves the reduced Hessian positive definite, Finsler), or
+//    a full-pivot LU of the whole matrix when it is indefinite. O(n^3).
+//  - kStructured: H_0 solved by block elimination from base to tip (block-tridiagonal in
+//    per-joint 9-vectors z_i = [dtheta_i, W_i, V_i], 6 x 6 pivots), the border by its
+//    Schur complement: O(n (1 + border)), no allocation after the first call.
 //  - kSparse: the Hessian's nested structure H_ij = -S_i^T T_max(i,j)^(T) S_j lifted into
 //    per-joint unknowns W_i = sum_{j<i} S_j dtheta_j and V_i = sum_{j>i} T_j S_j dtheta_j,
-//    which makes the system block-banded plus one dense row and column: O(n) non-zeros,
+//    which makes H_0 block-banded, plus the border's rows and columns: O(n) non-zeros,
 //    factorised by UMFPACK (unsymmetric LU; the lifted system is not symmetric) with its
 //    symbolic analysis cached across factorisations of the same pattern.
 #pragma once
 
 #include <memory>
+#include <vector>
 
 #include "model/kinematics.h"
 
@@ -29,12 +42,22 @@ namespace cathplan {
 enum class KktBackend { kAuto, kDense, kSparse, kStructured };
 
 const char* KktBackendName(KktBackend backend);
+/// "auto", "dense", "sparse", "structured" -> backend; false if unknown.
+bool ParseKktBackendName(const std::string& name, KktBackend* backend);
 
 /// From this many joints on kAuto picks the structured path, below it the dense one.
 /// Measured (README § Benchmarks): at n = 9 dense is faster (Jacobians 9.5 vs 16 us), at
 /// n = 25 and beyond structured. The sparse (UMFPACK) path is never the fastest: it is kept
 /// as the general-purpose reference that the structured elimination is checked against.
 inline constexpr int kStructuredKktMinJoints = 20;
+
+/// The contacts of `candidates` (in order) whose constraint gradients are independent: each
+/// is kept when its gradient's part orthogonal to those kept before is at least
+/// `tolerance` of its norm (dense contacts along a rod: a point of a rigid link lying flat
+/// between two others is dependent on them). Needs ForwardKinematics.
+std::vector<int> IndependentContacts(const Model& model, const Data& data,
+                                     const std::vector<int>& candidates,
+                                     double tolerance = 1e-6);
 
 class KktSystem {
  public:
@@ -43,37 +66,50 @@ class KktSystem {
   KktSystem(const KktSystem&) = delete;
   KktSystem& operator=(const KktSystem&) = delete;
 
-  /// Assembles and factorises at `data`. `active`: the contact row is in. Returns false
-  /// when the matrix is singular (to working precision).
-  bool Factorize(const Model& model, const Data& data, bool active);
+  /// Assembles and factorises at `data` with the constraint rows of the contact points
+  /// `active` (in this order). Returns false when the matrix is singular (to working
+  /// precision), e.g. for dependent constraint gradients.
+  bool Factorize(const Model& model, const Data& data, const std::vector<int>& active);
+  /// The tip's contact alone, or free space.
+  bool Factorize(const Model& model, const Data& data, bool tip_active) {
+    return Factorize(model, data, tip_active ? std::vector<int>{0} : std::vector<int>{});
+  }
 
-  /// Whether the point is a strict minimum (H_L, or the reduced Hessian in contact,
-  /// positive definite), proven by a factorisation; false when it cannot be proven. May
-  /// replace the current factorisation.
-  bool ProveStable(const Model& model, const Data& data, bool active);
+  /// Whether the point is a strict minimum (H_L, or the reduced Hessian on the tangent space
+  /// of the active constraints, positive definite), proven by a factorisation; false when
+  /// it cannot be proven. May replace the current factorisation.
+  bool ProveStable(const Model& model, const Data& data, const std::vector<int>& active);
+  bool ProveStable(const Model& model, const Data& data, bool tip_active) {
+    return ProveStable(model, data, tip_active ? std::vector<int>{0} : std::vector<int>{});
+  }
 
-  /// Solves for the columns of rhs ((N + active) x k) into *x (same shape).
+  /// Solves for the columns of rhs ((N + a) x k) into *x (same shape).
   void Solve(const MatrixXd& rhs, MatrixXd* x);
   void Solve(const VectorXd& rhs, VectorXd* x);
 
   /// Whether H_L (free) or the reduced Hessian (contact) is positive definite, proven by
-  /// the factorisation: dense by Cholesky, structured by the inertia of a block LDL^T.
-  /// Sparse path: unknown (returns false).
+  /// the factorisation: dense by Cholesky, structured by the inertia. Sparse path: unknown
+  /// (returns false).
   bool known_positive_definite() const { return known_pd_; }
-  bool active() const { return active_; }
+  /// The number of constraint rows a of the last factorisation.
+  int num_active() const { return static_cast<int>(active_.size()); }
+  bool active() const { return !active_.empty(); }
+  const std::vector<int>& active_contacts() const { return active_; }
   KktBackend backend() const { return backend_; }
-  /// Non-zeros of the matrix factorised last (dense: (N + active)^2).
+  /// Non-zeros of the matrix factorised last (dense: (N + a)^2).
   long nonzeros() const { return nonzeros_; }
 
  private:
+  struct Border;
   struct Dense;
   struct Sparse;
   struct Structured;
   KktBackend backend_;
   int N_;
-  bool active_ = false;
+  std::vector<int> active_;
   bool known_pd_ = false;
   long nonzeros_ = 0;
+  std::unique_ptr<Border> border_;
   std::unique_ptr<Dense> dense_;
   std::unique_ptr<Sparse> sparse_;
   std::unique_ptr<Structured> structured_;

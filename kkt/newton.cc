@@ -1,5 +1,6 @@
 #include "kkt/newton.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <iostream>
@@ -9,83 +10,134 @@
 namespace cathplan {
 namespace {
 
-// |h| below this (m) after a contact step counts as on the plane for the active set; the
+// |h| below this (m) after a contact step counts as on the surface for the active set; the
 // final point is projected far tighter than kContactTolerance.
-constexpr double kOnPlane = 1e-7;
-// A warm start with a contact force this close to the plane (m) starts in contact.
+constexpr double kOnSurface = 1e-7;
+// A warm start with a contact force this close to the surface (m) starts in contact.
 constexpr double kWarmContactGap = 1e-4;
+// An inactive contact with h above this (m) is violated: the point is not feasible.
+constexpr double kFeasible = 1e-12;
 
-struct Point {
-  VectorXd theta;
-  double lambda = 0.0;
-  bool active = false;
-};
+// The scale of the forces that balance in eq. (8): the larger of the springs' torques
+// K (phi - rest) and the loads' (grad U minus those). Newton's residual is also held to the
+// tolerance relative to it, so that a small catheter (|grad U| << 1, where the contract's
+// residual is absolute) still converges to full precision: the multipliers are then exact
+// to about tolerance, not tolerance / |grad h|.
+double BalanceScale(const Model& model, const VectorXd& theta, const VectorXd& grad) {
+  const int n = model.num_joints();
+  double spring2 = 0.0, load2 = 0.0;
+  for (int i = 0; i < n; ++i) {
+    const Vec3 k = model.stiffness[i].cwiseProduct(theta.segment<3>(3 * i) - model.rest[i]);
+    spring2 += k.squaredNorm();
+    load2 += (grad.segment<3>(3 * i) - k).squaredNorm();
+  }
+  return std::sqrt(std::max(spring2, load2));
+}
 
-double Merit(const Model& model, const VectorXd& u, const VectorXd& theta, double rho, Data& data) {
-  ForwardKinematics(model, theta, data);
-  double phi = Energy(model, u, data);
-  if (rho > 0.0) phi += rho * std::abs(ContactFunction(model, data));
-  return phi;
+bool Contains(const std::vector<int>& set, int k) {
+  return std::find(set.begin(), set.end(), k) != set.end();
 }
 
 }  // namespace
 
 EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const VectorXd& start,
-                                  double lambda_start, const EquilibriumOptions& options,
+                                  double lambda_tip, const EquilibriumOptions& options,
+                                  NewtonWorkspace& ws, const NewtonOptions& newton) {
+  VectorXd lambda = VectorXd::Zero(model.num_contacts());
+  if (lambda.size() > 0) lambda[0] = lambda_tip;
+  return SolveWithNewton(model, u, start, lambda, options, ws, newton);
+}
+
+EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const VectorXd& start,
+                                  const VectorXd& lambda_start, const EquilibriumOptions& options,
                                   NewtonWorkspace& ws, const NewtonOptions& newton) {
   const auto t0 = std::chrono::steady_clock::now();
   const int N = model.num_dofs();
+  const int m = model.num_contacts();
   Data& data = ws.data;
   KktSystem& kkt = ws.kkt;
   ws.residuals.clear();
   EquilibriumResult result;
   result.solver = SolverKind::kNewton;
 
-  Point x{start, 0.0, false};
+  VectorXd theta = start;
+  VectorXd lambda = VectorXd::Zero(m);  // non-zero on W only
+  std::vector<int> W;
   // Every vector of the iteration, allocated once.
-  VectorXd grad(N), grad_L(N), a = VectorXd::Zero(N), rhs(N + 1), step(N + 1), a_trial_(N);
-  VectorXd d(N), trial(N), g_trial(N), a_trial(N);
-  const Vec3 normal = model.plane ? model.plane->normal : Vec3::Zero();
+  VectorXd grad(N), grad_L(N), rhs(N), step(N), d(N), trial(N), g_trial(N), h_W;
+  MatrixXd A, A_trial;
 
-  // The start is in contact when it lies on (or past) the plane.
-  if (model.plane) {
-    ForwardKinematics(model, x.theta, data);
-    const double h0 = ContactFunction(model, data);
-    // A start from an equilibrium in contact (lambda_start > 0), e.g. a first-order
-    // prediction, is off the plane only to second order: begin on the plane.
-    if (h0 > -kOnPlane || (lambda_start > 0.0 && h0 > -kWarmContactGap)) {
-      x.active = ProjectOntoPlane(model, x.theta, data, a);
-      if (!x.active) {
-        result.message = "the start penetrates the plane and cannot be moved onto it";
-        FinishEquilibrium(model, u, start, 0.0, false, options, data, &result);
-        return result;
-      }
-      x.lambda = std::max(0.0, lambda_start);
+  auto finish = [&](bool converged) {
+    result.iterations = std::max(0, static_cast<int>(ws.residuals.size()) - 1);
+    // Stability: the factorisation at the solution proves it (dense: Cholesky; structured:
+    // inertia); otherwise FinishEquilibrium measures it.
+    bool proven_stable = false;
+    if (converged && kkt.backend() != KktBackend::kSparse) {
+      ForwardKinematics(model, theta, data);
+      ComputeLagrangianLoads(model, u, lambda, data);
+      proven_stable = kkt.ProveStable(model, data, W);
     }
+    FinishEquilibrium(model, u, theta, lambda, converged, options, data, &result, &proven_stable);
+    result.solve_seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return result;
+  };
+
+  // The start is in contact where it lies on (or past) the surface, or, for an equilibrium
+  // in contact (lambda_start > 0, e.g. a first-order prediction), off it to second order.
+  if (m > 0) {
+    ForwardKinematics(model, theta, data);
+    std::vector<int> candidates;
+    for (int k = 0; k < m; ++k) {
+      const double h0 = ContactFunction(model, data, k);
+      const double l0 = k < lambda_start.size() ? lambda_start[k] : 0.0;
+      if (h0 > -kOnSurface || (l0 > 0.0 && h0 > -kWarmContactGap)) candidates.push_back(k);
+    }
+    W = IndependentContacts(model, data, candidates);
+    if (!W.empty() && !ProjectOntoContacts(model, W, theta, data)) {
+      result.message = "the start penetrates the surface and cannot be moved onto it";
+      theta = start;
+      W.clear();
+      return finish(false);
+    }
+    for (int k : W) lambda[k] = std::max(0.0, k < lambda_start.size() ? lambda_start[k] : 0.0);
   }
 
   bool converged = false;
-  int iter = 0;
   const int max_iter = std::min(options.max_iterations, newton.max_iterations);
-  for (; iter <= max_iter; ++iter) {
+  for (int iter = 0; iter <= max_iter; ++iter) {
     // The line search leaves the accepted point's kinematics in data.
-    if (data.theta.size() != x.theta.size() || data.theta != x.theta) {
-      ForwardKinematics(model, x.theta, data);
+    if (data.theta.size() != theta.size() || data.theta != theta) {
+      ForwardKinematics(model, theta, data);
     }
     const double U0 = Energy(model, u, data);
     ComputeLoads(model, u, Vec3::Zero(), data);
     Gradient(model, data, grad);
-    if (x.active) ContactGradient(model, data, a);
-    grad_L = grad + (x.active ? x.lambda : 0.0) * a;
-    const double h = model.plane ? ContactFunction(model, data) : 0.0;
+    const int a = static_cast<int>(W.size());
+    ContactGradients(model, data, W, &A);
+    h_W.resize(a);
+    for (int c = 0; c < a; ++c) h_W[c] = ContactFunction(model, data, W[c]);
+    grad_L = grad;
+    for (int c = 0; c < a; ++c) grad_L += lambda[W[c]] * A.col(c);
     const double residual = grad_L.norm() / std::max(1.0, grad.norm());
     ws.residuals.push_back(residual);
-    if (newton.verbose) {
-      std::cerr << "newton " << iter << (x.active ? " contact" : " free") << " residual "
-                << residual << " h " << h << " lambda " << x.lambda << "\n";
+    double worst_gap = a > 0 ? h_W.cwiseAbs().maxCoeff() : 0.0;
+    bool feasible = worst_gap <= 1e-12;
+    for (int k = 0; k < m && feasible; ++k) {
+      if (!Contains(W, k) && ContactFunction(model, data, k) > kFeasible) feasible = false;
     }
-    const bool feasible = x.active ? std::abs(h) <= 1e-12 : h <= 0.0;
-    if (residual <= options.tolerance && feasible && x.lambda >= 0.0) {
+    if (newton.verbose) {
+      std::cerr << "newton " << iter << " |W| " << a << " residual " << residual << " max|h_W| "
+                << worst_gap << " feasible " << feasible << "\n";
+    }
+    bool lambda_ok = true;
+    for (int k : W) lambda_ok = lambda_ok && lambda[k] >= 0.0;
+    const double balanced = grad_L.norm() / std::max(1e-300, BalanceScale(model, theta, grad));
+    // (Relative to the balance, round-off sets a floor of ~1e-14: a tolerance below it is
+    // held absolutely only.)
+    if (residual <= options.tolerance &&
+        (balanced <= std::max(options.tolerance, 1e-13) || grad_L.norm() == 0.0) &&
+        feasible && lambda_ok) {
       converged = true;
       break;
     }
@@ -96,26 +148,26 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       break;
     }
 
-    // Factorise the KKT matrix of the Lagrangian at the current multiplier.
-    ComputeLoads(model, u, x.active ? Vec3(x.lambda * normal) : Vec3::Zero(), data);
-    if (!kkt.Factorize(model, data, x.active)) {
+    // Factorise the KKT matrix of the Lagrangian at the current multipliers.
+    ComputeLagrangianLoads(model, u, lambda, data);
+    if (!kkt.Factorize(model, data, W)) {
       result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
       break;
     }
-    rhs.resize(N + (x.active ? 1 : 0));
+    rhs.resize(N + a);
     rhs.head(N) = -grad;
-    if (x.active) rhs[N] = -h;
+    rhs.tail(a) = -h_W;
     kkt.Solve(rhs, &step);
     d = step.head(N);
-    double lambda_new = x.active ? step[N] : 0.0;
+    VectorXd lambda_new = step.tail(a);
 
     // A step that does not descend (an indefinite Hessian): shift the Hessian instead.
-    const double rho_d = x.active ? 2.0 * std::abs(lambda_new) + 1e-8 : 0.0;
-    const bool descent = grad.dot(d) - rho_d * std::abs(h) < 0.0 ||
-                         (x.active && kkt.known_positive_definite());
+    const double rho_d = a > 0 ? 2.0 * lambda_new.cwiseAbs().maxCoeff() + 1e-8 : 0.0;
+    const double h_l1 = a > 0 ? h_W.cwiseAbs().sum() : 0.0;
+    const bool descent = grad.dot(d) - rho_d * h_l1 < 0.0 || (a > 0 && kkt.known_positive_definite());
     if (newton.verbose) {
-      std::cerr << "  step |d| " << d.norm() << " lambda_new " << lambda_new << " descent " << descent
-                << " pd " << kkt.known_positive_definite() << "\n";
+      std::cerr << "  step |d| " << d.norm() << " descent " << descent << " pd "
+                << kkt.known_positive_definite() << "\n";
     }
     if (!descent || !d.allFinite()) {
       MatrixXd H(N, N);
@@ -130,35 +182,45 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         result.message = "no descent direction at Newton iteration " + std::to_string(iter);
         break;
       }
-      if (x.active) {
-        const VectorXd Hg = llt.solve(grad), Ha = llt.solve(a);
-        lambda_new = (h - a.dot(Hg)) / a.dot(Ha);
-        d = -(Hg + Ha * lambda_new);
+      const VectorXd Hg = llt.solve(grad);
+      if (a > 0) {
+        const MatrixXd HA = llt.solve(A);
+        lambda_new = (A.transpose() * HA).ldlt().solve(h_W - A.transpose() * Hg);
+        d = -(Hg + HA * lambda_new);
       } else {
-        d = -llt.solve(grad);
+        d = -Hg;
       }
     }
 
-    if (x.active && lambda_new < 0.0) {
-      // The plane pulls: the contact is released; take the free step next iteration.
-      x.active = false;
-      x.lambda = 0.0;
-      continue;
+    if (a > 0) {
+      // The surface pulls at a contact: release the one that pulls most and solve again.
+      Eigen::Index worst;
+      if (lambda_new.minCoeff(&worst) < 0.0) {
+        lambda[W[worst]] = 0.0;
+        W.erase(W.begin() + worst);
+        continue;
+      }
     }
 
     // Backtracking on the energy (free) or the l1 merit (contact).
-    const double rho = x.active ? 2.0 * std::abs(lambda_new) + 1e-8 : 0.0;
-    const double phi0 = U0 + rho * std::abs(h);
-    const double dphi = grad.dot(d) - rho * std::abs(h);
+    const double rho = a > 0 ? 2.0 * lambda_new.cwiseAbs().maxCoeff() + 1e-8 : 0.0;
+    const double phi0 = U0 + rho * h_l1;
+    const double dphi = grad.dot(d) - rho * h_l1;
+    auto merit = [&](const VectorXd& x) {
+      ForwardKinematics(model, x, data);
+      double phi = Energy(model, u, data);
+      for (int k : W) phi += rho * std::abs(ContactFunction(model, data, k));
+      return phi;
+    };
     double alpha = 1.0;
     bool accepted = false;
     for (int k = 0; k < 40; ++k, alpha *= 0.5) {
-      trial = x.theta + alpha * d;
-      // In contact, a second-order correction: the step is tangent to the plane only to
+      trial = theta + alpha * d;
+      // In contact, a second-order correction: the step is tangent to the surface only to
       // first order, so move the trial back onto it before judging it; otherwise the
       // curvature of h makes the merit reject good steps (the Maratos effect).
-      if (x.active) ProjectOntoPlane(model, trial, data, a_trial_);
-      const double phi = Merit(model, u, trial, rho, data);
+      if (a > 0) ProjectOntoContacts(model, W, trial, data);
+      const double phi = merit(trial);
       // Near the solution the merit is flat to round-off: accept a step that does not
       // raise it beyond that.
       const double slack = 1e-14 * std::max(1.0, std::abs(phi0));
@@ -170,11 +232,16 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         // In Newton's basin the merit's change drowns in round-off; a full step that
         // halves the KKT residual is taken all the same.
         ComputeLoads(model, u, Vec3::Zero(), data);
-        a_trial.setZero();
         Gradient(model, data, g_trial);
-        if (x.active) ContactGradient(model, data, a_trial);
-        const double r_trial = (g_trial + lambda_new * a_trial).norm() / std::max(1.0, g_trial.norm());
-        if (r_trial < 0.5 * residual && (!x.active || std::abs(ContactFunction(model, data)) < kOnPlane)) {
+        ContactGradients(model, data, W, &A_trial);
+        VectorXd gl = g_trial;
+        bool on = true;
+        for (int c = 0; c < a; ++c) {
+          gl += lambda_new[c] * A_trial.col(c);
+          on = on && std::abs(ContactFunction(model, data, W[c])) < kOnSurface;
+        }
+        const double r_trial = gl.norm() / std::max(1.0, g_trial.norm());
+        if (r_trial < 0.5 * residual && on) {
           accepted = true;
           break;
         }
@@ -185,70 +252,58 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       result.message = "line search failed at Newton iteration " + std::to_string(iter);
       break;
     }
+    for (int c = 0; c < a; ++c) lambda[W[c]] = lambda_new[c];
 
-    if (!x.active && model.plane) {
-      if (ContactFunction(model, data) > 0.0) {  // data holds the trial's kinematics
-        // The step crosses the plane: cut it where it meets the plane (bisection on h),
-        // project onto the plane and make the contact active.
-        // Regula falsi (Illinois) on h(s), s in [0, alpha]: h is smooth, so a few steps do.
-        double lo = 0.0, hi = alpha, h_lo = h, h_hi = ContactFunction(model, data);
-        int side = 0;
-        for (int k = 0; k < 60 && hi - lo > 1e-15; ++k) {
-          const double mid = std::clamp(lo - h_lo * (hi - lo) / (h_hi - h_lo), lo, hi);
-          trial = x.theta + mid * d;
-          ForwardKinematics(model, trial, data);
-          const double h_mid = ContactFunction(model, data);
-          if (std::abs(h_mid) < 1e-13) {
-            lo = hi = mid;
-            break;
-          }
-          if (h_mid > 0.0) {
-            hi = mid;
-            h_hi = h_mid;
-            if (side == 1) h_lo *= 0.5;
-            side = 1;
-          } else {
-            lo = mid;
-            h_lo = h_mid;
-            if (side == -1) h_hi *= 0.5;
-            side = -1;
-          }
+    // Contacts the step pushed through the surface enter W, several at once: the trial is
+    // projected onto all of them. Where that projection fails, the step is shortened.
+    std::vector<int> entering;
+    for (int halvings = 0; halvings < 30; ++halvings) {
+      // data holds the trial's kinematics (merit()).
+      std::vector<int> violated;
+      for (int k = 0; k < m; ++k) {
+        if (!Contains(W, k) && ContactFunction(model, data, k) > 0.0) violated.push_back(k);
+      }
+      if (violated.empty()) break;
+      std::vector<int> candidate = W;
+      candidate.insert(candidate.end(), violated.begin(), violated.end());
+      const std::vector<int> kept = IndependentContacts(model, data, candidate);
+      VectorXd projected = trial;
+      if (ProjectOntoContacts(model, kept, projected, data)) {
+        bool none_left = true;
+        for (int k = 0; k < m && none_left; ++k) {
+          if (!Contains(kept, k) && ContactFunction(model, data, k) > kFeasible) none_left = false;
         }
-        trial = x.theta + hi * d;
-        if (!ProjectOntoPlane(model, trial, data, a)) {
-          result.message = "could not put the tip on the plane at Newton iteration " +
-                           std::to_string(iter);
+        if (none_left) {
+          for (int k : kept) {
+            if (!Contains(W, k)) entering.push_back(k);
+          }
+          W = kept;
+          trial = projected;
           break;
         }
-        x.active = true;
-        x.lambda = 0.0;
-        x.theta = trial;
-        continue;
       }
+      alpha *= 0.5;
+      trial = theta + alpha * d;
+      if (a > 0) ProjectOntoContacts(model, W, trial, data);
+      ForwardKinematics(model, trial, data);
     }
-    x.theta = trial;
-    if (x.active) {
-      x.lambda = lambda_new;
-      // Keep the tip on the plane against the drift of curvature (data holds x.theta).
-      if (std::abs(ContactFunction(model, data)) > kOnPlane) ProjectOntoPlane(model, x.theta, data, a);
+    if (newton.verbose && !entering.empty()) {
+      std::cerr << "  " << entering.size() << " contacts enter\n";
+    }
+    std::sort(W.begin(), W.end());
+    theta = trial;
+    // Keep the contacts on the surface against the drift of curvature.
+    if (!W.empty()) {
+      ForwardKinematics(model, theta, data);
+      double drift = 0.0;
+      for (int k : W) drift = std::max(drift, std::abs(ContactFunction(model, data, k)));
+      if (drift > 1e-12) ProjectOntoContacts(model, W, theta, data);
     }
   }
   if (!converged && result.message.empty()) {
     result.message = "Newton did not converge in " + std::to_string(max_iter) + " iterations";
   }
-  result.iterations = iter;
-  // Stability: the factorisation at the solution proves it (dense: Cholesky; structured:
-  // inertia); otherwise FinishEquilibrium measures it.
-  bool proven_stable = false;
-  if (converged && kkt.backend() != KktBackend::kSparse) {
-    ForwardKinematics(model, x.theta, data);
-    ComputeLoads(model, u, x.active ? Vec3(x.lambda * normal) : Vec3::Zero(), data);
-    proven_stable = kkt.ProveStable(model, data, x.active);
-  }
-  FinishEquilibrium(model, u, x.theta, x.active ? x.lambda : 0.0, converged, options, data,
-                    &result, &proven_stable);
-  result.solve_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  return result;
+  return finish(converged);
 }
 
 }  // namespace cathplan

@@ -1,13 +1,21 @@
-// Newton's method on the KKT conditions of eq. (3), with the contact as an active set.
+// Newton's method on the KKT conditions of eq. (3), with the contacts as an active set W.
 //
-//   free:     grad U(theta) = 0,                          h(theta) <= 0
-//   contact:  grad U + lambda grad h = 0,  h(theta) = 0,  lambda >= 0
+//   grad U + sum_{k in W} lambda_k grad h_k = 0,   h_k = 0, lambda_k >= 0 (k in W),
+//   h_k <= 0 (k not in W)
 //
-// Each iteration factorises the KKT matrix (kkt_system.h) and takes the Newton (SQP)
-// step, globalised by backtracking on the energy (free) or on the l1 merit U + rho |h|
-// (contact); where the Hessian is not positive definite it is shifted (Levenberg) so that
-// the step descends. The contact enters when a step would cross the plane (the step is
-// cut at the plane) and leaves when the multiplier turns negative.
+// Each iteration factorises the KKT matrix with W's rows (kkt_system.h) and takes the
+// Newton (SQP) step, globalised by backtracking on the energy (free) or on the l1 merit
+// U + rho sum_W |h_k| (contact) with a second-order correction back onto the surface; where
+// the Hessian is not positive definite it is shifted (Levenberg) so that the step descends.
+//
+// The active set is primal: contacts that a step would push through the surface enter W,
+// several at once (the step is projected onto all of them), and the one with the most
+// negative multiplier leaves W (the surface pulls). A primal active set rather than an
+// interior point of our own: a warm start from a nearby equilibrium keeps W and converges
+// in one or two Newton steps (the planner's case), and every iterate is a feasible point
+// with exact complementarity. A contact whose gradient depends on W's (a point of a rigid
+// link lying flat between two others) does not enter: it is held by the others, and the
+// result reports it as degenerate.
 #pragma once
 
 #include "kkt/kkt_system.h"
@@ -31,12 +39,17 @@ struct NewtonWorkspace {
   std::vector<double> residuals;  // of the last solve, one per iteration
 };
 
-/// Solves eq. (3) from `start`; lambda_start is the contact force of the equilibrium the
-/// start came from (0 for none). Statuses: kOk, kUnstable (converged to a point whose
-/// reduced Hessian is not positive definite), kNotConverged (iteration limit, a singular
-/// KKT matrix, a line search that failed; the message says which).
+/// Solves eq. (3) from `start`; lambda_start holds the contact forces of the equilibrium the
+/// start came from, one per contact point (empty for none). Statuses: kOk, kUnstable
+/// (converged to a point whose reduced Hessian is not positive definite), kNotConverged
+/// (iteration limit, a singular KKT matrix, a line search that failed; the message says
+/// which).
 EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const VectorXd& start,
-                                  double lambda_start, const EquilibriumOptions& options,
+                                  const VectorXd& lambda_start, const EquilibriumOptions& options,
+                                  NewtonWorkspace& ws, const NewtonOptions& newton = {});
+/// The same with only the tip's contact force known (0 for none).
+EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const VectorXd& start,
+                                  double lambda_tip, const EquilibriumOptions& options,
                                   NewtonWorkspace& ws, const NewtonOptions& newton = {});
 
 }  // namespace cathplan

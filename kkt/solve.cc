@@ -5,7 +5,15 @@
 namespace cathplan {
 
 EquilibriumResult SolveEquilibrium(const Model& model, const VectorXd& u, const VectorXd& start,
-                                   const EquilibriumOptions& options, double lambda_start,
+                                   const EquilibriumOptions& options, double lambda_tip,
+                                   const std::atomic<bool>* cancel) {
+  VectorXd lambda = VectorXd::Zero(model.num_contacts());
+  if (lambda.size() > 0) lambda[0] = lambda_tip;
+  return SolveEquilibrium(model, u, start, options, lambda, cancel);
+}
+
+EquilibriumResult SolveEquilibrium(const Model& model, const VectorXd& u, const VectorXd& start,
+                                   const EquilibriumOptions& options, const VectorXd& lambda_start,
                                    const std::atomic<bool>* cancel) {
   std::string why;
   if (!options.IsValid(&why) || !CheckEquilibriumInput(model, u, start, &why)) {
@@ -16,7 +24,8 @@ EquilibriumResult SolveEquilibrium(const Model& model, const VectorXd& u, const 
     return r;
   }
   WarmStart warm;
-  warm.enabled = start.size() > 0 && start.norm() > 0.0 && lambda_start > 0.0;
+  warm.enabled = start.size() > 0 && start.norm() > 0.0 && lambda_start.size() > 0 &&
+                 lambda_start.maxCoeff() > 0.0;
   warm.lambda = lambda_start;
   switch (options.solver) {
     case SolverKind::kNlopt:

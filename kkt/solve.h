@@ -13,9 +13,14 @@
 namespace cathplan {
 
 /// Validates u and start (an INVALID_REQUEST result names the field), then solves eq. (3).
-/// `lambda_start` is the contact force of the equilibrium `start` came from (warm start).
+/// `lambda_start` holds the contact forces of the equilibrium `start` came from, one per
+/// contact point (warm start; empty: none).
 EquilibriumResult SolveEquilibrium(const Model& model, const VectorXd& u, const VectorXd& start,
-                                   const EquilibriumOptions& options, double lambda_start = 0.0,
+                                   const EquilibriumOptions& options, const VectorXd& lambda_start,
+                                   const std::atomic<bool>* cancel = nullptr);
+/// The same with only the tip's contact force known (0: none).
+EquilibriumResult SolveEquilibrium(const Model& model, const VectorXd& u, const VectorXd& start,
+                                   const EquilibriumOptions& options, double lambda_tip = 0.0,
                                    const std::atomic<bool>* cancel = nullptr);
 
 }  // namespace cathplan

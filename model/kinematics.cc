@@ -23,6 +23,9 @@ Data::Data(const Model& model) {
   tau.assign(n + 1, Vec3::Zero());
   T.assign(n + 1, Mat3::Zero());
   link_magnetic.assign(n + 1, Vec3::Zero());
+  contact_point.assign(model.num_contacts(), Vec3::Zero());
+  contact.assign(model.num_contacts(), SurfaceValue());
+  contact_lambda = VectorXd::Zero(model.num_contacts());
 }
 
 void ForwardKinematics(const Model& model, const VectorXd& theta, Data& data) {
@@ -40,6 +43,13 @@ void ForwardKinematics(const Model& model, const VectorXd& theta, Data& data) {
     data.S[i] = data.R[i - 1] * so3::RightJacobian(phi, c).transpose();
   }
   data.tip = data.p[n] + data.R[n].col(2) * model.link_length[n];
+  if (model.surface) {
+    for (int k = 0; k < model.num_contacts(); ++k) {
+      const ContactPoint& c = model.contacts[k];
+      data.contact_point[k] = data.p[c.link] + data.R[c.link].col(2) * c.distance;
+      data.contact[k] = model.surface->Evaluate(data.contact_point[k]);
+    }
+  }
 }
 
 namespace {
@@ -67,7 +77,10 @@ void ForEachLoad(const Model& model, const VectorXd& u, const Data& data,
 
 }  // namespace
 
-void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data& data) {
+namespace {
+
+void ComputeLoadsImpl(const Model& model, const VectorXd& u, const Vec3& f_tip,
+                      const VectorXd* lambda, Data& data) {
   const int n = model.num_joints();
   assert(u.size() == model.num_currents());
   // Per link j: total force, moment about the origin, sum hat(F) hat(q), magnetic moment.
@@ -94,6 +107,17 @@ void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data
   });
   if (f_tip.squaredNorm() > 0.0) add_force(n, data.tip, f_tip);
   data.tip_force = f_tip;
+  data.contact_lambda.setZero(model.num_contacts());
+  if (lambda && lambda->size() > 0) {
+    assert(lambda->size() == model.num_contacts());
+    data.contact_lambda = *lambda;
+    for (int k = 0; k < model.num_contacts(); ++k) {
+      const double l = (*lambda)[k];
+      if (l != 0.0) {
+        add_force(model.contacts[k].link, data.contact_point[k], Vec3(-l * data.contact[k].grad));
+      }
+    }
+  }
 
   const Mat3 hat_B = Hat(model.field);
   Vec3 F_cum = Vec3::Zero(), M_cum = Vec3::Zero();
@@ -110,6 +134,17 @@ void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data
   data.force[0].setZero();
   data.tau[0].setZero();
   data.T[0].setZero();
+}
+
+}  // namespace
+
+void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data& data) {
+  ComputeLoadsImpl(model, u, f_tip, nullptr, data);
+}
+
+void ComputeLagrangianLoads(const Model& model, const VectorXd& u, const VectorXd& lambda,
+                            Data& data) {
+  ComputeLoadsImpl(model, u, Vec3::Zero(), &lambda, data);
 }
 
 double Energy(const Model& model, const VectorXd& u, const Data& data) {
@@ -156,6 +191,30 @@ void Hessian(const Model& model, const Data& data, Eigen::Ref<MatrixXd> hess) {
       hess.block<3, 3>(3 * (j - 1), 3 * (i - 1)) = H_ij.transpose();
     }
   }
+  AddContactCurvature(model, data, hess);
+}
+
+bool HasContactCurvature(const Model& model, const Data& data) {
+  if (!model.surface || model.surface->is_flat()) return false;
+  for (int k = 0; k < data.contact_lambda.size(); ++k) {
+    if (data.contact_lambda[k] != 0.0) return true;
+  }
+  return false;
+}
+
+void AddContactCurvature(const Model& model, const Data& data, Eigen::Ref<MatrixXd> hess) {
+  if (!HasContactCurvature(model, data)) return;
+  const int N = model.num_dofs();
+  MatrixXd J(3, N);
+  for (int k = 0; k < model.num_contacts(); ++k) {
+    const double l = data.contact_lambda[k];
+    if (l == 0.0) continue;
+    const int cols = 3 * std::min(model.contacts[k].link, model.num_joints());
+    if (cols == 0) continue;
+    ContactPointJacobian(model, data, k, J);
+    const MatrixXd CJ = (l * data.contact[k].hess) * J.leftCols(cols);
+    hess.topLeftCorner(cols, cols).noalias() += J.leftCols(cols).transpose() * CJ;
+  }
 }
 
 void ActuationMatrix(const Model& model, const Data& data, Eigen::Ref<MatrixXd> dgrad_du) {
@@ -178,28 +237,53 @@ void TipJacobian(const Model& model, const Data& data, Eigen::Ref<MatrixXd> J_ti
   }
 }
 
-double ContactFunction(const Model& model, const Data& data) {
-  if (!model.plane) return 0.0;
-  return model.plane->normal.dot(model.plane->point - data.tip);
+void ContactPointJacobian(const Model& model, const Data& data, int k,
+                          Eigen::Ref<MatrixXd> J_point_theta) {
+  const int n = model.num_joints();
+  const int link = model.contacts[k].link;
+  const Vec3& q = data.contact_point[k];
+  for (int i = 1; i <= n; ++i) {
+    if (i <= link) {
+      J_point_theta.block<3, 3>(0, 3 * (i - 1)) = -Hat(q - data.p[i]) * data.S[i];
+    } else {
+      J_point_theta.block<3, 3>(0, 3 * (i - 1)).setZero();
+    }
+  }
 }
 
-void ContactGradient(const Model& model, const Data& data, Eigen::Ref<VectorXd> grad_h) {
+double ContactFunction(const Model& model, const Data& data, int k) {
+  if (!model.surface) return 0.0;
+  return data.contact[k].h;
+}
+
+void ContactGradient(const Model& model, const Data& data, int k, Eigen::Ref<VectorXd> grad_h) {
   const int n = model.num_joints();
-  if (!model.plane) {
+  if (!model.surface) {
     grad_h.setZero();
     return;
   }
-  const Vec3& nrm = model.plane->normal;
+  const int link = model.contacts[k].link;
+  const Vec3& q = data.contact_point[k];
+  const Vec3& g = data.contact[k].grad;
   for (int i = 1; i <= n; ++i) {
-    // -(J_i)^T n with J_i = -hat(x - p_i) S_i.
-    grad_h.segment<3>(3 * (i - 1)) = -data.S[i].transpose() * (data.tip - data.p[i]).cross(nrm);
+    // J_i^T g with J_i = -hat(q - p_i) S_i.
+    if (i <= link) {
+      grad_h.segment<3>(3 * (i - 1)) = data.S[i].transpose() * (q - data.p[i]).cross(g);
+    } else {
+      grad_h.segment<3>(3 * (i - 1)).setZero();
+    }
   }
 }
 
+void ContactGradients(const Model& model, const Data& data, const std::vector<int>& points,
+                      MatrixXd* A) {
+  A->resize(model.num_dofs(), static_cast<int>(points.size()));
+  for (size_t c = 0; c < points.size(); ++c) ContactGradient(model, data, points[c], A->col(c));
+}
+
 Eigen::Vector2d SurfaceCoordinates(const Model& model, const Data& data) {
-  assert(model.plane);
-  const Vec3 d = data.tip - model.plane->point;
-  return {model.plane->e1.dot(d), model.plane->e2.dot(d)};
+  assert(model.chart);
+  return model.chart->Coordinates(data.tip);
 }
 
 }  // namespace cathplan

@@ -33,16 +33,29 @@ struct Data {
   std::vector<Mat3> T;            // T_i = d tau_i / d omega for a rigid rotation about p_i
   Vec3 tip_force = Vec3::Zero();  // the extra tip force the loads were computed with
   std::vector<Vec3> link_magnetic;  // scratch: spatial magnetic moment on each link
+
+  // Contacts (ForwardKinematics, with a surface): per contact point k of model.contacts.
+  std::vector<Vec3> contact_point;          // q_k (m)
+  std::vector<SurfaceValue> contact;        // h, grad h, Hess h at q_k
+  /// The multipliers lambda_k (N) the loads were computed with (ComputeLoads): the contact
+  /// force -lambda_k grad h(q_k) acts at q_k; Hessian() adds their curvature term.
+  VectorXd contact_lambda;
 };
 
-/// R, p, tip and S for configuration theta (3n). Eq. (2), (5).
+/// R, p, tip and S for configuration theta (3n), eq. (2), (5); with a surface also every
+/// contact point q_k and h, grad h, Hess h there.
 void ForwardKinematics(const Model& model, const VectorXd& theta, Data& data);
 
 /// The loads on the chain at currents u (3m), after ForwardKinematics: gravity, point
-/// forces, magnetic moments and an extra spatial tip force f_tip (N). With
-/// f_tip = lambda n the loads are those of the Lagrangian U + lambda h (h is the
-/// potential of a unit force n at the tip, up to a constant).
+/// forces, magnetic moments and an extra spatial tip force f_tip (N).
 void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data& data);
+
+/// The loads of the Lagrangian U + sum_k lambda_k h_k (eq. 8): those above and, at every
+/// contact point with lambda_k != 0, the force -lambda_k grad h(q_k) (N). lambda has
+/// num_contacts() entries (empty: none). Gradient() is then grad of the Lagrangian and
+/// Hessian() its Hessian, the surface's curvature term included.
+void ComputeLagrangianLoads(const Model& model, const VectorXd& u, const VectorXd& lambda,
+                            Data& data);
 
 /// U(theta, u) of eq. (3a) (J), absolute: no constant dropped. Needs ForwardKinematics.
 double Energy(const Model& model, const VectorXd& u, const Data& data);
@@ -52,12 +65,22 @@ double Energy(const Model& model, const VectorXd& u, const Data& data);
 void Gradient(const Model& model, const Data& data, Eigen::Ref<VectorXd> grad);
 
 /// The exact Hessian (3n x 3n, symmetric) of what Gradient differentiates:
-/// H_ij = -S_i^T T_j S_j (i < j), H_ii = K_i - d(J_r(phi_i) v_i)/dphi_i - S_i^T T_i S_i.
+/// H_ij = -S_i^T T_j S_j (i < j), H_ii = K_i - d(J_r(phi_i) v_i)/dphi_i - S_i^T T_i S_i,
+/// plus the curvature term sum_k lambda_k J_k^T (Hess h)(q_k) J_k of the contact loads
+/// (ContactCurvature).
 void Hessian(const Model& model, const Data& data, Eigen::Ref<MatrixXd> hess);
 
-/// The diagonal block H_jj of Hessian() alone (joint j = 1..n), O(1): with the blocks
-/// S_j, T_j of Data it is all a structured or sparse KKT solve needs.
+/// The diagonal block H_jj of the loads' part of Hessian() alone (joint j = 1..n), O(1),
+/// without the contact curvature: with the blocks S_j, T_j of Data and the low-rank
+/// curvature terms it is all a structured or sparse KKT solve needs.
 Mat3 HessianDiagonalBlock(const Model& model, const Data& data, int j);
+
+/// Whether the contact loads in `data` have a curvature term (a curved surface and some
+/// lambda_k != 0).
+bool HasContactCurvature(const Model& model, const Data& data);
+
+/// hess += sum_k lambda_k J_k^T (Hess h)(q_k) J_k over the contact loads in `data`.
+void AddContactCurvature(const Model& model, const Data& data, Eigen::Ref<MatrixXd> hess);
 
 /// d(grad U)/du (3n x 3m), independent of u (Appendix A): the block of joint i and
 /// actuator k is S_i^T hat(B) R_j(k) C_k S_k when j(k) >= i. Needs ForwardKinematics.
@@ -66,13 +89,28 @@ void ActuationMatrix(const Model& model, const Data& data, Eigen::Ref<MatrixXd> 
 /// J_k = dx/dtheta (3 x 3n), eq. (7e): the block of joint i is -hat(x - p_i) S_i.
 void TipJacobian(const Model& model, const Data& data, Eigen::Ref<MatrixXd> J_tip_theta);
 
-/// h(theta) = n^T (p0 - x) (m); 0 without a surface. Needs ForwardKinematics.
-double ContactFunction(const Model& model, const Data& data);
+/// dq_k/dtheta (3 x 3n) of contact point k: the block of joint i <= link is
+/// -hat(q_k - p_i) S_i, zero beyond (eq. 7e at q_k).
+void ContactPointJacobian(const Model& model, const Data& data, int k,
+                          Eigen::Ref<MatrixXd> J_point_theta);
 
-/// grad h = -J_k^T n (3n). Needs ForwardKinematics.
-void ContactGradient(const Model& model, const Data& data, Eigen::Ref<VectorXd> grad_h);
+/// h_k(theta) = h(q_k) (m) of contact point k (0 = the tip); 0 without a surface. Needs
+/// ForwardKinematics.
+double ContactFunction(const Model& model, const Data& data, int k = 0);
 
-/// y = [e1 e2]^T (x - p0) (m). Needs ForwardKinematics and a surface.
+/// grad_theta h_k = J_k^T grad h(q_k) (3n); zero beyond the point's link. Needs
+/// ForwardKinematics.
+void ContactGradient(const Model& model, const Data& data, int k, Eigen::Ref<VectorXd> grad_h);
+inline void ContactGradient(const Model& model, const Data& data, Eigen::Ref<VectorXd> grad_h) {
+  ContactGradient(model, data, 0, grad_h);
+}
+
+/// The columns grad_theta h_k for k in `points` (3n x |points|).
+void ContactGradients(const Model& model, const Data& data, const std::vector<int>& points,
+                      MatrixXd* A);
+
+/// y = [e1 e2]^T (x - o) (m) of the tip in the model's chart. Needs ForwardKinematics and
+/// a chart.
 Eigen::Vector2d SurfaceCoordinates(const Model& model, const Data& data);
 
 }  // namespace cathplan

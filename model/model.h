@@ -6,6 +6,7 @@
 // validate every rule of model.md; code that holds a Model may rely on them.
 #pragma once
 
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -13,6 +14,8 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <Eigen/LU>
+
+#include "model/surface.h"
 
 namespace cathplan {
 
@@ -37,13 +40,22 @@ struct PointForce {
   Vec3 force = Vec3::Zero();
 };
 
-/// The plane h = n^T (p0 - x) <= 0; surface coordinates y = [e1 e2]^T (x - p0).
-struct Plane {
-  Vec3 point = Vec3::Zero();   // p0 (m)
-  Vec3 normal = Vec3::UnitZ(); // n, towards the free side
-  Vec3 e1 = Vec3::UnitX();
-  Vec3 e2 = Vec3::UnitY();     // n x e1
+/// A point of the chain that may touch the surface: q = p_link + R_link [0, 0, distance]
+/// (contact.md § Which points touch). contacts[0] is always the tip.
+struct ContactPoint {
+  int link = 0;
+  double distance = 0.0;  // (m) from the link's proximal end
+  std::string name;       // "tip", "joint 3", "link 2 @ 0.5"
 };
+
+/// Quasistatic Coulomb friction (contact.md § Friction): 0 <= mu_k <= mu_s.
+struct Friction {
+  double mu_s = 0.0;
+  double mu_k = 0.0;
+  bool enabled() const { return mu_s > 0.0; }
+};
+
+enum class ContactMode { kTip, kBody };
 
 struct Model {
   std::string name;
@@ -57,12 +69,23 @@ struct Model {
   std::vector<PointForce> forces;
   Vec3 field = Vec3::Zero();               // B (T), spatial
   Vec3 gravity = Vec3::Zero();             // g (m/s^2), spatial
-  std::optional<Plane> plane;              // absent: free space
+  // The surface (model/surface.h); null: free space.
+  std::shared_ptr<const Surface> surface;
+  /// Surface coordinates: always for a plane (origin = its point, e1 = its axis); for other
+  /// shapes when the model names an origin and an axis.
+  std::optional<SurfaceChart> chart;
+  ContactMode contact_mode = ContactMode::kTip;
+  int link_samples = 0;
+  /// The points that may touch, tip first; empty without a surface. Points on link 0 are
+  /// clamped (they cannot move) and are checked to lie on the free side instead.
+  std::vector<ContactPoint> contacts;
+  Friction friction;
 
   int num_joints() const { return static_cast<int>(stiffness.size()); }
   int num_dofs() const { return 3 * num_joints(); }
   int num_currents() const { return 3 * static_cast<int>(actuators.size()); }
-  bool has_surface() const { return plane.has_value(); }
+  int num_contacts() const { return static_cast<int>(contacts.size()); }
+  bool has_surface() const { return surface != nullptr; }
   /// Total length from base to tip (m).
   double length() const;
 };

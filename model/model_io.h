@@ -8,12 +8,23 @@
 
 namespace cathplan {
 
-/// Validates every rule of model.md and fills *model. On a broken rule returns false and
-/// names the field and the rule in *error ("links[3].length must be > 0").
-bool ModelFromProto(const v1::Model& proto, Model* model, std::string* error);
+/// Where a model came from, for what it may refer to.
+struct ModelSource {
+  /// A mesh's `file` may be read only for a local model file (the command line, or a file
+  /// of `serve --models DIR`), relative to this folder and confined to it; a model sent to
+  /// the server carries its mesh inline (contact.md).
+  bool allow_files = false;
+  std::string base_dir;
+};
+
+/// Validates every rule of model.md and contact.md and fills *model. On a broken rule
+/// returns false and names the field and the rule in *error ("links[3].length must be > 0").
+bool ModelFromProto(const v1::Model& proto, Model* model, std::string* error,
+                    const ModelSource& source = {});
 
 /// Parses proto3 JSON (unknown fields are an error), then validates.
-bool ParseModelJson(const std::string& json, v1::Model* proto, Model* model, std::string* error);
+bool ParseModelJson(const std::string& json, v1::Model* proto, Model* model, std::string* error,
+                    const ModelSource& source = {});
 
 /// Reads a model file, or a bundled model by name (`paper-catheter`): the name wins only
 /// when no such file exists.

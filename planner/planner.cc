@@ -201,7 +201,11 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 
   std::string why;
   if (!options.IsValid(&why)) return finish(Status::kInvalidRequest, why);
-  if (!model.plane) return finish(Status::kInvalidRequest, "the model has no surface to plan on");
+  if (!model.has_surface()) return finish(Status::kInvalidRequest, "the model has no surface to plan on");
+  if (!model.chart) {
+    return finish(Status::kInvalidRequest,
+                  "the surface has no chart to plan in: give surface.origin and surface.axis");
+  }
   if (via.empty()) return finish(Status::kInvalidRequest, "via_points must not be empty");
   for (size_t i = 0; i < via.size(); ++i) {
     if (!via[i].allFinite()) {
@@ -231,14 +235,18 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                       const VectorXd& u) {
     const auto ts = Clock::now();
     EquilibriumResult r;
+    const VectorXd prev_lambda = prev.contacts.empty() ? VectorXd::Zero(model.num_contacts()) : prev.lambda();
     if (J) {
       const VectorXd predicted = prev.theta + J->dtheta_du * du;
-      const double lambda = std::max(0.0, prev.contact_force + J->dlambda_du.dot(du));
+      VectorXd lambda = prev_lambda;
+      for (size_t c = 0; c < J->active.size(); ++c) {
+        lambda[J->active[c]] = std::max(0.0, lambda[J->active[c]] + J->dlambdas_du.row(c).dot(du));
+      }
       r = SolveWithNewton(model, u, predicted, lambda, eq_options, ws);
     }
-    if (!r.is_success()) r = SolveWithNewton(model, u, prev.theta, prev.contact_force, eq_options, ws);
+    if (!r.is_success()) r = SolveWithNewton(model, u, prev.theta, prev_lambda, eq_options, ws);
     if (!r.is_success()) {
-      WarmStart warm{prev.contact_force > 0.0, prev.contact_force};
+      WarmStart warm{prev_lambda.size() > 0 && prev_lambda.maxCoeff() > 0.0, prev_lambda};
       r = SolveWithIpopt(model, u, prev.theta, eq_options, warm);
     }
     plan.simulate_seconds += Seconds(ts);
@@ -337,7 +345,9 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   };
 
   const double sigma = options.step;
-  const Vec3 n = model.plane->normal;
+  const SurfaceChart& chart = *model.chart;
+  // Far enough along the chart's normal to find the surface for any via point of a path.
+  const double reach = model.length();
   // Approach: drive the tip onto the surface (free-space tip Jacobian), aiming a little
   // past the plane so that the re-solve lands in contact, and towards the first via point
   // along the plane: a tip pushed straight down in a plane of symmetry can land on a
@@ -351,8 +361,11 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       }
       // Aim at the first via point itself, a quarter step below the plane: the tip lands
       // near it, where the path starts (landing far from it can leave a fold between).
-      const Vec3 target = model.plane->point + model.plane->e1 * via[0][0] +
-                          model.plane->e2 * via[0][1] - n * (0.25 * sigma);
+      Vec3 on_surface;
+      if (!ChartPoint(*model.surface, chart, via[0], reach, &on_surface)) {
+        return finish(Status::kUnreachable, ViaName(0, via[0]) + " is not on the surface: the chart point has no surface point along the normal");
+      }
+      const Vec3 target = on_surface - model.surface->FreeNormal(on_surface) * (0.25 * sigma);
       Vec3 dx3 = target - eq.tip;
       if (dx3.norm() > sigma) dx3 *= sigma / dx3.norm();
       const VectorXd dx = dx3;

@@ -335,7 +335,7 @@ grpc::Status CatheterPlannerService::Plan(grpc::ServerContext* context, const v1
     std::shared_ptr<const Model> model;
     grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
     if (!s.ok()) return s;
-    if (!model->plane) return Invalid("model has no surface to plan on");
+    if (!model->has_surface()) return Invalid("model has no surface to plan on");
     const auto& via_points = request->via_points();
     if (via_points.empty()) return Invalid("via_points must not be empty");
     if (via_points.size() > options_.max_via_points) {

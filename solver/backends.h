@@ -9,10 +9,11 @@
 
 namespace cathplan {
 
-/// An optional warm start: the multiplier of a nearby solution (Ipopt's init_lambda).
+/// An optional warm start: the multipliers of a nearby solution, one per contact point
+/// (Ipopt's init_lambda).
 struct WarmStart {
   bool enabled = false;
-  double lambda = 0.0;
+  VectorXd lambda;
 };
 
 /// Ipopt 3.11 with MUMPS. Debian's Ipopt is not thread-safe: every call holds one
@@ -23,8 +24,9 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
                                  const WarmStart& warm = {},
                                  const std::atomic<bool>* cancel = nullptr);
 
-/// NLopt: SLSQP with the surface constraint, or L-BFGS when there is no surface. NLopt
-/// returns no multiplier: lambda is the least-squares fit of eq. (8), clipped at 0.
+/// NLopt: SLSQP with one constraint per contact point, or L-BFGS when there is no surface.
+/// NLopt returns no multipliers: they are the non-negative least-squares fit of eq. (8)
+/// over the contacts on the surface.
 EquilibriumResult SolveWithNlopt(const Model& model, const VectorXd& u, const VectorXd& start,
                                  const EquilibriumOptions& options);
 

@@ -85,35 +85,58 @@ bool CheckEquilibriumInput(const Model& model, const VectorXd& u, const VectorXd
   return true;
 }
 
-bool ProjectOntoPlane(const Model& model, VectorXd& theta, Data& data, VectorXd& a) {
-  a.resize(model.num_dofs());
-  for (int k = 0; k < 20; ++k) {
-    ForwardKinematics(model, theta, data);
-    const double h = ContactFunction(model, data);
-    if (std::abs(h) <= 1e-14) return true;
-    ContactGradient(model, data, a);
-    const double aa = a.squaredNorm();
-    if (!(aa > 0.0)) return false;
-    theta -= a * (h / aa);
-  }
-  ForwardKinematics(model, theta, data);
-  return std::abs(ContactFunction(model, data)) <= 1e-12;
+VectorXd EquilibriumResult::lambda() const {
+  VectorXd l(contacts.size());
+  for (size_t k = 0; k < contacts.size(); ++k) l[k] = contacts[k].force;
+  return l;
 }
 
-double ReducedHessianMinEigenvalue(const Model& model, const Data& data, bool active) {
+std::vector<int> EquilibriumResult::active_contacts() const {
+  std::vector<int> active;
+  for (size_t k = 0; k < contacts.size(); ++k) {
+    if (contacts[k].in_contact) active.push_back(static_cast<int>(k));
+  }
+  return active;
+}
+
+bool ProjectOntoContacts(const Model& model, const std::vector<int>& active, VectorXd& theta,
+                         Data& data) {
+  const int a = static_cast<int>(active.size());
+  VectorXd h(a);
+  MatrixXd A;
+  for (int k = 0; k < 20; ++k) {
+    ForwardKinematics(model, theta, data);
+    for (int c = 0; c < a; ++c) h[c] = ContactFunction(model, data, active[c]);
+    if (a == 0 || h.cwiseAbs().maxCoeff() <= 1e-14) return true;
+    ContactGradients(model, data, active, &A);
+    if (!(A.squaredNorm() > 0.0)) return false;
+    // The least-norm step with A^T dtheta = h (dependent gradients allowed).
+    const VectorXd step = Eigen::CompleteOrthogonalDecomposition<MatrixXd>(A.transpose()).solve(h);
+    if (!step.allFinite()) return false;
+    theta -= step;
+  }
+  ForwardKinematics(model, theta, data);
+  for (int c = 0; c < a; ++c) h[c] = ContactFunction(model, data, active[c]);
+  return h.cwiseAbs().maxCoeff() <= 1e-12;
+}
+
+double ReducedHessianMinEigenvalue(const Model& model, const Data& data,
+                                   const std::vector<int>& active) {
   const int N = model.num_dofs();
   MatrixXd H(N, N);
   Hessian(model, data, H);
-  if (active) {
-    VectorXd a(N);
-    ContactGradient(model, data, a);
-    if (a.norm() > 0.0) {
-      // Z: an orthonormal basis of a's orthogonal complement, from a Householder QR.
-      Eigen::HouseholderQR<MatrixXd> qr(a);
+  if (!active.empty()) {
+    MatrixXd A;
+    ContactGradients(model, data, active, &A);
+    // Z: an orthonormal basis of the tangent space {d : A^T d = 0}, from a rank-revealing QR.
+    Eigen::ColPivHouseholderQR<MatrixXd> qr(A);
+    qr.setThreshold(1e-10);
+    const int rank = static_cast<int>(qr.rank());
+    if (rank >= N) return std::numeric_limits<double>::infinity();
+    if (rank > 0) {
       const MatrixXd Q = qr.householderQ();
-      const MatrixXd Z = Q.rightCols(N - 1);
+      const MatrixXd Z = Q.rightCols(N - rank);
       const MatrixXd Hz = Z.transpose() * H * Z;
-      if (N == 1) return std::numeric_limits<double>::infinity();
       return Eigen::SelfAdjointEigenSolver<MatrixXd>(Hz, Eigen::EigenvaluesOnly)
           .eigenvalues()
           .minCoeff();
@@ -122,42 +145,97 @@ double ReducedHessianMinEigenvalue(const Model& model, const Data& data, bool ac
   return Eigen::SelfAdjointEigenSolver<MatrixXd>(H, Eigen::EigenvaluesOnly).eigenvalues().minCoeff();
 }
 
+namespace {
+
+// A contact in contact with a force at or below this (N) has no force to speak of: it is
+// reported as degenerate (zero force at zero gap).
+constexpr double kZeroForce = 1e-12;
+// A contact gradient whose part orthogonal to the other active gradients is below this
+// fraction of its norm is dependent on them (a point on a rigid link between two others).
+constexpr double kDependentGradient = 1e-6;
+
+}  // namespace
+
 void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& theta,
-                       double lambda, bool converged, const EquilibriumOptions& options,
+                       const VectorXd& lambda_in, bool converged, const EquilibriumOptions& options,
                        Data& data, EquilibriumResult* result, const bool* known_stable) {
   const int N = model.num_dofs();
+  const int m = model.num_contacts();
   result->theta = theta;
   ForwardKinematics(model, theta, data);
   result->tip = data.tip;
   result->energy = Energy(model, u, data);
-  if (model.plane) {
-    result->surface_coords = SurfaceCoordinates(model, data);
-    result->contact_gap = ContactFunction(model, data);
-    result->in_contact = std::abs(result->contact_gap) <= kContactTolerance;
+  result->surface_coords = model.chart ? SurfaceCoordinates(model, data) : Eigen::Vector2d::Zero();
+  result->contacts.assign(m, ContactState());
+  VectorXd lambda = VectorXd::Zero(m);
+  std::vector<int> active;
+  for (int k = 0; k < m; ++k) {
+    ContactState& c = result->contacts[k];
+    c.position = data.contact_point[k];
+    c.gap = ContactFunction(model, data, k);
+    c.in_contact = std::abs(c.gap) <= kContactTolerance;
+    // Complementarity: no force off the surface.
+    if (c.in_contact) {
+      if (lambda_in.size() == m) lambda[k] = lambda_in[k];
+      c.force = lambda[k];
+      active.push_back(k);
+    }
+  }
+  if (m > 0) {
+    result->contact_gap = result->contacts[0].gap;
+    result->in_contact = result->contacts[0].in_contact;
+    result->contact_force = result->contacts[0].force;
   } else {
-    result->surface_coords.setZero();
     result->contact_gap = 0.0;
     result->in_contact = false;
-    lambda = 0.0;
+    result->contact_force = 0.0;
   }
-  if (!result->in_contact) lambda = 0.0;  // complementarity: no force off the surface
-  result->contact_force = lambda;
 
-  VectorXd grad(N), grad_h(N);
+  VectorXd grad(N), grad_h(N), grad_L(N);
   ComputeLoads(model, u, Vec3::Zero(), data);
   Gradient(model, data, grad);
-  ContactGradient(model, data, grad_h);
+  grad_L = grad;
+  MatrixXd A;
+  ContactGradients(model, data, active, &A);
+  for (size_t c = 0; c < active.size(); ++c) grad_L += lambda[active[c]] * A.col(c);
   const double scale = std::max(1.0, grad.norm());
-  result->kkt_residual = (grad + lambda * grad_h).norm() / scale;
+  result->kkt_residual = grad_L.norm() / scale;
+
+  // Degenerate contacts: zero force, or a gradient dependent on the others'.
+  std::string degenerate;
+  bool any_dependent = false;
+  if (active.size() > 1) {
+    Eigen::ColPivHouseholderQR<MatrixXd> qr(A);
+    qr.setThreshold(kDependentGradient);
+    any_dependent = qr.rank() < static_cast<Eigen::Index>(active.size());
+  }
+  for (size_t c = 0; c < active.size(); ++c) {
+    ContactState& st = result->contacts[active[c]];
+    bool dependent = false;
+    if (any_dependent) {
+      MatrixXd others(N, static_cast<int>(active.size()) - 1);
+      for (size_t o = 0, col = 0; o < active.size(); ++o) {
+        if (o != c) others.col(col++) = A.col(o);
+      }
+      const VectorXd a = A.col(c);
+      const VectorXd fit = others * Eigen::CompleteOrthogonalDecomposition<MatrixXd>(others).solve(a);
+      dependent = (a - fit).norm() <= kDependentGradient * a.norm();
+    }
+    if (st.force <= kZeroForce || dependent) {
+      st.degenerate = true;
+      degenerate += (degenerate.empty() ? "" : ", ") + model.contacts[active[c]].name +
+                    (dependent ? " (gradient dependent on the other contacts')" : " (zero force)");
+    }
+  }
 
   if (known_stable && *known_stable) {
     result->stable = true;
   } else if (options.check_stability) {
-    ComputeLoads(model, u, model.plane ? Vec3(lambda * model.plane->normal) : Vec3::Zero(), data);
+    ComputeLagrangianLoads(model, u, lambda, data);
     // A tolerance relative to the stiffness: eigenvalues of K are the scale of H.
     double k_min = std::numeric_limits<double>::infinity();
     for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
-    const double min_eig = ReducedHessianMinEigenvalue(model, data, result->in_contact);
+    const double min_eig = ReducedHessianMinEigenvalue(model, data, active);
     result->stable = min_eig > 1e-10 * k_min;
   } else {
     result->stable = true;
@@ -175,6 +253,10 @@ void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& th
                       " is not positive definite on the tangent space (a saddle)";
   } else {
     result->status = Status::kOk;
+  }
+  if (!degenerate.empty()) {
+    result->message += (result->message.empty() ? "" : "; ") + std::string("degenerate contacts: ") +
+                       degenerate;
   }
 }
 

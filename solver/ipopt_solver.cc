@@ -21,21 +21,27 @@ std::mutex& IpoptMutex() {
   return mutex;
 }
 
-// Eq. (3) as an Ipopt TNLP: variables theta (3n), one constraint h(theta) <= 0 when there
-// is a surface, the exact Hessian of the Lagrangian obj_factor U + lambda h, dense lower
-// triangle.
+// Eq. (3) as an Ipopt TNLP in the joint angles (the "reduced" formulation): variables theta
+// (3n), one constraint h_k(theta) <= 0 per contact point (the tip, or the tip and the body),
+// whose row holds the 3 link_k entries it depends on, and the exact Hessian of the
+// Lagrangian obj_factor U + sum_k lambda_k h_k, dense lower triangle.
 class EquilibriumNlp : public Ipopt::TNLP {
  public:
   EquilibriumNlp(const Model& model, const VectorXd& u, const VectorXd& start,
                  const WarmStart& warm, const std::atomic<bool>* cancel)
       : x_(start), model_(model), u_(u), start_(start), warm_(warm), cancel_(cancel),
-        data_(model), N_(model.num_dofs()), m_(model.plane ? 1 : 0) {}
+        data_(model), N_(model.num_dofs()), m_(model.num_contacts()) {
+    for (int k = 0; k < m_; ++k) {
+      cols_.push_back(3 * std::min(model.contacts[k].link, model.num_joints()));
+      nnz_jac_ += cols_.back();
+    }
+  }
 
   bool get_nlp_info(Index& n, Index& m, Index& nnz_jac_g, Index& nnz_h_lag,
                     IndexStyleEnum& index_style) override {
     n = N_;
     m = m_;
-    nnz_jac_g = m_ * N_;
+    nnz_jac_g = nnz_jac_;
     nnz_h_lag = N_ * (N_ + 1) / 2;
     index_style = C_STYLE;
     return true;
@@ -47,9 +53,9 @@ class EquilibriumNlp : public Ipopt::TNLP {
       x_l[i] = -2e19;
       x_u[i] = 2e19;
     }
-    if (m == 1) {
-      g_l[0] = -2e19;
-      g_u[0] = 0.0;
+    for (Index k = 0; k < m; ++k) {
+      g_l[k] = -2e19;
+      g_u[k] = 0.0;
     }
     return true;
   }
@@ -61,7 +67,11 @@ class EquilibriumNlp : public Ipopt::TNLP {
       std::fill(z_L, z_L + n, 0.0);
       std::fill(z_U, z_U + n, 0.0);
     }
-    if (init_lambda && m == 1) lambda[0] = warm_.lambda;
+    if (init_lambda) {
+      for (Index k = 0; k < m; ++k) {
+        lambda[k] = k < warm_.lambda.size() ? warm_.lambda[k] : 0.0;
+      }
+    }
     return true;
   }
 
@@ -81,7 +91,7 @@ class EquilibriumNlp : public Ipopt::TNLP {
 
   bool eval_g(Index n, const Number* x, bool new_x, Index m, Number* g) override {
     Update(n, x, new_x);
-    if (m == 1) g[0] = ContactFunction(model_, data_);
+    for (Index k = 0; k < m; ++k) g[k] = ContactFunction(model_, data_, k);
     return true;
   }
 
@@ -89,15 +99,22 @@ class EquilibriumNlp : public Ipopt::TNLP {
                   Index* jCol, Number* values) override {
     if (m == 0) return true;
     if (values == nullptr) {
-      for (Index j = 0; j < n; ++j) {
-        iRow[j] = 0;
-        jCol[j] = j;
+      Index e = 0;
+      for (Index k = 0; k < m; ++k) {
+        for (Index j = 0; j < cols_[k]; ++j, ++e) {
+          iRow[e] = k;
+          jCol[e] = j;
+        }
       }
       return true;
     }
     Update(n, x, new_x);
-    Eigen::Map<VectorXd> a(values, n);
-    ContactGradient(model_, data_, a);
+    if (grad_h_.size() != n) grad_h_.resize(n);
+    Index e = 0;
+    for (Index k = 0; k < m; ++k) {
+      ContactGradient(model_, data_, k, grad_h_);
+      for (Index j = 0; j < cols_[k]; ++j) values[e++] = grad_h_[j];
+    }
     return true;
   }
 
@@ -115,22 +132,22 @@ class EquilibriumNlp : public Ipopt::TNLP {
       return true;
     }
     Update(n, x, new_x);
-    const double lam = (m == 1) ? lambda[0] : 0.0;
+    const VectorXd lam = m > 0 ? VectorXd(Eigen::Map<const VectorXd>(lambda, m)) : VectorXd();
     if (H_.rows() != n) H_.resize(n, n);
     if (obj_factor != 0.0) {
-      // obj_factor (U + (lambda / obj_factor) h): h is the potential of a unit tip force n.
-      const Vec3 f_tip = m == 1 ? Vec3(lam / obj_factor * model_.plane->normal) : Vec3::Zero();
-      ComputeLoads(model_, u_, f_tip, data_);
+      // obj_factor (U + sum_k (lambda_k / obj_factor) h_k): the contact loads of the multipliers.
+      ComputeLagrangianLoads(model_, u_, m > 0 ? VectorXd(lam / obj_factor) : lam, data_);
       Hessian(model_, data_, H_);
       H_ *= obj_factor;
     } else {
-      // lambda Hess h, as the difference of two Hessians that differ by the tip force.
-      ComputeLoads(model_, u_, model_.plane->normal, data_);
+      // sum_k lambda_k Hess h_k, as the difference of two Hessians that differ by the
+      // contact loads.
+      ComputeLagrangianLoads(model_, u_, lam, data_);
       Hessian(model_, data_, H_);
       MatrixXd H0(n, n);
       ComputeLoads(model_, u_, Vec3::Zero(), data_);
       Hessian(model_, data_, H0);
-      H_ = lam * (H_ - H0);
+      H_ -= H0;
     }
     Index k = 0;
     for (Index r = 0; r < n; ++r)
@@ -150,13 +167,13 @@ class EquilibriumNlp : public Ipopt::TNLP {
                          Ipopt::IpoptCalculatedQuantities*) override {
     status_ = status;
     x_ = Eigen::Map<const VectorXd>(x, n);
-    lambda_ = (m == 1) ? lambda[0] : 0.0;
+    lambda_ = m > 0 ? VectorXd(Eigen::Map<const VectorXd>(lambda, m)) : VectorXd();
     iterations_ = ip_data ? ip_data->iter_count() : 0;
   }
 
   Ipopt::SolverReturn status_ = Ipopt::UNASSIGNED;
   VectorXd x_;
-  double lambda_ = 0.0;
+  VectorXd lambda_;
   int iterations_ = 0;
 
  private:
@@ -174,8 +191,11 @@ class EquilibriumNlp : public Ipopt::TNLP {
   const std::atomic<bool>* cancel_;
   Data data_;
   Index N_, m_;
+  std::vector<Index> cols_;  // the leading entries of theta that contact k depends on
+  Index nnz_jac_ = 0;
   bool have_x_ = false;
   MatrixXd H_;
+  VectorXd grad_h_;
 };
 
 const char* DescribeIpoptStatus(Ipopt::SolverReturn s) {
@@ -243,17 +263,21 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
   }
   result.iterations = nlp->iterations_;
   Data data(model);
-  // The interior point leaves an active contact a distance ~ mu / lambda off the plane:
-  // put it on the plane, where eq. (8) is stated.
-  if (model.plane && converged && nlp->lambda_ > 0.0) {
+  // The interior point leaves an active contact a distance ~ mu / lambda off the surface:
+  // put every such contact on the surface, where eq. (8) is stated.
+  VectorXd lambda = nlp->lambda_.size() == model.num_contacts()
+                        ? VectorXd(nlp->lambda_.cwiseMax(0.0))
+                        : VectorXd::Zero(model.num_contacts());
+  if (model.has_surface() && converged) {
     ForwardKinematics(model, nlp->x_, data);
-    const double h = ContactFunction(model, data);
-    VectorXd a;
+    std::vector<int> active;
+    for (int k = 0; k < model.num_contacts(); ++k) {
+      if (lambda[k] > 0.0 && ContactFunction(model, data, k) > -1e-6) active.push_back(k);
+    }
     VectorXd projected = nlp->x_;
-    if (h > -1e-6 && ProjectOntoPlane(model, projected, data, a)) nlp->x_ = projected;
+    if (!active.empty() && ProjectOntoContacts(model, active, projected, data)) nlp->x_ = projected;
   }
-  FinishEquilibrium(model, u, nlp->x_, std::max(0.0, nlp->lambda_), converged, options, data,
-                    &result);
+  FinishEquilibrium(model, u, nlp->x_, lambda, converged, options, data, &result);
   result.solve_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return result;

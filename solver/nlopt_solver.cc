@@ -1,6 +1,7 @@
 #include <chrono>
 #include <cmath>
 
+#include <Eigen/QR>
 #include <nlopt.hpp>
 
 #include "solver/backends.h"
@@ -28,12 +29,20 @@ double Objective(unsigned n, const double* x, double* grad, void* user) {
   return Energy(*p->model, *p->u, p->data);
 }
 
-double Constraint(unsigned n, const double* x, double* grad, void* user) {
+// Every contact point's h_k(theta) <= 0; grad is m x n, row-major.
+void Constraints(unsigned m, double* result, unsigned n, const double* x, double* grad,
+                 void* user) {
   auto* p = static_cast<NloptProblem*>(user);
   p->theta = Eigen::Map<const VectorXd>(x, n);
   ForwardKinematics(*p->model, p->theta, p->data);
-  if (grad) ContactGradient(*p->model, p->data, Eigen::Map<VectorXd>(grad, n));
-  return ContactFunction(*p->model, p->data);
+  VectorXd a(n);
+  for (unsigned k = 0; k < m; ++k) {
+    result[k] = ContactFunction(*p->model, p->data, static_cast<int>(k));
+    if (grad) {
+      ContactGradient(*p->model, p->data, static_cast<int>(k), a);
+      Eigen::Map<VectorXd>(grad + k * n, n) = a;
+    }
+  }
 }
 
 }  // namespace
@@ -46,9 +55,10 @@ EquilibriumResult SolveWithNlopt(const Model& model, const VectorXd& u, const Ve
   const unsigned N = static_cast<unsigned>(model.num_dofs());
   NloptProblem problem{&model, &u, Data(model), VectorXd(N)};
 
-  nlopt::opt opt(model.plane ? nlopt::LD_SLSQP : nlopt::LD_LBFGS, N);
+  const unsigned m = static_cast<unsigned>(model.num_contacts());
+  nlopt::opt opt(m > 0 ? nlopt::LD_SLSQP : nlopt::LD_LBFGS, N);
   opt.set_min_objective(Objective, &problem);
-  if (model.plane) opt.add_inequality_constraint(Constraint, &problem, 0.0);
+  if (m > 0) opt.add_inequality_mconstraint(Constraints, &problem, std::vector<double>(m, 0.0));
   opt.set_xtol_rel(1e-12);
   opt.set_ftol_rel(1e-15);
   opt.set_maxeval(std::max(10, 20 * options.max_iterations));
@@ -68,17 +78,29 @@ EquilibriumResult SolveWithNlopt(const Model& model, const VectorXd& u, const Ve
   }
   const VectorXd theta = Eigen::Map<const VectorXd>(x.data(), N);
 
-  // The multiplier NLopt does not return: min_lambda |grad U + lambda grad h|, lambda >= 0.
-  double lambda = 0.0;
-  if (model.plane) {
+  // The multipliers NLopt does not return: min |grad U + A lambda| over lambda >= 0, A the
+  // gradients of the contacts on the surface (to 1e-7 m), by dropping negative ones.
+  VectorXd lambda = VectorXd::Zero(m);
+  if (m > 0) {
     Data& data = problem.data;
     ForwardKinematics(model, theta, data);
-    if (std::abs(ContactFunction(model, data)) <= 1e-7) {
-      VectorXd g(N), a(N);
-      ComputeLoads(model, u, Vec3::Zero(), data);
-      Gradient(model, data, g);
-      ContactGradient(model, data, a);
-      if (a.squaredNorm() > 0.0) lambda = std::max(0.0, -a.dot(g) / a.squaredNorm());
+    std::vector<int> on;
+    for (unsigned k = 0; k < m; ++k) {
+      if (std::abs(ContactFunction(model, data, static_cast<int>(k))) <= 1e-7) on.push_back(k);
+    }
+    VectorXd g(N);
+    ComputeLoads(model, u, Vec3::Zero(), data);
+    Gradient(model, data, g);
+    while (!on.empty()) {
+      MatrixXd A;
+      ContactGradients(model, data, on, &A);
+      const VectorXd l = Eigen::CompleteOrthogonalDecomposition<MatrixXd>(A).solve(VectorXd(-g));
+      Eigen::Index worst;
+      if (l.minCoeff(&worst) >= 0.0) {
+        for (size_t c = 0; c < on.size(); ++c) lambda[on[c]] = l[c];
+        break;
+      }
+      on.erase(on.begin() + worst);
     }
   }
   result.iterations = problem.evaluations;

@@ -52,7 +52,7 @@ void ToProto(const Model& model, const EquilibriumResult& r, v1::Equilibrium* ou
   out->set_message(r.message);
   for (int i = 0; i < r.theta.size(); ++i) out->add_theta(r.theta[i]);
   for (int i = 0; i < 3; ++i) out->add_tip(r.tip[i]);
-  if (model.plane) {
+  if (model.chart) {
     out->add_surface_coords(r.surface_coords[0]);
     out->add_surface_coords(r.surface_coords[1]);
   }
@@ -64,6 +64,28 @@ void ToProto(const Model& model, const EquilibriumResult& r, v1::Equilibrium* ou
   out->set_iterations(static_cast<uint32_t>(r.iterations));
   out->set_solve_seconds(r.solve_seconds);
   out->set_solver(ToProto(r.solver));
+  for (int k = 0; k < static_cast<int>(r.contacts.size()); ++k) {
+    if (r.contacts[k].in_contact) ToProto(model, k, r.contacts[k], out->add_contacts());
+  }
+}
+
+void ToProto(const Model& model, int k, const ContactState& c, v1::Contact* out) {
+  out->set_point(model.contacts[k].name);
+  out->set_in_contact(c.in_contact);
+  out->set_force(c.force);
+  for (int i = 0; i < 3; ++i) out->add_tangential(c.tangential[i]);
+  if (model.chart) {
+    const Eigen::Vector2d y = model.chart->Coordinates(c.position);
+    out->mutable_surface_coords()->set_y1(y[0]);
+    out->mutable_surface_coords()->set_y2(y[1]);
+  }
+  out->set_sticking(c.sticking);
+  const double ft = c.tangential.norm();
+  out->set_ratio(c.force > 0.0 ? ft / c.force : 0.0);
+  out->set_slip_margin(model.friction.mu_s * c.force - ft);
+  for (int i = 0; i < 3; ++i) out->add_position(c.position[i]);
+  out->set_gap(c.gap);
+  out->set_degenerate(c.degenerate);
 }
 
 v1::Matrix ToProtoMatrix(const MatrixXd& m) {

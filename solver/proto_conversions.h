@@ -13,6 +13,8 @@ v1::Solver ToProto(SolverKind solver);
 SolverKind FromProto(v1::Solver solver);
 Status FromProto(v1::Status status);
 void ToProto(const Model& model, const EquilibriumResult& result, v1::Equilibrium* out);
+/// Contact point k's state as a `Contact` message (contact.md).
+void ToProto(const Model& model, int k, const ContactState& state, v1::Contact* out);
 v1::Matrix ToProtoMatrix(const MatrixXd& m);
 
 /// A repeated double as a vector (no checks: see CheckEquilibriumInput).

@@ -195,7 +195,7 @@ class StabilityCache {
     EquilibriumOptions check = timed;
     check.check_stability = true;
     Data data(p.model);
-    FinishEquilibrium(p.model, p.u, r->theta, r->contact_force, true, check, data, r);
+    FinishEquilibrium(p.model, p.u, r->theta, r->lambda(), true, check, data, r);
     checked_.push_back(*r);
   }
 
@@ -330,7 +330,9 @@ void FillScipyRow(const Problem& p, const ScipyLine& line, const EquilibriumOpti
   r.iterations = static_cast<int>(line.iterations());
   EquilibriumOptions o = options;
   o.check_stability = true;
-  FinishEquilibrium(p.model, p.u, theta, lambda, line.status() == kOk, o, data, &r);
+  VectorXd lambdas = VectorXd::Zero(p.model.num_contacts());
+  if (lambdas.size() > 0) lambdas[0] = lambda;  // the baseline models the tip's contact only
+  FinishEquilibrium(p.model, p.u, theta, lambdas, line.status() == kOk, o, data, &r);
   FillOutcome(r, b);
   if (std::abs(line.energy() - r.energy) > kEnergyAgreement * std::max(1e-12, std::abs(r.energy))) {
     b->set_message(b->message() + "; the Python model's energy " + Format("%.17g", line.energy()) +

@@ -34,7 +34,7 @@ void Exercise(const cathplan::Model& model) {
     (void)cathplan::Energy(model, u, data);
     cathplan::Gradient(model, data, grad);
     if (N <= 60) cathplan::Hessian(model, data, hess);
-    if (model.plane) {
+    if (model.has_surface()) {
       VectorXd grad_h(N);
       (void)cathplan::ContactFunction(model, data);
       cathplan::ContactGradient(model, data, grad_h);

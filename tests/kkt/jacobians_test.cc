@@ -71,7 +71,7 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
   if (GetParam().contact) {
     EXPECT_LT(RelativeError(J.dlambda_du, fd_lambda), 1e-6);
     // The tip stays on the plane: no normal motion, to round-off.
-    const double normal = (model_.plane->normal.transpose() * J.J_tip_u).cwiseAbs().maxCoeff();
+    const double normal = (model_.chart->normal.transpose() * J.J_tip_u).cwiseAbs().maxCoeff();
     EXPECT_LT(normal, 1e-12 * J.J_tip_u.cwiseAbs().maxCoeff());
   } else {
     EXPECT_EQ(J.dlambda_du.cwiseAbs().maxCoeff(), 0.0);
@@ -121,7 +121,7 @@ TEST(KktSystemTest, EveryBackendSolvesTheSameSystem) {
   std::mt19937 rng(7);
   ForwardKinematics(model, testing::RandomVector(model.num_dofs(), 0.4, rng), data);
   ComputeLoads(model, testing::RandomVector(model.num_currents(), 0.2, rng),
-               0.003 * model.plane->normal, data);
+               0.003 * model.chart->normal, data);
   for (bool active : {false, true}) {
     KktSystem dense(model, KktBackend::kDense), sparse(model, KktBackend::kSparse),
         structured(model, KktBackend::kStructured);
@@ -176,11 +176,12 @@ TEST(KktSystemTest, StructuredInertiaDecidesStabilityLikeTheEigenvalues) {
     ForwardKinematics(model, testing::RandomVector(model.num_dofs(), 0.8, rng), data);
     const double load = std::uniform_real_distribution<double>(-1.0, 1.0)(rng) * 10 * scale;
     ComputeLoads(model, testing::RandomVector(model.num_currents(), scale, rng),
-                 load * model.plane->normal, data);
+                 load * model.chart->normal, data);
     for (bool active : {false, true}) {
       KktSystem structured(model, KktBackend::kStructured);
       if (!structured.Factorize(model, data, active)) continue;
-      const double min_eig = ReducedHessianMinEigenvalue(model, data, active);
+      const double min_eig =
+          ReducedHessianMinEigenvalue(model, data, active ? std::vector<int>{0} : std::vector<int>{});
       if (std::abs(min_eig) < 1e-9) continue;  // too close to call in floating point
       EXPECT_EQ(structured.known_positive_definite(), min_eig > 0.0)
           << "trial " << trial << " active " << active << " min eigenvalue " << min_eig;

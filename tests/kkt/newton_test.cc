@@ -84,7 +84,7 @@ TEST(NewtonTest, AgreesWithIpoptAcrossProblems) {
   }
 }
 
-TEST(NewtonTest, SingularKktMatrixIsAStatusWithAMessage) {
+TEST(NewtonTest, AContactWithAVanishingGradientStaysOutOfTheActiveSet) {
   // A straight rod starting with its tip on a perpendicular plane: grad h = 0 there, so
   // the contact row of the KKT matrix vanishes; a lateral load keeps it from being a
   // solution already. Newton says so; the default solver falls back to Ipopt.
@@ -98,15 +98,18 @@ TEST(NewtonTest, SingularKktMatrixIsAStatusWithAMessage) {
   testing::SetVec(pl->mutable_normal(), {0, 0, -1});
   testing::SetVec(pl->mutable_axis(), {1, 0, 0});
   const Model model = testing::Validated(proto);
+  // Newton does not put a contact with a vanishing gradient into its active set (its row
+  // would make the KKT matrix singular): it solves the problem from there, and agrees with
+  // Ipopt.
   NewtonWorkspace ws(model);
   const EquilibriumResult r = SolveWithNewton(model, VectorXd(), VectorXd::Zero(15), 0.0, {}, ws);
-  EXPECT_EQ(r.status, Status::kNotConverged);
-  EXPECT_NE(r.message.find("singular"), std::string::npos) << r.message;
-  EXPECT_TRUE(r.theta.allFinite());
-  const EquilibriumResult fallback = SolveEquilibrium(model, VectorXd(), VectorXd::Zero(15), {});
-  EXPECT_TRUE(fallback.is_success()) << fallback.message;
-  EXPECT_EQ(fallback.solver, SolverKind::kIpopt);
-  EXPECT_NE(fallback.message.find("Newton first"), std::string::npos);
+  ASSERT_TRUE(r.is_success()) << r.message;
+  EquilibriumOptions ipopt_options;
+  ipopt_options.solver = SolverKind::kIpopt;
+  const EquilibriumResult ipopt = SolveEquilibrium(model, VectorXd(), VectorXd::Zero(15), ipopt_options);
+  ASSERT_TRUE(ipopt.is_success()) << ipopt.message;
+  EXPECT_LT((r.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-6);
+  EXPECT_NEAR(r.contact_force, ipopt.contact_force, 1e-6 * std::max(1e-9, ipopt.contact_force));
   KktSystem kkt(model, KktBackend::kDense);
   Data data(model);
   ForwardKinematics(model, VectorXd::Zero(15), data);

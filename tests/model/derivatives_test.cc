@@ -54,7 +54,7 @@ TEST_P(DerivativesTest, GradientMatchesEnergyDifferences) {
 
 TEST_P(DerivativesTest, HessianMatchesGradientDifferencesWithContactForce) {
   // The Lagrangian's Hessian: loads with the tip force lambda n.
-  const Vec3 f_tip = 0.004 * model_.plane->normal;
+  const Vec3 f_tip = 0.004 * model_.chart->normal;
   Data data(model_);
   auto gradient = [&](const VectorXd& th) {
     ForwardKinematics(model_, th, data);
@@ -114,7 +114,7 @@ TEST_P(DerivativesTest, TipJacobianAndContactGradientMatchKinematicsDifferences)
   EXPECT_LT(RelativeError(J, fd_tip), 1e-7);
   EXPECT_LT(RelativeError(a, fd_h), 1e-7);
   // grad h = -J^T n, as model.md states.
-  EXPECT_LT(RelativeError(a, -J.transpose() * model_.plane->normal), 1e-13);
+  EXPECT_LT(RelativeError(a, -J.transpose() * model_.chart->normal), 1e-13);
 }
 
 INSTANTIATE_TEST_SUITE_P(RandomConfigurations, DerivativesTest, ::testing::Range(0, 8));

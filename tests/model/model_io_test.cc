@@ -378,7 +378,7 @@ const std::vector<RejectCase>& RejectCases() {
        [](v1::Model* m) { SetVec(m->mutable_gravity(), {0, 0, -9.81, 0}); }, "gravity"},
       // Surface: a plane when present; point 3; normal, axis unit and orthogonal.
       {"SurfaceWithoutPlane", [](v1::Model* m) { m->mutable_surface()->clear_plane(); },
-       "surface.plane"},
+       "surface must hold one shape"},
       {"PlanePointMissing",
        [](v1::Model* m) { m->mutable_surface()->mutable_plane()->clear_point(); },
        "surface.plane.point"},
@@ -675,7 +675,7 @@ TEST(ParseModelJson, SurfaceWithoutPlaneIsRejected) {
   Model m;
   std::string error;
   EXPECT_FALSE(ParseModelJson(json, &proto, &m, &error)) << json;
-  EXPECT_CONTAINS(error, "surface.plane");
+  EXPECT_CONTAINS(error, "surface must hold one shape");
 }
 
 TEST(ParseModelJson, NegativeLinkInFileIsNamed) {

@@ -59,6 +59,8 @@ v1::Jacobians LibraryJacobians(const v1::Model& proto, const std::vector<double>
   *out.mutable_tip() = ToProtoMatrix(J.J_tip_u);
   *out.mutable_surface() = ToProtoMatrix(J.J_surface_u);
   for (int i = 0; i < J.dlambda_du.size(); ++i) out.add_contact_force_gradient(J.dlambda_du[i]);
+  // Tip contacts only here: one row when the tip touches, none otherwise.
+  *out.mutable_contact_force_gradients() = ToProtoMatrix(J.dlambdas_du);
   return out;
 }
 
