@@ -37,8 +37,8 @@ void AddEquilibriumFlags(CLI::App* cmd, EquilibriumArgs* a) {
       ->allow_extra_args(false)
       ->expected(1, 1 << 20);
   cmd->add_option("--start", a->start, "starting theta: an Equilibrium JSON file or a JSON list");
-  cmd->add_option("--solver", a->solver, "default|newton|ipopt|ipopt-lbfgs|nlopt")
-      ->check(CLI::IsMember({"default", "newton", "ipopt", "ipopt-lbfgs", "nlopt"}));
+  cmd->add_option("--solver", a->solver, "default|newton|ipopt|ipopt-reduced|ipopt-lbfgs|nlopt")
+      ->check(CLI::IsMember({"default", "newton", "ipopt", "ipopt-reduced", "ipopt-lbfgs", "nlopt"}));
 }
 
 // Loads the model and the request of an equilibrium-like command.

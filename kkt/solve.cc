@@ -31,6 +31,7 @@ EquilibriumResult SolveEquilibrium(const Model& model, const VectorXd& u, const 
     case SolverKind::kNlopt:
       return SolveWithNlopt(model, u, start, options);
     case SolverKind::kIpopt:
+    case SolverKind::kIpoptReduced:
     case SolverKind::kIpoptLbfgs:
       return SolveWithIpopt(model, u, start, options, warm, cancel);
     case SolverKind::kNewton:

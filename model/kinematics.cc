@@ -54,28 +54,52 @@ void ForwardKinematics(const Model& model, const VectorXd& theta, Data& data) {
 
 namespace {
 
+// Calls visit(link, distance s, force F) for every force (gravity at each link's centre,
+// the point forces) and visit_moment(link, mu) for every body-frame magnetic moment
+// mu = C_k S_k u_k: the loads in their links' frames, independent of theta.
+template <typename ForceVisitor, typename MomentVisitor>
+void ForEachBodyLoad(const Model& model, const VectorXd& u, ForceVisitor&& visit,
+                     MomentVisitor&& visit_moment) {
+  const int n = model.num_joints();
+  for (int j = 0; j <= n; ++j) {
+    if (model.link_mass[j] != 0.0) {
+      visit(j, 0.5 * model.link_length[j], Vec3(model.link_mass[j] * model.gravity));
+    }
+  }
+  for (const PointForce& f : model.forces) visit(f.link, f.distance, f.force);
+  for (size_t k = 0; k < model.actuators.size(); ++k) {
+    const Actuator& a = model.actuators[k];
+    visit_moment(a.link, Vec3(a.moment_map * u.segment<3>(3 * k)));
+  }
+}
+
 // Calls visit(link, point q, force F) for every point force and visit_moment(link, m)
 // for every spatial magnetic moment m = R_j C_k S_k u_k.
 template <typename ForceVisitor, typename MomentVisitor>
 void ForEachLoad(const Model& model, const VectorXd& u, const Data& data,
                  ForceVisitor&& visit, MomentVisitor&& visit_moment) {
-  const int n = model.num_joints();
-  for (int j = 0; j <= n; ++j) {
-    if (model.link_mass[j] != 0.0) {
-      visit(j, Vec3(data.p[j] + data.R[j].col(2) * (0.5 * model.link_length[j])),
-            Vec3(model.link_mass[j] * model.gravity));
-    }
-  }
-  for (const PointForce& f : model.forces) {
-    visit(f.link, Vec3(data.p[f.link] + data.R[f.link].col(2) * f.distance), f.force);
-  }
-  for (size_t k = 0; k < model.actuators.size(); ++k) {
-    const Actuator& a = model.actuators[k];
-    visit_moment(a.link, Vec3(data.R[a.link] * (a.moment_map * u.segment<3>(3 * k))));
-  }
+  ForEachBodyLoad(
+      model, u,
+      [&](int j, double s, const Vec3& F) { visit(j, Vec3(data.p[j] + data.R[j].col(2) * s), F); },
+      [&](int j, const Vec3& mu) { visit_moment(j, Vec3(data.R[j] * mu)); });
 }
 
 }  // namespace
+
+void AffineLoadCoefficients(const Model& model, const VectorXd& u, std::vector<Vec3>* force,
+                            std::vector<Mat3>* pose) {
+  assert(u.size() == model.num_currents());
+  const int n = model.num_joints();
+  force->assign(n + 1, Vec3::Zero());
+  pose->assign(n + 1, Mat3::Zero());
+  ForEachBodyLoad(
+      model, u,
+      [&](int j, double s, const Vec3& F) {
+        (*force)[j] += F;
+        (*pose)[j].col(2) += s * F;  // F^T R_j [0, 0, s] = <F [0, 0, s]^T, R_j>
+      },
+      [&](int j, const Vec3& mu) { (*pose)[j] += model.field * mu.transpose(); });
+}
 
 namespace {
 

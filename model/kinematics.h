@@ -57,6 +57,15 @@ void ComputeLoads(const Model& model, const VectorXd& u, const Vec3& f_tip, Data
 void ComputeLagrangianLoads(const Model& model, const VectorXd& u, const VectorXd& lambda,
                             Data& data);
 
+/// The loads' part of U is affine in every link's pose (model.md § Potential energy):
+///   U = 1/2 sum_i (phi_i - rest_i)^T K_i (phi_i - rest_i) - sum_j [f_j^T p_j + <G_j, R_j>]
+/// with <A, B> = tr(A^T B). Fills f_j (N), the total force on link j (gravity, point
+/// forces), and G_j (N m) = sum s F e3^T + sum B mu^T over the forces F at distance s
+/// and the body-frame magnetic moments mu on link j, j = 0..n (e3 = [0, 0, 1]).
+/// Independent of theta.
+void AffineLoadCoefficients(const Model& model, const VectorXd& u, std::vector<Vec3>* force,
+                            std::vector<Mat3>* pose);
+
 /// U(theta, u) of eq. (3a) (J), absolute: no constant dropped. Needs ForwardKinematics.
 double Energy(const Model& model, const VectorXd& u, const Data& data);
 

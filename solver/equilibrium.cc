@@ -24,6 +24,7 @@ const char* SolverName(SolverKind solver) {
   switch (solver) {
     case SolverKind::kDefault: return "default";
     case SolverKind::kIpopt: return "ipopt";
+    case SolverKind::kIpoptReduced: return "ipopt-reduced";
     case SolverKind::kIpoptLbfgs: return "ipopt-lbfgs";
     case SolverKind::kNlopt: return "nlopt";
     case SolverKind::kNewton: return "newton";
@@ -32,8 +33,8 @@ const char* SolverName(SolverKind solver) {
 }
 
 bool ParseSolverName(const std::string& name, SolverKind* solver) {
-  for (SolverKind k : {SolverKind::kDefault, SolverKind::kIpopt, SolverKind::kIpoptLbfgs,
-                       SolverKind::kNlopt, SolverKind::kNewton}) {
+  for (SolverKind k : {SolverKind::kDefault, SolverKind::kIpopt, SolverKind::kIpoptReduced,
+                       SolverKind::kIpoptLbfgs, SolverKind::kNlopt, SolverKind::kNewton}) {
     if (name == SolverName(k)) {
       *solver = k;
       return true;

@@ -21,11 +21,15 @@
 namespace cathplan {
 
 enum class Status { kOk, kNotConverged, kUnstable, kUnreachable, kInvalidModel, kInvalidRequest };
-enum class SolverKind { kDefault, kIpopt, kIpoptLbfgs, kNlopt, kNewton };
+/// kIpopt: Ipopt on the lifted formulation (solver/lifted_nlp.h, sparse, O(n) an
+/// iteration); kIpoptReduced: Ipopt in theta with the dense Hessian; kIpoptLbfgs: Ipopt in
+/// theta with a limited-memory Hessian.
+enum class SolverKind { kDefault, kIpopt, kIpoptLbfgs, kNlopt, kNewton, kIpoptReduced };
 
 const char* StatusName(Status status);
 const char* SolverName(SolverKind solver);
-/// "ipopt", "ipopt-lbfgs", "nlopt", "newton", "default" -> kind; false if unknown.
+/// "ipopt", "ipopt-reduced", "ipopt-lbfgs", "nlopt", "newton", "default" -> kind; false if
+/// unknown.
 bool ParseSolverName(const std::string& name, SolverKind* solver);
 
 struct EquilibriumOptions {

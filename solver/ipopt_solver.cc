@@ -8,6 +8,7 @@
 #include <IpTNLP.hpp>
 
 #include "solver/backends.h"
+#include "solver/lifted_nlp.h"
 
 namespace cathplan {
 namespace {
@@ -21,16 +22,38 @@ std::mutex& IpoptMutex() {
   return mutex;
 }
 
-// Eq. (3) as an Ipopt TNLP in the joint angles (the "reduced" formulation): variables theta
-// (3n), one constraint h_k(theta) <= 0 per contact point (the tip, or the tip and the body),
-// whose row holds the 3 link_k entries it depends on, and the exact Hessian of the
-// Lagrangian obj_factor U + sum_k lambda_k h_k, dense lower triangle.
-class EquilibriumNlp : public Ipopt::TNLP {
+// What both formulations report back: Ipopt's status, theta, the contact multipliers, and
+// the iterations; and the cancellation every iteration polls.
+class EquilibriumTnlp : public Ipopt::TNLP {
  public:
-  EquilibriumNlp(const Model& model, const VectorXd& u, const VectorXd& start,
-                 const WarmStart& warm, const std::atomic<bool>* cancel)
-      : x_(start), model_(model), u_(u), start_(start), warm_(warm), cancel_(cancel),
+  explicit EquilibriumTnlp(const std::atomic<bool>* cancel) : cancel_(cancel) {}
+
+  bool intermediate_callback(Ipopt::AlgorithmMode, Index, Number, Number, Number, Number, Number,
+                             Number, Number, Number, Index, const Ipopt::IpoptData*,
+                             Ipopt::IpoptCalculatedQuantities*) override {
+    return !(cancel_ && cancel_->load(std::memory_order_relaxed));
+  }
+
+  Ipopt::SolverReturn status_ = Ipopt::UNASSIGNED;
+  VectorXd theta_;
+  VectorXd lambda_;  // one per contact point
+  int iterations_ = 0;
+
+ private:
+  const std::atomic<bool>* cancel_;
+};
+
+// Eq. (3) as an Ipopt TNLP in the joint angles (the "reduced" formulation, "ipopt-reduced"):
+// variables theta (3n), one constraint h_k(theta) <= 0 per contact point (the tip, or the tip
+// and the body), whose row holds the 3 link_k entries it depends on, and the exact Hessian
+// of the Lagrangian obj_factor U + sum_k lambda_k h_k, dense lower triangle.
+class ReducedNlp : public EquilibriumTnlp {
+ public:
+  ReducedNlp(const Model& model, const VectorXd& u, const VectorXd& start, const WarmStart& warm,
+             const std::atomic<bool>* cancel)
+      : EquilibriumTnlp(cancel), model_(model), u_(u), start_(start), warm_(warm),
         data_(model), N_(model.num_dofs()), m_(model.num_contacts()) {
+    theta_ = start;
     for (int k = 0; k < m_; ++k) {
       cols_.push_back(3 * std::min(model.contacts[k].link, model.num_joints()));
       nnz_jac_ += cols_.back();
@@ -155,26 +178,15 @@ class EquilibriumNlp : public Ipopt::TNLP {
     return H_.allFinite();
   }
 
-  bool intermediate_callback(Ipopt::AlgorithmMode, Index, Number, Number, Number, Number, Number,
-                             Number, Number, Number, Index, const Ipopt::IpoptData*,
-                             Ipopt::IpoptCalculatedQuantities*) override {
-    return !(cancel_ && cancel_->load(std::memory_order_relaxed));
-  }
-
   void finalize_solution(Ipopt::SolverReturn status, Index n, const Number* x, const Number*,
                          const Number*, Index m, const Number*, const Number* lambda, Number,
                          const Ipopt::IpoptData* ip_data,
                          Ipopt::IpoptCalculatedQuantities*) override {
     status_ = status;
-    x_ = Eigen::Map<const VectorXd>(x, n);
+    theta_ = Eigen::Map<const VectorXd>(x, n);
     lambda_ = m > 0 ? VectorXd(Eigen::Map<const VectorXd>(lambda, m)) : VectorXd();
     iterations_ = ip_data ? ip_data->iter_count() : 0;
   }
-
-  Ipopt::SolverReturn status_ = Ipopt::UNASSIGNED;
-  VectorXd x_;
-  VectorXd lambda_;
-  int iterations_ = 0;
 
  private:
   void Update(Index n, const Number* x, bool new_x) {
@@ -188,7 +200,6 @@ class EquilibriumNlp : public Ipopt::TNLP {
   const VectorXd& u_;
   const VectorXd& start_;
   WarmStart warm_;
-  const std::atomic<bool>* cancel_;
   Data data_;
   Index N_, m_;
   std::vector<Index> cols_;  // the leading entries of theta that contact k depends on
@@ -196,6 +207,131 @@ class EquilibriumNlp : public Ipopt::TNLP {
   bool have_x_ = false;
   MatrixXd H_;
   VectorXd grad_h_;
+};
+
+// The lifted formulation of solver/lifted_nlp.h ("ipopt"): sparse Jacobian and Hessian. The
+// start is theta's forward kinematics; with a warm start, every multiplier is given: the
+// contact forces of the nearby solution and the equality multipliers that one backward
+// pass makes consistent with them (the links' internal forces and moments).
+class LiftedTnlp : public EquilibriumTnlp {
+ public:
+  LiftedTnlp(const Model& model, const VectorXd& u, const VectorXd& start, const WarmStart& warm,
+             const std::atomic<bool>* cancel)
+      : EquilibriumTnlp(cancel), nlp_(model, u), start_(start), warm_(warm),
+        m_(model.num_contacts()) {
+    theta_ = start;
+  }
+
+  bool get_nlp_info(Index& n, Index& m, Index& nnz_jac_g, Index& nnz_h_lag,
+                    IndexStyleEnum& index_style) override {
+    n = nlp_.num_variables();
+    m = nlp_.num_constraints();
+    nnz_jac_g = static_cast<Index>(nlp_.jacobian_rows().size());
+    nnz_h_lag = static_cast<Index>(nlp_.hessian_rows().size());
+    index_style = C_STYLE;
+    return true;
+  }
+
+  bool get_bounds_info(Index n, Number* x_l, Number* x_u, Index m, Number* g_l,
+                       Number* g_u) override {
+    std::fill(x_l, x_l + n, -2e19);
+    std::fill(x_u, x_u + n, 2e19);
+    const Index equalities = nlp_.num_equalities();
+    for (Index r = 0; r < m; ++r) {
+      g_l[r] = r < equalities ? 0.0 : -2e19;
+      g_u[r] = 0.0;
+    }
+    return true;
+  }
+
+  bool get_starting_point(Index n, bool init_x, Number* x, bool init_z, Number* z_L,
+                          Number* z_U, Index m, bool init_lambda, Number* lambda) override {
+    const VectorXd x0 = nlp_.Lift(start_);
+    if (init_x) Eigen::Map<VectorXd>(x, n) = x0;
+    if (init_z) {  // no bounds: their multipliers are zero
+      std::fill(z_L, z_L + n, 0.0);
+      std::fill(z_U, z_U + n, 0.0);
+    }
+    if (init_lambda) {
+      VectorXd contact = VectorXd::Zero(m_);
+      for (Index k = 0; k < m_ && k < warm_.lambda.size(); ++k) contact[k] = warm_.lambda[k];
+      nlp_.SetPoint(x0);
+      have_x_ = false;
+      Eigen::Map<VectorXd>(lambda, m) = nlp_.EqualityMultipliers(contact);
+    }
+    return true;
+  }
+
+  bool eval_f(Index n, const Number* x, bool new_x, Number& obj) override {
+    Update(n, x, new_x);
+    obj = nlp_.Objective();
+    return std::isfinite(obj);
+  }
+
+  bool eval_grad_f(Index n, const Number* x, bool new_x, Number* grad) override {
+    Update(n, x, new_x);
+    Eigen::Map<VectorXd> g(grad, n);
+    nlp_.ObjectiveGradient(g);
+    return g.allFinite();
+  }
+
+  bool eval_g(Index n, const Number* x, bool new_x, Index m, Number* g) override {
+    Update(n, x, new_x);
+    Eigen::Map<VectorXd> c(g, m);
+    nlp_.Constraints(c);
+    return c.allFinite();
+  }
+
+  bool eval_jac_g(Index n, const Number* x, bool new_x, Index, Index nele_jac, Index* iRow,
+                  Index* jCol, Number* values) override {
+    if (values == nullptr) {
+      std::copy(nlp_.jacobian_rows().begin(), nlp_.jacobian_rows().end(), iRow);
+      std::copy(nlp_.jacobian_cols().begin(), nlp_.jacobian_cols().end(), jCol);
+      return true;
+    }
+    Update(n, x, new_x);
+    Eigen::Map<VectorXd> v(values, nele_jac);
+    nlp_.JacobianValues(v);
+    return v.allFinite();
+  }
+
+  bool eval_h(Index n, const Number* x, bool new_x, Number obj_factor, Index m,
+              const Number* lambda, bool, Index nele_hess, Index* iRow, Index* jCol,
+              Number* values) override {
+    if (values == nullptr) {
+      std::copy(nlp_.hessian_rows().begin(), nlp_.hessian_rows().end(), iRow);
+      std::copy(nlp_.hessian_cols().begin(), nlp_.hessian_cols().end(), jCol);
+      return true;
+    }
+    Update(n, x, new_x);
+    Eigen::Map<VectorXd> v(values, nele_hess);
+    nlp_.HessianValues(obj_factor, Eigen::Map<const VectorXd>(lambda, m), v);
+    return v.allFinite();
+  }
+
+  void finalize_solution(Ipopt::SolverReturn status, Index n, const Number* x, const Number*,
+                         const Number*, Index m, const Number*, const Number* lambda, Number,
+                         const Ipopt::IpoptData* ip_data,
+                         Ipopt::IpoptCalculatedQuantities*) override {
+    status_ = status;
+    theta_ = nlp_.Theta(Eigen::Map<const VectorXd>(x, n));
+    lambda_ = Eigen::Map<const VectorXd>(lambda, m).tail(m_);
+    iterations_ = ip_data ? ip_data->iter_count() : 0;
+  }
+
+ private:
+  void Update(Index n, const Number* x, bool new_x) {
+    if (new_x || !have_x_) {
+      nlp_.SetPoint(Eigen::Map<const VectorXd>(x, n));
+      have_x_ = true;
+    }
+  }
+
+  LiftedNlp nlp_;
+  const VectorXd& start_;
+  WarmStart warm_;
+  Index m_;
+  bool have_x_ = false;
 };
 
 const char* DescribeIpoptStatus(Ipopt::SolverReturn s) {
@@ -222,9 +358,16 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
                                  const std::atomic<bool>* cancel) {
   const auto t0 = std::chrono::steady_clock::now();
   EquilibriumResult result;
-  result.solver = options.solver == SolverKind::kIpoptLbfgs ? SolverKind::kIpoptLbfgs
-                                                             : SolverKind::kIpopt;
-  Ipopt::SmartPtr<EquilibriumNlp> nlp = new EquilibriumNlp(model, u, start, warm, cancel);
+  result.solver = options.solver == SolverKind::kIpoptLbfgs || options.solver == SolverKind::kIpoptReduced
+                      ? options.solver
+                      : SolverKind::kIpopt;
+  const bool lifted = result.solver == SolverKind::kIpopt;
+  Ipopt::SmartPtr<EquilibriumTnlp> nlp;
+  if (lifted) {
+    nlp = new LiftedTnlp(model, u, start, warm, cancel);
+  } else {
+    nlp = new ReducedNlp(model, u, start, warm, cancel);
+  }
   Ipopt::ApplicationReturnStatus app_status;
   {
     std::lock_guard<std::mutex> lock(IpoptMutex());
@@ -254,10 +397,11 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
   }
   const bool converged = nlp->status_ == Ipopt::SUCCESS ||
                          nlp->status_ == Ipopt::STOP_AT_ACCEPTABLE_POINT;
+  VectorXd theta = nlp->theta_;
   if (nlp->status_ == Ipopt::UNASSIGNED) {
     result.message = "Ipopt did not start (application status " +
                      std::to_string(static_cast<int>(app_status)) + ")";
-    nlp->x_ = start;
+    theta = start;
   } else if (!converged) {
     result.message = DescribeIpoptStatus(nlp->status_);
   }
@@ -269,15 +413,15 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
                         ? VectorXd(nlp->lambda_.cwiseMax(0.0))
                         : VectorXd::Zero(model.num_contacts());
   if (model.has_surface() && converged) {
-    ForwardKinematics(model, nlp->x_, data);
+    ForwardKinematics(model, theta, data);
     std::vector<int> active;
     for (int k = 0; k < model.num_contacts(); ++k) {
       if (lambda[k] > 0.0 && ContactFunction(model, data, k) > -1e-6) active.push_back(k);
     }
-    VectorXd projected = nlp->x_;
-    if (!active.empty() && ProjectOntoContacts(model, active, projected, data)) nlp->x_ = projected;
+    VectorXd projected = theta;
+    if (!active.empty() && ProjectOntoContacts(model, active, projected, data)) theta = projected;
   }
-  FinishEquilibrium(model, u, nlp->x_, lambda, converged, options, data, &result);
+  FinishEquilibrium(model, u, theta, lambda, converged, options, data, &result);
   result.solve_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return result;

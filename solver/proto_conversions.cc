@@ -18,6 +18,7 @@ v1::Solver ToProto(SolverKind solver) {
   switch (solver) {
     case SolverKind::kDefault: return v1::SOLVER_UNSPECIFIED;
     case SolverKind::kIpopt: return v1::SOLVER_IPOPT;
+    case SolverKind::kIpoptReduced: return v1::SOLVER_IPOPT_REDUCED;
     case SolverKind::kIpoptLbfgs: return v1::SOLVER_IPOPT_LBFGS;
     case SolverKind::kNlopt: return v1::SOLVER_NLOPT;
     case SolverKind::kNewton: return v1::SOLVER_NEWTON;
@@ -28,6 +29,7 @@ v1::Solver ToProto(SolverKind solver) {
 SolverKind FromProto(v1::Solver solver) {
   switch (solver) {
     case v1::SOLVER_IPOPT: return SolverKind::kIpopt;
+    case v1::SOLVER_IPOPT_REDUCED: return SolverKind::kIpoptReduced;
     case v1::SOLVER_IPOPT_LBFGS: return SolverKind::kIpoptLbfgs;
     case v1::SOLVER_NLOPT: return SolverKind::kNlopt;
     case v1::SOLVER_NEWTON: return SolverKind::kNewton;

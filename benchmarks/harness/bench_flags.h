@@ -1,6 +1,6 @@
 // The flags of `cathplan bench` (CLI11), filling BenchOptions (harness.h):
 //
-//   cathplan bench [--suite DIR] [--solvers ipopt,ipopt-lbfgs,nlopt,newton] [--repeat N]
+//   cathplan bench [--suite DIR] [--solvers ipopt,ipopt-reduced,ipopt-lbfgs,nlopt,newton] [--repeat N]
 //                  [--out RESULTS.json] [--csv F.csv] [--plot F.svg|png] [--no-scipy]
 //                  [--max-seconds S] [--budget-seconds S] [--no-progress]
 #pragma once

@@ -107,7 +107,8 @@ double Median(std::vector<double> v) {
 }
 
 std::string Method(const std::string& backend, const Problem& p) {
-  if (backend == "ipopt") return "interior point, exact Hessian";
+  if (backend == "ipopt") return "interior point, lifted sparse formulation";
+  if (backend == "ipopt-reduced") return "interior point, exact dense Hessian";
   if (backend == "ipopt-lbfgs") return "interior point, L-BFGS Hessian";
   if (backend == "nlopt") return p.model.has_surface() ? "SLSQP" : "L-BFGS";
   if (backend == "newton") {
@@ -130,7 +131,7 @@ EquilibriumResult SolveOnce(const std::string& backend, const Problem& p,
     return r;
   }
   EquilibriumOptions o = options;
-  o.solver = backend == "ipopt-lbfgs" ? SolverKind::kIpoptLbfgs : SolverKind::kIpopt;
+  if (!ParseSolverName(backend, &o.solver)) o.solver = SolverKind::kIpopt;
   const auto t0 = Clock::now();
   r = backend == "nlopt" ? SolveWithNlopt(p.model, p.u, p.start, o) : SolveWithIpopt(p.model, p.u, p.start, o);
   *seconds = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -433,7 +434,8 @@ bool ParentExists(const std::string& path) {
 }  // namespace
 
 const std::vector<std::string>& AllBackends() {
-  static const std::vector<std::string> names = {"ipopt", "ipopt-lbfgs", "nlopt", "newton"};
+  static const std::vector<std::string> names = {"ipopt", "ipopt-reduced", "ipopt-lbfgs", "nlopt",
+                                                 "newton"};
   return names;
 }
 
@@ -457,7 +459,7 @@ bool BenchOptions::IsValid(std::string* why) const {
   for (const std::string& s : solvers) {
     const auto& all = AllBackends();
     if (std::find(all.begin(), all.end(), s) == all.end()) {
-      *why = "--solvers: unknown backend '" + s + "' (expected ipopt, ipopt-lbfgs, nlopt, newton; " +
+      *why = "--solvers: unknown backend '" + s + "' (expected ipopt, ipopt-reduced, ipopt-lbfgs, nlopt, newton; " +
              "the scipy baseline is on unless --no-scipy)";
       return false;
     }
@@ -811,7 +813,8 @@ bool PlotReport(const BenchReport& report, const std::string& path, std::string*
 
   std::vector<std::string> names = AllBackends();
   names.push_back(kScipyBackend);
-  const std::map<std::string, std::string> color = {{"ipopt", "#1f77b4"}, {"ipopt-lbfgs", "#ff7f0e"},
+  const std::map<std::string, std::string> color = {{"ipopt", "#1f77b4"}, {"ipopt-reduced", "#8c564b"},
+                                                    {"ipopt-lbfgs", "#ff7f0e"},
                                                     {"nlopt", "#2ca02c"}, {"newton", "#d62728"},
                                                     {kScipyBackend, "#9467bd"}};
   std::ostringstream growth_plot, accuracy_plot;

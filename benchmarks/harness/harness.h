@@ -4,7 +4,8 @@
 // For every problem of the suite (eq. 3 at the request's currents, from its start) and
 // every backend
 //
-//   ipopt        Ipopt, exact Hessian              (solver/backends.h SolveWithIpopt)
+//   ipopt        Ipopt, lifted sparse formulation  (solver/backends.h SolveWithIpopt)
+//   ipopt-reduced  Ipopt in theta, dense exact Hessian (SolverKind::kIpoptReduced)
 //   ipopt-lbfgs  Ipopt, limited-memory Hessian     (SolverKind::kIpoptLbfgs)
 //   nlopt        NLopt SLSQP with a plane, L-BFGS in free space (SolveWithNlopt)
 //   newton       Newton on the KKT conditions      (kkt/newton.h, a fresh workspace per run,

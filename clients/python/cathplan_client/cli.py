@@ -40,6 +40,7 @@ SOLVERS = {
     "default": pb.SOLVER_UNSPECIFIED,
     "newton": pb.SOLVER_NEWTON,
     "ipopt": pb.SOLVER_IPOPT,
+    "ipopt-reduced": pb.SOLVER_IPOPT_REDUCED,
     "ipopt-lbfgs": pb.SOLVER_IPOPT_LBFGS,
     "nlopt": pb.SOLVER_NLOPT,
 }
