@@ -1,7 +1,8 @@
+#include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <algorithm>
 #include <mutex>
+#include <utility>
 
 #include <IpIpoptApplication.hpp>
 #include <IpIpoptData.hpp>
@@ -22,11 +23,23 @@ std::mutex& IpoptMutex() {
   return mutex;
 }
 
-// What both formulations report back: Ipopt's status, theta, the contact multipliers, and
-// the iterations; and the cancellation every iteration polls.
+// How a contact point's row enters an Ipopt run: h_k <= 0 (the interior point), or, in the
+// polish of its active set, h_k = 0 (active) or no bound at all (inactive).
+enum class ContactRow { kInequality, kActive, kInactive };
+
+// What both formulations share: the contact rows' bounds, the cancellation every iteration
+// polls, and what a run reports back: Ipopt's status, theta, the contact multipliers, the
+// iterations.
 class EquilibriumTnlp : public Ipopt::TNLP {
  public:
-  explicit EquilibriumTnlp(const std::atomic<bool>* cancel) : cancel_(cancel) {}
+  EquilibriumTnlp(const std::atomic<bool>* cancel, std::vector<ContactRow> rows)
+      : rows_(std::move(rows)), cancel_(cancel) {}
+
+  void ContactBounds(Index k, Number* g_l, Number* g_u) const {
+    const ContactRow row = k < static_cast<Index>(rows_.size()) ? rows_[k] : ContactRow::kInequality;
+    *g_l = row == ContactRow::kActive ? 0.0 : -2e19;
+    *g_u = row == ContactRow::kInactive ? 2e19 : 0.0;
+  }
 
   bool intermediate_callback(Ipopt::AlgorithmMode, Index, Number, Number, Number, Number, Number,
                              Number, Number, Number, Index, const Ipopt::IpoptData*,
@@ -39,6 +52,9 @@ class EquilibriumTnlp : public Ipopt::TNLP {
   VectorXd lambda_;  // one per contact point
   int iterations_ = 0;
 
+ protected:
+  std::vector<ContactRow> rows_;  // empty: every row an inequality
+
  private:
   const std::atomic<bool>* cancel_;
 };
@@ -50,8 +66,8 @@ class EquilibriumTnlp : public Ipopt::TNLP {
 class ReducedNlp : public EquilibriumTnlp {
  public:
   ReducedNlp(const Model& model, const VectorXd& u, const VectorXd& start, const WarmStart& warm,
-             const std::atomic<bool>* cancel)
-      : EquilibriumTnlp(cancel), model_(model), u_(u), start_(start), warm_(warm),
+             const std::atomic<bool>* cancel, std::vector<ContactRow> rows)
+      : EquilibriumTnlp(cancel, std::move(rows)), model_(model), u_(u), start_(start), warm_(warm),
         data_(model), N_(model.num_dofs()), m_(model.num_contacts()) {
     theta_ = start;
     for (int k = 0; k < m_; ++k) {
@@ -76,10 +92,7 @@ class ReducedNlp : public EquilibriumTnlp {
       x_l[i] = -2e19;
       x_u[i] = 2e19;
     }
-    for (Index k = 0; k < m; ++k) {
-      g_l[k] = -2e19;
-      g_u[k] = 0.0;
-    }
+    for (Index k = 0; k < m; ++k) ContactBounds(k, &g_l[k], &g_u[k]);
     return true;
   }
 
@@ -216,8 +229,8 @@ class ReducedNlp : public EquilibriumTnlp {
 class LiftedTnlp : public EquilibriumTnlp {
  public:
   LiftedTnlp(const Model& model, const VectorXd& u, const VectorXd& start, const WarmStart& warm,
-             const std::atomic<bool>* cancel)
-      : EquilibriumTnlp(cancel), nlp_(model, u), start_(start), warm_(warm),
+             const std::atomic<bool>* cancel, std::vector<ContactRow> rows)
+      : EquilibriumTnlp(cancel, std::move(rows)), nlp_(model, u), start_(start), warm_(warm),
         m_(model.num_contacts()) {
     theta_ = start;
   }
@@ -237,10 +250,9 @@ class LiftedTnlp : public EquilibriumTnlp {
     std::fill(x_l, x_l + n, -2e19);
     std::fill(x_u, x_u + n, 2e19);
     const Index equalities = nlp_.num_equalities();
-    for (Index r = 0; r < m; ++r) {
-      g_l[r] = r < equalities ? 0.0 : -2e19;
-      g_u[r] = 0.0;
-    }
+    std::fill(g_l, g_l + equalities, 0.0);
+    std::fill(g_u, g_u + equalities, 0.0);
+    for (Index r = equalities; r < m; ++r) ContactBounds(r - equalities, &g_l[r], &g_u[r]);
     return true;
   }
 
@@ -255,7 +267,7 @@ class LiftedTnlp : public EquilibriumTnlp {
     if (init_lambda) {
       VectorXd contact = VectorXd::Zero(m_);
       for (Index k = 0; k < m_ && k < warm_.lambda.size(); ++k) contact[k] = warm_.lambda[k];
-      nlp_.SetPoint(x0);
+      if (!nlp_.SetPoint(x0)) return false;
       have_x_ = false;
       Eigen::Map<VectorXd>(lambda, m) = nlp_.EqualityMultipliers(contact);
     }
@@ -263,20 +275,20 @@ class LiftedTnlp : public EquilibriumTnlp {
   }
 
   bool eval_f(Index n, const Number* x, bool new_x, Number& obj) override {
-    Update(n, x, new_x);
+    if (!Update(n, x, new_x)) return false;
     obj = nlp_.Objective();
     return std::isfinite(obj);
   }
 
   bool eval_grad_f(Index n, const Number* x, bool new_x, Number* grad) override {
-    Update(n, x, new_x);
+    if (!Update(n, x, new_x)) return false;
     Eigen::Map<VectorXd> g(grad, n);
     nlp_.ObjectiveGradient(g);
     return g.allFinite();
   }
 
   bool eval_g(Index n, const Number* x, bool new_x, Index m, Number* g) override {
-    Update(n, x, new_x);
+    if (!Update(n, x, new_x)) return false;
     Eigen::Map<VectorXd> c(g, m);
     nlp_.Constraints(c);
     return c.allFinite();
@@ -289,7 +301,7 @@ class LiftedTnlp : public EquilibriumTnlp {
       std::copy(nlp_.jacobian_cols().begin(), nlp_.jacobian_cols().end(), jCol);
       return true;
     }
-    Update(n, x, new_x);
+    if (!Update(n, x, new_x)) return false;
     Eigen::Map<VectorXd> v(values, nele_jac);
     nlp_.JacobianValues(v);
     return v.allFinite();
@@ -303,7 +315,7 @@ class LiftedTnlp : public EquilibriumTnlp {
       std::copy(nlp_.hessian_cols().begin(), nlp_.hessian_cols().end(), jCol);
       return true;
     }
-    Update(n, x, new_x);
+    if (!Update(n, x, new_x)) return false;
     Eigen::Map<VectorXd> v(values, nele_hess);
     nlp_.HessianValues(obj_factor, Eigen::Map<const VectorXd>(lambda, m), v);
     return v.allFinite();
@@ -320,11 +332,13 @@ class LiftedTnlp : public EquilibriumTnlp {
   }
 
  private:
-  void Update(Index n, const Number* x, bool new_x) {
+  // False where the point has no Log (Ipopt then cuts the step).
+  bool Update(Index n, const Number* x, bool new_x) {
     if (new_x || !have_x_) {
-      nlp_.SetPoint(Eigen::Map<const VectorXd>(x, n));
+      point_ok_ = nlp_.SetPoint(Eigen::Map<const VectorXd>(x, n));
       have_x_ = true;
     }
+    return point_ok_;
   }
 
   LiftedNlp nlp_;
@@ -332,6 +346,7 @@ class LiftedTnlp : public EquilibriumTnlp {
   WarmStart warm_;
   Index m_;
   bool have_x_ = false;
+  bool point_ok_ = false;
 };
 
 const char* DescribeIpoptStatus(Ipopt::SolverReturn s) {
@@ -351,24 +366,48 @@ const char* DescribeIpoptStatus(Ipopt::SolverReturn s) {
   }
 }
 
-}  // namespace
 
-EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
-                                 const EquilibriumOptions& options, const WarmStart& warm,
-                                 const std::atomic<bool>* cancel) {
-  const auto t0 = std::chrono::steady_clock::now();
-  EquilibriumResult result;
-  result.solver = options.solver == SolverKind::kIpoptLbfgs || options.solver == SolverKind::kIpoptReduced
-                      ? options.solver
-                      : SolverKind::kIpopt;
-  const bool lifted = result.solver == SolverKind::kIpopt;
+/// The scale of a contact force on this catheter (N): EI / L^2 with EI the mean bending
+/// stiffness times segment length of its joints and L its length. Ipopt's first contact
+/// multipliers (bound_mult_init_val, 1 by default: about 400 times this on the catheters of
+/// the tests) start there.
+double ContactForceScale(const Model& model) {
+  double EI = 0.0;
+  const int n = model.num_joints();
+  for (int i = 1; i <= n; ++i) {
+    const double segment = 0.5 * (model.link_length[i - 1] + model.link_length[i]);
+    EI += std::min(model.stiffness[i - 1].x(), model.stiffness[i - 1].y()) * segment / n;
+  }
+  const double L = model.length();
+  return L > 0.0 && EI > 0.0 ? EI / (L * L) : 1.0;
+}
+
+// A polish run is Newton's method from a converged point: a few iterations, or it failed.
+constexpr int kPolishIterations = 20;
+
+// One Ipopt run of a formulation, under the process-wide mutex.
+struct IpoptRun {
+  Ipopt::ApplicationReturnStatus app_status = Ipopt::Internal_Error;
+  Ipopt::SolverReturn status = Ipopt::UNASSIGNED;
+  VectorXd theta, lambda;
+  int iterations = 0;
+  bool converged() const {
+    return status == Ipopt::SUCCESS || status == Ipopt::STOP_AT_ACCEPTABLE_POINT;
+  }
+};
+
+IpoptRun RunIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
+                  const EquilibriumOptions& options, SolverKind kind, const WarmStart& warm,
+                  std::vector<ContactRow> rows, const std::atomic<bool>* cancel) {
+  const bool lifted = kind == SolverKind::kIpopt;
+  const bool polish = !rows.empty();
   Ipopt::SmartPtr<EquilibriumTnlp> nlp;
   if (lifted) {
-    nlp = new LiftedTnlp(model, u, start, warm, cancel);
+    nlp = new LiftedTnlp(model, u, start, warm, cancel, std::move(rows));
   } else {
-    nlp = new ReducedNlp(model, u, start, warm, cancel);
+    nlp = new ReducedNlp(model, u, start, warm, cancel, std::move(rows));
   }
-  Ipopt::ApplicationReturnStatus app_status;
+  IpoptRun run;
   {
     std::lock_guard<std::mutex> lock(IpoptMutex());
     Ipopt::SmartPtr<Ipopt::IpoptApplication> app = IpoptApplicationFactory();
@@ -376,11 +415,23 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
     o.SetIntegerValue("print_level", 0);
     o.SetStringValue("sb", "yes");
     o.SetNumericValue("tol", options.tolerance);
-    o.SetIntegerValue("max_iter", options.max_iterations);
+    o.SetIntegerValue("max_iter", polish ? std::min(options.max_iterations, kPolishIterations)
+                                         : options.max_iterations);
     o.SetNumericValue("max_cpu_time", options.max_seconds);
     o.SetNumericValue("bound_relax_factor", 0.0);
-    o.SetIntegerValue("mumps_mem_percent", 5);
-    if (result.solver == SolverKind::kIpoptLbfgs) {
+    if (lifted) {
+      // Measured on the lifted chains (README § Benchmarks): AMD orders them with the least
+      // work; a factorisation needs more than 5 % above MUMPS's estimate (it reallocated
+      // and refactorised at 5 %); one iterative refinement step is rarely needed.
+      o.SetIntegerValue("mumps_mem_percent", 50);
+      o.SetIntegerValue("mumps_pivot_order", 0);
+      o.SetIntegerValue("min_refinement_steps", 0);
+      o.SetStringValue("mu_strategy", "adaptive");
+      if (model.has_surface()) o.SetNumericValue("bound_mult_init_val", ContactForceScale(model));
+    } else {
+      o.SetIntegerValue("mumps_mem_percent", 5);
+    }
+    if (kind == SolverKind::kIpoptLbfgs) {
       o.SetStringValue("hessian_approximation", "limited-memory");
     }
     if (warm.enabled) {
@@ -392,36 +443,110 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
       o.SetNumericValue("warm_start_slack_bound_frac", 1e-9);
       o.SetNumericValue("warm_start_mult_bound_push", 1e-9);
     }
-    app_status = app->Initialize();
-    if (app_status == Ipopt::Solve_Succeeded) app_status = app->OptimizeTNLP(nlp);
+    run.app_status = app->Initialize();
+    if (run.app_status == Ipopt::Solve_Succeeded) run.app_status = app->OptimizeTNLP(nlp);
   }
-  const bool converged = nlp->status_ == Ipopt::SUCCESS ||
-                         nlp->status_ == Ipopt::STOP_AT_ACCEPTABLE_POINT;
-  VectorXd theta = nlp->theta_;
-  if (nlp->status_ == Ipopt::UNASSIGNED) {
-    result.message = "Ipopt did not start (application status " +
-                     std::to_string(static_cast<int>(app_status)) + ")";
-    theta = start;
-  } else if (!converged) {
-    result.message = DescribeIpoptStatus(nlp->status_);
-  }
-  result.iterations = nlp->iterations_;
+  run.status = nlp->status_;
+  run.theta = nlp->theta_;
+  run.lambda = nlp->lambda_.size() == model.num_contacts() ? nlp->lambda_
+                                                           : VectorXd::Zero(model.num_contacts());
+  run.iterations = nlp->iterations_;
+  return run;
+}
+
+// The interior point leaves every contact a gap s_k and a force lambda_k with
+// s_k lambda_k ~ mu (about tol / 10): an active contact a nanometre off the surface, an
+// inactive one near it pushed away by a force mu / s_k that the rod's compliance turns into
+// an error in theta far above the tolerance. The polish re-solves from the interior point's
+// solution with its active set as equalities and the other contacts unbounded (Newton's
+// method on eq. 8 with that active set, which Ipopt converges in a few iterations), and
+// drops any contact whose force comes out negative. Active: lambda_k > s_k, force in N
+// against gap in m (at the crossover both are ~sqrt(mu), a micronewton against a micrometre).
+constexpr int kPolishRounds = 3;
+
+bool PolishActiveSet(const Model& model, const VectorXd& u, const EquilibriumOptions& options,
+                     SolverKind kind, const std::atomic<bool>* cancel, IpoptRun* run) {
+  const int m = model.num_contacts();
   Data data(model);
-  // The interior point leaves an active contact a distance ~ mu / lambda off the surface:
-  // put every such contact on the surface, where eq. (8) is stated.
-  VectorXd lambda = nlp->lambda_.size() == model.num_contacts()
-                        ? VectorXd(nlp->lambda_.cwiseMax(0.0))
-                        : VectorXd::Zero(model.num_contacts());
-  if (model.has_surface() && converged) {
-    ForwardKinematics(model, theta, data);
+  ForwardKinematics(model, run->theta, data);
+  std::vector<ContactRow> rows(m, ContactRow::kInactive);
+  int active = 0;
+  for (int k = 0; k < m; ++k) {
+    const double gap = -ContactFunction(model, data, k);
+    if (model.contacts[k].link > 0 && run->lambda[k] > std::max(gap, 0.0)) {
+      rows[k] = ContactRow::kActive;
+      ++active;
+    }
+  }
+  if (active == 0) return false;
+  for (int round = 0; round < kPolishRounds; ++round) {
+    VectorXd lambda = run->lambda;
+    for (int k = 0; k < m; ++k) {
+      if (rows[k] == ContactRow::kInactive) lambda[k] = 0.0;
+    }
+    const IpoptRun polished = RunIpopt(model, u, run->theta, options, kind,
+                                       WarmStart{true, lambda}, rows, cancel);
+    if (!polished.converged()) return false;
+    bool dropped = false;
+    for (int k = 0; k < m; ++k) {
+      if (rows[k] == ContactRow::kActive && polished.lambda[k] < 0.0) {
+        rows[k] = ContactRow::kInactive;
+        dropped = true;
+      }
+    }
+    if (dropped) continue;
+    ForwardKinematics(model, polished.theta, data);
+    for (int k = 0; k < m; ++k) {
+      if (rows[k] == ContactRow::kInactive && ContactFunction(model, data, k) > kContactTolerance) {
+        return false;  // a contact the interior point held off is now through the surface
+      }
+    }
+    run->theta = polished.theta;
+    run->lambda = polished.lambda;
+    for (int k = 0; k < m; ++k) {
+      if (rows[k] == ContactRow::kInactive) run->lambda[k] = 0.0;
+    }
+    run->iterations += polished.iterations;
+    return true;
+  }
+  return false;
+}
+
+}  // namespace
+
+EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
+                                 const EquilibriumOptions& options, const WarmStart& warm,
+                                 const std::atomic<bool>* cancel) {
+  const auto t0 = std::chrono::steady_clock::now();
+  EquilibriumResult result;
+  result.solver = options.solver == SolverKind::kIpoptLbfgs || options.solver == SolverKind::kIpoptReduced
+                      ? options.solver
+                      : SolverKind::kIpopt;
+  IpoptRun run = RunIpopt(model, u, start, options, result.solver, warm, {}, cancel);
+  if (run.status == Ipopt::UNASSIGNED) {
+    result.message = "Ipopt did not start (application status " +
+                     std::to_string(static_cast<int>(run.app_status)) + ")";
+    run.theta = start;
+  } else if (!run.converged()) {
+    result.message = DescribeIpoptStatus(run.status);
+  }
+  run.lambda = run.lambda.cwiseMax(0.0);
+  Data data(model);
+  if (model.has_surface() && run.converged() &&
+      !PolishActiveSet(model, u, options, result.solver, cancel, &run)) {
+    // Without a polish, at least put every contact the interior point holds onto the
+    // surface, where eq. (8) is stated.
+    ForwardKinematics(model, run.theta, data);
     std::vector<int> active;
     for (int k = 0; k < model.num_contacts(); ++k) {
-      if (lambda[k] > 0.0 && ContactFunction(model, data, k) > -1e-6) active.push_back(k);
+      if (run.lambda[k] > 0.0 && ContactFunction(model, data, k) > -1e-6) active.push_back(k);
     }
-    VectorXd projected = theta;
-    if (!active.empty() && ProjectOntoContacts(model, active, projected, data)) theta = projected;
+    VectorXd projected = run.theta;
+    if (!active.empty() && ProjectOntoContacts(model, active, projected, data)) run.theta = projected;
   }
-  FinishEquilibrium(model, u, theta, lambda, converged, options, data, &result);
+  result.iterations = run.iterations;
+  FinishEquilibrium(model, u, run.theta, run.lambda.cwiseMax(0.0), run.converged(), options, data,
+                    &result);
   result.solve_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return result;

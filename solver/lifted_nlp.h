@@ -2,31 +2,37 @@
 // Hessian are sparse, so that an interior-point iteration costs O(n) (Ipopt's "ipopt";
 // ipopt_solver.cc adapts it, and it holds no Ipopt type so that tests can check it).
 //
-// Variables, 10 per joint i = 1..n, in this order:
-//   phi_i (3)  the joint's rotation vector (rad), as in theta
-//   q_i   (4)  a quaternion (w, x, y, z) of link i's rotation R_i
-//   p_i   (3)  the proximal end of link i (m)
-// Constraints, 7 per joint and one per contact point:
-//   c_i^q = q_{i-1} (x) e(phi_i) - q_i                = 0   (4)  R_i = R_{i-1} Exp(phi_i), eq. (2)
-//   c_i^p = p_{i-1} + l_{i-1} d(q_{i-1}) - p_i         = 0   (3)  p_i = p_{i-1} + R_{i-1} e3 l_{i-1}
-//   h(p_j + s_k d(q_j))                               <= 0   (1)  contact point k on link j, eq. (3b)
+// Variables, per link i = 1..n:
+//   q_i (4)  a quaternion (w, x, y, z) of the link's rotation R_i
+//   p_i (3)  with a surface only: the proximal end of link i (m)
+// Constraints:
+//   (|q_i|^2 - 1) / 2                        = 0   (1 per link)
+//   p_{i-1} + l_{i-1} dhat(q_{i-1}) - p_i    = 0   (3 per link, with a surface)  p_i of eq. (2)
+//   h(p_j + s_k dhat(q_j))                  <= 0   (1 per contact point k on link j, eq. 3b)
 // minimising
-//   U = 1/2 sum_i (phi_i - rest_i)^T K_i (phi_i - rest_i) - sum_j [f_j^T p_j + <G_j, R(q_j)>]
-// (model/kinematics.h AffineLoadCoefficients: gravity, point forces, magnetic moments), with
-// q_0, p_0 the clamp, (x) the Hamilton product, e(phi) = (cos(t/2), sin(t/2) phi / t),
-// t = |phi|, R(q) = (w^2 - |v|^2) I + 2 v v^T + 2 w hat(v) (a rotation when |q| = 1, which the
-// constraints keep) and d(q) = R(q) e3. U is quadratic in phi and q and linear in p; the
-// equalities are bilinear in (q_{i-1}, e(phi_i)) and quadratic in q_{i-1}.
+//   U = 1/2 sum_i (phi_i - rest_i)^T K_i (phi_i - rest_i) - sum_i <G'_i, Rhat(q_i)> + U_0,
+//   phi_i = Log(conj(q_{i-1}) (x) q_i)      the joint's rotation vector in link i-1's frame
+// with q_0, p_0 the clamp, (x) the Hamilton product, Rhat(q) = R(q) / |q|^2 the rotation of q,
+// R(q) = (w^2 - |v|^2) I + 2 v v^T + 2 w hat(v), dhat(q) = Rhat(q) e3, and Log(r) =
+// 2 atan2(|v|, w) v / |v| (the rotation vector of r / |r|, |phi| < 2 pi: the quaternion's
+// sign follows the joint past pi). Every function of q_i is invariant to |q_i| (each load
+// and position term a Rayleigh quotient q^T A q / q^T q), so the norm constraints only fix
+// the scale: an iterate off them gains nothing, and their multipliers are zero. The loads
+// are affine in every pose (model/kinematics.h AffineLoadCoefficients); with
+// p_j = p_0 + sum_{i<j} l_i dhat(q_i) they fold into G'_i = G_i + l_i F_{i+1} e3^T, F_{i+1}
+// the total force on links i+1..n, and U_0, the constant of link 0. So U is a sum of one
+// term per joint in (q_{i-1}, q_i) and one per link, the equalities couple neighbours, and a
+// contact touches one link's (p_j, q_j).
 //
-// Why quaternions rather than the 9 entries of R_i: 10 variables and 7 equalities a joint
-// instead of 15 and 12, and 7 numbers (q_i, p_i) carried from one joint to the next in a
-// factorisation instead of 12. The KKT matrix MUMPS factorises is 17n instead of 27n, with
-// fronts of about 24 instead of 39 (about a quarter of the flops).
+// Why this lifting and not phi, R_i (9) and p_i with R_i = R_{i-1} Exp(phi_i) as equalities:
+// MUMPS's cost here is per row of the KKT matrix, not per flop (measured: about 5,000
+// instructions a row and factorisation on these chains). In free space this is 5 rows a
+// joint (4 variables, 1 equality) against 27 (15 and 12), or 17 with quaternions in place of
+// matrices (phi, q, p: 10 and 7); with a surface, 11. theta is read back as phi_i =
+// Log(conj(q_{i-1}) (x) q_i), exact for |phi_i| < 2 pi.
 //
-// Multipliers (Ipopt's sign: the Lagrangian is obj_factor U + y^T c): y = [y_1^q; y_1^p; ...;
-// y_n^q; y_n^p; lambda_1..m]. At an equilibrium y_i^p = -F_i, minus the total force on
-// links i..n (N), y_i^q the moment they carry in quaternion form, and lambda_k the contact
-// forces of eq. (8).
+// Multipliers (Ipopt's sign: the Lagrangian is obj_factor U + y^T c): y = [nu_1 (, y^p_1),
+// ..., nu_n (, y^p_n), lambda_1..m], lambda_k the contact forces of eq. (8) (N).
 #pragma once
 
 #include <vector>
@@ -43,18 +49,21 @@ class LiftedNlp {
   using Vec4 = Eigen::Vector4d;
   using Mat4 = Eigen::Matrix4d;
 
-  /// The problem of `model` at currents u (3 per actuator). Both must outlive it.
+  /// The problem of `model` at currents u (3 per actuator). The model must outlive it.
   LiftedNlp(const Model& model, const VectorXd& u);
 
   int num_joints() const { return n_; }
-  int num_variables() const { return 10 * n_; }
-  int num_equalities() const { return 7 * n_; }
-  int num_constraints() const { return 7 * n_ + m_; }
-  /// Indices of joint i's variables (i = 1..n) and of contact k's constraint row.
-  static int PhiIndex(int i) { return 10 * (i - 1); }
-  static int QuatIndex(int i) { return 10 * (i - 1) + 3; }
-  static int PosIndex(int i) { return 10 * (i - 1) + 7; }
-  int ContactRow(int k) const { return 7 * n_ + k; }
+  /// Whether the positions p_i are variables (the model has a surface).
+  bool has_positions() const { return positions_; }
+  int num_variables() const { return var_stride_ * n_; }
+  int num_equalities() const { return row_stride_ * n_; }
+  int num_constraints() const { return row_stride_ * n_ + m_; }
+  /// Indices of link i's variables (i = 1..n) and rows, and of contact k's row.
+  int QuatIndex(int i) const { return var_stride_ * (i - 1); }
+  int PosIndex(int i) const { return var_stride_ * (i - 1) + 4; }
+  int NormRow(int i) const { return row_stride_ * (i - 1); }
+  int PosRow(int i) const { return row_stride_ * (i - 1) + 1; }
+  int ContactRow(int k) const { return row_stride_ * n_ + k; }
 
   /// The fixed sparsity: C-style triplets of the constraint Jacobian and of the lower
   /// triangle (row >= column) of the Lagrangian's Hessian, each entry once.
@@ -63,19 +72,21 @@ class LiftedNlp {
   const std::vector<int>& hessian_rows() const { return hess_rows_; }
   const std::vector<int>& hessian_cols() const { return hess_cols_; }
 
-  /// The point of configuration theta (3n) by forward kinematics: every equality holds.
+  /// The point of configuration theta (3n) by forward kinematics: unit quaternions, every
+  /// equality holds.
   VectorXd Lift(const VectorXd& theta) const;
-  /// theta (3n) of a point: its phi variables.
+  /// theta (3n) of a point: phi_i = Log(conj(q_{i-1}) (x) q_i).
   VectorXd Theta(const Eigen::Ref<const VectorXd>& x) const;
 
-  /// Sets the point x (10n) of every evaluation below: the half-angle functions of every
-  /// joint, the contact points and h, grad h, Hess h there. O(n + contacts).
-  void SetPoint(const Eigen::Ref<const VectorXd>& x);
+  /// Sets the point x of every evaluation below: every joint's Log and its derivatives, the
+  /// contact points and h, grad h, Hess h there. O(n + contacts). False when a Log is not
+  /// defined there (a quaternion at zero, or a joint turned by 2 pi).
+  bool SetPoint(const Eigen::Ref<const VectorXd>& x);
 
-  /// U (J) at the point: absolute, as Energy() at the configuration when x = Lift(theta).
+  /// U (J) at the point: absolute, as Energy() at theta when x = Lift(theta).
   double Objective() const;
   void ObjectiveGradient(Eigen::Ref<VectorXd> grad) const;
-  /// c (7n equalities, then h_k (m) per contact point).
+  /// c (the equalities, then h_k (m) per contact point).
   void Constraints(Eigen::Ref<VectorXd> g) const;
   /// The values of the Jacobian's triplets, in the order of jacobian_rows().
   void JacobianValues(Eigen::Ref<VectorXd> values) const;
@@ -85,9 +96,10 @@ class LiftedNlp {
                      Eigen::Ref<VectorXd> values) const;
 
   /// The multipliers y (num_constraints()) that, with the contact forces lambda (m), make
-  /// the Lagrangian stationary in every q_i and p_i at the point: one backward pass from
-  /// the tip, O(n). The Lagrangian's gradient in phi is then the reduced gradient of eq. (8),
-  /// grad U(theta) + sum_k lambda_k grad h_k(theta), when the equalities hold.
+  /// the Lagrangian stationary in every p_i (one backward pass from the tip: y^p_i is the
+  /// total contact force on links i..n) and in the radial direction of every q_i (nu_i, 0).
+  /// What is left of its gradient is tangent to the unit quaternions: the reduced gradient
+  /// of eq. (8) in the lifted coordinates. O(n).
   VectorXd EqualityMultipliers(const VectorXd& lambda) const;
 
  private:
@@ -104,24 +116,28 @@ class LiftedNlp {
 
   const Model& model_;
   int n_, m_;
+  bool positions_;
+  int var_stride_, row_stride_;
   Vec4 q_base_;
-  std::vector<Vec3> force_;         // f_j (N), j = 0..n
-  std::vector<Mat3> pose_load_;     // G_j (N m)
-  std::vector<Mat4> pose_form_;     // Q(G_j): <G_j, R(q)> = q^T Q(G_j) q
-  double base_energy_ = 0.0;        // the loads' energy on link 0 (J)
+  std::vector<Mat4> load_form_;  // Q(G'_i): <G'_i, R(q)> = q^T Q(G'_i) q, i = 1..n
+  double base_energy_ = 0.0;     // U_0 (J)
   std::vector<std::vector<int>> contacts_on_link_;  // k of every contact point, per link
-  bool curved_ = false;             // the surface has a Hessian
+  bool curved_ = false;          // the surface has a Hessian
 
   // The point (SetPoint).
   VectorXd x_;
   struct Joint {
-    Vec4 e;                          // e(phi_i)
-    Eigen::Matrix<double, 4, 3> De;  // de/dphi
-    double dc, ds, ddc, dds;         // the half-angle functions' derivatives in t^2
+    Vec4 r;                             // conj(q_{i-1}) (x) q_i
+    Vec3 phi;                           // Log(r)
+    Eigen::Matrix<double, 3, 4> D;      // dphi/dr
+    double g_w, g_u, g_ww, g_wu, g_uu;  // phi = g(w, |v|^2) v: g's derivatives
+    Vec3 mu;                            // K (phi - rest) (N m)
+    Vec4 gamma;                         // dE/dr = D^T mu
   };
-  std::vector<Joint> joint_;         // i = 1..n (slot 0 unused)
-  std::vector<Vec3> contact_point_;  // q_k (m)
+  std::vector<Joint> joint_;            // i = 1..n (slot 0 unused)
+  std::vector<Vec3> contact_point_;     // q_k (m)
   std::vector<SurfaceValue> contact_;
+  mutable std::vector<Mat4> diagonal_;  // scratch: the Hessian's (q_i, q_i) blocks
 
   std::vector<int> jac_rows_, jac_cols_, hess_rows_, hess_cols_;
 };

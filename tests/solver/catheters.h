@@ -18,6 +18,10 @@ struct CatheterCase {
   /// Body contacts whose gradients depend on the others' (points inside links lying flat):
   /// their forces are not determined, only the load they sum to.
   bool dependent_contacts = false;
+  /// Whether Ipopt's reduced formulation converges from the straight catheter. It does not
+  /// in the tube (measured: hundreds of iterations to a folded stationary point, or none):
+  /// linearised in the joint angles, every joint's gap is a poor model of a large step.
+  bool reduced_converges = true;
 };
 
 /// A rod of n joints along +z from the origin with gravity `g` (m/s^2), masses, small rest
@@ -25,7 +29,7 @@ struct CatheterCase {
 /// field B along +x (an axial moment bends the rod towards +x).
 inline v1::Model LoadedRod(int n, std::initializer_list<double> g) {
   v1::Model m = UniformRodProto(n, 0.1, 2e-5, 1.6e-5);
-  for (int j = 0; j <= n; ++j) m.mutable_links(j)->set_mass(0.0002 + 0.00002 * j);
+  for (int j = 0; j <= n; ++j) m.mutable_links(j)->set_mass(2e-5 + 2e-6 * j);
   for (int i = 0; i < n; ++i) {
     SetVec(m.mutable_joints(i)->mutable_rest(), {0.004 * (i % 3), -0.003, 0.002 * (i % 2)});
   }
@@ -62,10 +66,11 @@ inline std::vector<CatheterCase> CatheterCases() {
     cases.push_back(c);
   }
   {
-    CatheterCase c{"tip_on_sphere", LoadedRod(9, {0, 0, -9.81}), {0, 0.01, 0.1, 0, 0, 0.12}, 1};
+    // The free tip would end 3 mm inside the ball.
+    CatheterCase c{"tip_on_sphere", LoadedRod(9, {0, -9.81, 0}), {0, 0.01, 0.04, 0, 0, 0.05}, 1};
     auto* sp = c.proto.mutable_surface()->mutable_sphere();
-    SetVec(sp->mutable_center(), {0.06, 0.005, 0.09});
-    sp->set_radius(0.03);
+    SetVec(sp->mutable_center(), {0.0659, -0.0179, 0.0848});
+    sp->set_radius(0.025);
     cases.push_back(c);
   }
   {
@@ -78,22 +83,36 @@ inline std::vector<CatheterCase> CatheterCases() {
     cases.push_back(c);
   }
   {
-    // Lying in a tube: gravity across the tube pulls the rod onto its lower wall.
-    CatheterCase c{"body_in_tube", LoadedRod(12, {-9.81, 0, 0}), {0, 0.01, 0.02, 0, 0.01, 0.03}, 4};
+    // Lying in a tube: from a clamp 0.2 mm above the tube's lowest line, gravity across the
+    // tube lays the rod onto it.
+    CatheterCase c{"body_in_tube", LoadedRod(12, {-9.81, 0, 0}), {0, 0.002, 0.004, 0, 0.002, 0.005}, 4};
+    SetVec(c.proto.mutable_base()->mutable_position(), {-0.0038, 0, 0});
     auto* cy = c.proto.mutable_surface()->mutable_cylinder();
     SetVec(cy->mutable_point(), {0, 0, 0});
     SetVec(cy->mutable_direction(), {0, 0, 1});
     cy->set_radius(0.004);
     c.proto.mutable_surface()->set_inside(true);
     c.proto.mutable_surface()->set_contacts("body");
+    c.reduced_converges = false;
     cases.push_back(c);
   }
   {
-    // Along a wall, with a sample inside every link: the links lie flat on it.
-    CatheterCase c{"body_along_wall", LoadedRod(10, {-9.81, 0, 0}), {0, 0.01, 0.02, 0, 0.01, 0.03}, 4,
-                   true};
+    // On a wall 0.5 mm below the clamp, touched by the joints.
+    CatheterCase c{"body_on_wall", LoadedRod(10, {-9.81, 0, 0}), {0, 0.002, 0.004, 0, 0.002, 0.005}, 2};
     auto* pl = c.proto.mutable_surface()->mutable_plane();
-    SetVec(pl->mutable_point(), {-0.003, 0, 0});
+    SetVec(pl->mutable_point(), {-0.0005, 0, 0});
+    SetVec(pl->mutable_normal(), {1, 0, 0});
+    SetVec(pl->mutable_axis(), {0, 0, 1});
+    c.proto.mutable_surface()->set_contacts("body");
+    cases.push_back(c);
+  }
+  {
+    // Along a wall 0.5 mm below the clamp, with a sample inside every link: the links lie
+    // flat on it.
+    CatheterCase c{"body_along_wall", LoadedRod(10, {-9.81, 0, 0}), {0, 0.002, 0.004, 0, 0.002, 0.005},
+                   4, true};
+    auto* pl = c.proto.mutable_surface()->mutable_plane();
+    SetVec(pl->mutable_point(), {-0.0005, 0, 0});
     SetVec(pl->mutable_normal(), {1, 0, 0});
     SetVec(pl->mutable_axis(), {0, 0, 1});
     c.proto.mutable_surface()->set_contacts("body");

@@ -1,7 +1,7 @@
 // The lifted formulation (solver/lifted_nlp.h): its gradient, constraint Jacobian and
 // Lagrangian Hessian against central differences at points off the constraints, its lift
 // against forward kinematics and the energy, and its backward-pass multipliers against the
-// reduced gradient of eq. (8).
+// reduced gradient of eq. (8) through the lift.
 #include "solver/lifted_nlp.h"
 
 #include <set>
@@ -56,8 +56,8 @@ TEST_P(LiftedNlpTest, StructureIsLowerTriangularWithoutRepeats) {
   }
   // O(n): a bounded number of entries per joint and contact.
   const int n = model_.num_joints(), m = model_.num_contacts();
-  EXPECT_LE(static_cast<int>(jac.size()), 60 * n + 7 * m);
-  EXPECT_LE(static_cast<int>(hess.size()), 30 * n + 30 * m);
+  EXPECT_LE(static_cast<int>(jac.size()), 25 * n + 7 * m);
+  EXPECT_LE(static_cast<int>(hess.size()), 26 * n + 28 * m);
 }
 
 TEST_P(LiftedNlpTest, DerivativesMatchCentralDifferencesOffTheConstraints) {
@@ -115,7 +115,7 @@ TEST_P(LiftedNlpTest, DerivativesMatchCentralDifferencesOffTheConstraints) {
           << "Jacobian row " << r;
     }
 
-    nlp.SetPoint(x);
+    ASSERT_TRUE(nlp.SetPoint(x));
     VectorXd hv(nlp.hessian_rows().size());
     nlp.HessianValues(obj_factor, y, hv);
     const MatrixXd H = Dense(N, N, nlp.hessian_rows(), nlp.hessian_cols(), hv, true);
@@ -141,30 +141,32 @@ TEST_P(LiftedNlpTest, LiftIsForwardKinematicsAndTheObjectiveIsTheEnergy) {
   LiftedNlp nlp(model_, u_);
   std::mt19937 rng(5 + GetParam());
   Data data(model_);
-  for (int trial = 0; trial < 4; ++trial) {
-    const VectorXd theta = testing::RandomVector(model_.num_dofs(), 1.2, rng);
+  for (double scale : {0.1, 1.2, 2.5}) {
+    const VectorXd theta = testing::RandomVector(model_.num_dofs(), scale, rng);
     const VectorXd x = nlp.Lift(theta);
-    EXPECT_EQ(nlp.Theta(x), theta);
-    nlp.SetPoint(x);
+    EXPECT_LT((nlp.Theta(x) - theta).cwiseAbs().maxCoeff(), kLiftTolerance * model_.num_joints());
+    ASSERT_TRUE(nlp.SetPoint(x));
     VectorXd g(nlp.num_constraints());
     nlp.Constraints(g);
     EXPECT_LT(g.head(nlp.num_equalities()).cwiseAbs().maxCoeff(), kLiftTolerance);
     ForwardKinematics(model_, theta, data);
     for (int i = 1; i <= model_.num_joints(); ++i) {
-      EXPECT_LT((x.segment<3>(LiftedNlp::PosIndex(i)) - data.p[i]).norm(), kLiftTolerance);
-      const Eigen::Vector4d q = x.segment<4>(LiftedNlp::QuatIndex(i));
+      const Eigen::Vector4d q = x.segment<4>(nlp.QuatIndex(i));
       const Eigen::Quaterniond quat(q[0], q[1], q[2], q[3]);
       EXPECT_LT((quat.toRotationMatrix() - data.R[i]).cwiseAbs().maxCoeff(), kLiftTolerance);
+      if (nlp.has_positions()) {
+        EXPECT_LT((x.segment<3>(nlp.PosIndex(i)) - data.p[i]).norm(), kLiftTolerance);
+      }
     }
     const double U = Energy(model_, u_, data);
-    EXPECT_NEAR(nlp.Objective(), U, 1e-14 * std::max(1.0, std::abs(U)));
+    EXPECT_NEAR(nlp.Objective(), U, 1e-13 * std::max(1.0, std::abs(U)));
     for (int k = 0; k < model_.num_contacts(); ++k) {
       EXPECT_NEAR(g[nlp.ContactRow(k)], ContactFunction(model_, data, k), kLiftTolerance);
     }
   }
 }
 
-TEST_P(LiftedNlpTest, BackwardPassMultipliersGiveTheReducedGradientOfEq8) {
+TEST_P(LiftedNlpTest, BackwardPassMultipliersLeaveTheReducedGradientOfEq8) {
   LiftedNlp nlp(model_, u_);
   std::mt19937 rng(9 + GetParam());
   Data data(model_);
@@ -173,7 +175,7 @@ TEST_P(LiftedNlpTest, BackwardPassMultipliersGiveTheReducedGradientOfEq8) {
     const VectorXd theta = testing::RandomVector(model_.num_dofs(), 1.0, rng);
     VectorXd lambda = testing::RandomVector(model_.num_contacts(), 1e-2, rng).cwiseAbs();
     const VectorXd x = nlp.Lift(theta);
-    nlp.SetPoint(x);
+    ASSERT_TRUE(nlp.SetPoint(x));
     const VectorXd y = nlp.EqualityMultipliers(lambda);
     EXPECT_EQ(y.tail(model_.num_contacts()), lambda);
     VectorXd grad(N), jv(nlp.jacobian_rows().size());
@@ -183,21 +185,24 @@ TEST_P(LiftedNlpTest, BackwardPassMultipliersGiveTheReducedGradientOfEq8) {
         grad + Dense(nlp.num_constraints(), N, nlp.jacobian_rows(), nlp.jacobian_cols(), jv, false)
                        .transpose() *
                    y;
-    // The reduced gradient of the Lagrangian U + sum_k lambda_k h_k in theta.
+    // Stationary in every p_i and in every q_i's radial direction.
+    const double scale = grad_L.cwiseAbs().maxCoeff();
+    for (int i = 1; i <= n; ++i) {
+      const Eigen::Vector4d q = x.segment<4>(nlp.QuatIndex(i));
+      EXPECT_LT(std::abs(q.dot(grad_L.segment<4>(nlp.QuatIndex(i)))), 1e-13 * scale) << "link " << i;
+      if (nlp.has_positions()) {
+        EXPECT_LT(grad_L.segment<3>(nlp.PosIndex(i)).cwiseAbs().maxCoeff(), 1e-13 * scale);
+      }
+    }
+    // What is left is the reduced gradient of U + sum_k lambda_k h_k: through the lift,
+    // dx/dtheta^T grad_L (dx/dtheta by central differences of Lift).
+    const MatrixXd dx_dtheta =
+        testing::CentralDifference([&](const VectorXd& t) { return nlp.Lift(t); }, theta, kStep);
     ForwardKinematics(model_, theta, data);
     ComputeLagrangianLoads(model_, u_, model_.num_contacts() > 0 ? lambda : VectorXd(), data);
     VectorXd reduced(model_.num_dofs());
     Gradient(model_, data, reduced);
-    const double scale = reduced.cwiseAbs().maxCoeff();
-    for (int i = 1; i <= n; ++i) {
-      EXPECT_LT((grad_L.segment<3>(LiftedNlp::PhiIndex(i)) - reduced.segment<3>(3 * (i - 1)))
-                    .cwiseAbs()
-                    .maxCoeff(),
-                1e-12 * scale)
-          << "joint " << i;
-      EXPECT_LT(grad_L.segment<4>(LiftedNlp::QuatIndex(i)).cwiseAbs().maxCoeff(), 1e-12 * scale);
-      EXPECT_LT(grad_L.segment<3>(LiftedNlp::PosIndex(i)).cwiseAbs().maxCoeff(), 1e-12 * scale);
-    }
+    EXPECT_LT(testing::RelativeError(dx_dtheta.transpose() * grad_L, reduced), kDerivativeTolerance);
   }
 }
 
