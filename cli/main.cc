@@ -97,36 +97,52 @@ struct PlanArgs {
   std::string out, plot, csv;
 };
 
-std::vector<Eigen::Vector2d> ReadViaCsv(const std::string& path) {
+// Via points, one a line: 'y1,y2' in the surface chart, or 'x,y,z' in space, projected
+// onto the surface (contact.md § Surface coordinates on any surface).
+std::vector<Eigen::Vector2d> ReadViaCsv(const std::string& path, const Model& model) {
   std::istringstream in(ReadFile(path));
   std::vector<Eigen::Vector2d> via;
+  std::vector<Vec3> spatial;
   std::string line;
-  int line_no = 0;
+  int line_no = 0, columns = 0;
   while (std::getline(in, line)) {
     ++line_no;
     if (line.find_first_not_of(" \t\r") == std::string::npos || line[0] == '#') continue;
     const std::string where = path + ":" + std::to_string(line_no);
+    const std::string expected = "expected 'y1,y2' (surface coordinates) or 'x,y,z' (a point in space), in metres";
     std::istringstream ls(line);
-    std::string a, b, extra;
-    if (!std::getline(ls, a, ',') || !std::getline(ls, b, ',') || std::getline(ls, extra, ',')) {
-      throw BadInput(where + ": expected 'y1,y2' (two numbers in metres)");
-    }
-    double y1, y2;
-    try {
-      size_t pa, pb;
-      y1 = std::stod(a, &pa);
-      y2 = std::stod(b, &pb);
-      if (a.find_first_not_of(" \t\r", pa) != std::string::npos ||
-          b.find_first_not_of(" \t\r", pb) != std::string::npos) {
-        throw std::invalid_argument("trailing text");
+    std::vector<double> values;
+    std::string field;
+    while (std::getline(ls, field, ',')) {
+      try {
+        size_t pos;
+        const double v = std::stod(field, &pos);
+        if (field.find_first_not_of(" \t\r", pos) != std::string::npos) throw std::invalid_argument("trailing text");
+        values.push_back(v);
+      } catch (const std::exception&) {
+        throw BadInput(where + ": " + expected + ", got '" + line + "'");
       }
-    } catch (const std::exception&) {
-      throw BadInput(where + ": expected 'y1,y2' (two numbers in metres), got '" + line + "'");
     }
-    if (!std::isfinite(y1) || !std::isfinite(y2)) throw BadInput(where + ": via points must be finite");
-    via.emplace_back(y1, y2);
+    if (values.size() != 2 && values.size() != 3) throw BadInput(where + ": " + expected);
+    if (columns != 0 && static_cast<int>(values.size()) != columns) {
+      throw BadInput(where + ": every line must have the same number of columns (" +
+                     std::to_string(columns) + ")");
+    }
+    columns = static_cast<int>(values.size());
+    for (double v : values) {
+      if (!std::isfinite(v)) throw BadInput(where + ": via points must be finite");
+    }
+    if (columns == 2) {
+      via.emplace_back(values[0], values[1]);
+    } else {
+      spatial.emplace_back(values[0], values[1], values[2]);
+    }
   }
-  if (via.empty()) throw BadInput("--via " + path + ": no via points");
+  if (via.empty() && spatial.empty()) throw BadInput("--via " + path + ": no via points");
+  if (!spatial.empty()) {
+    std::string why;
+    if (!ProjectViaPoints(model, spatial, &via, &why)) throw BadInput("--via " + path + ": " + why);
+  }
   return via;
 }
 
@@ -141,7 +157,7 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
   std::vector<Eigen::Vector2d> via;
   std::string title;
   if (!a.via.empty()) {
-    via = ReadViaCsv(a.via);
+    via = ReadViaCsv(a.via, model);
     title = "via points from " + a.via;
   } else {
     Eigen::Vector2d center = DefaultTrajectoryCenter();
@@ -221,7 +237,7 @@ int Main(int argc, char** argv) {
   plan->add_option("model", plan_args.model, "model file (JSON) or bundled model name")->required();
   auto* traj = plan->add_option("--trajectory", plan_args.trajectory, "circle|rectangle|rhomboid")
                    ->check(CLI::IsMember({"circle", "rectangle", "rhomboid"}));
-  auto* via = plan->add_option("--via", plan_args.via, "CSV of via points, one 'y1,y2' (m) a line");
+  auto* via = plan->add_option("--via", plan_args.via, "CSV of via points, one a line: 'y1,y2' in the surface chart or 'x,y,z' in space (m), projected onto the surface");
   traj->excludes(via);
   plan->add_option("--step", plan_args.step, "sigma (m)")->capture_default_str();
   plan->add_option("--alpha", plan_args.alpha, "a via point is reached within alpha sigma")->capture_default_str();

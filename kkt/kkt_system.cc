@@ -306,27 +306,6 @@ void SmallInertia(const VectorXd& eigenvalues, int* negative, bool* singular) {
 
 }  // namespace
 
-std::vector<int> IndependentContacts(const Model& model, const Data& data,
-                                     const std::vector<int>& candidates, double tolerance) {
-  std::vector<int> kept;
-  std::vector<VectorXd> basis;  // orthonormal, of the kept gradients
-  VectorXd g(model.num_dofs());
-  for (int k : candidates) {
-    ContactGradient(model, data, k, g);
-    const double norm = g.norm();
-    if (!(norm > 0.0)) continue;
-    VectorXd r = g;
-    for (int pass = 0; pass < 2; ++pass) {  // Gram-Schmidt, twice for orthogonality
-      for (const VectorXd& q : basis) r -= q * q.dot(r);
-    }
-    const double rn = r.norm();
-    if (rn < tolerance * norm) continue;
-    basis.push_back(r / rn);
-    kept.push_back(k);
-  }
-  return kept;
-}
-
 bool KktSystem::Factorize(const Model& model, const Data& data, const std::vector<int>& active) {
   active_ = active;
   known_pd_ = false;

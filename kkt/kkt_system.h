@@ -51,14 +51,6 @@ bool ParseKktBackendName(const std::string& name, KktBackend* backend);
 /// as the general-purpose reference that the structured elimination is checked against.
 inline constexpr int kStructuredKktMinJoints = 20;
 
-/// The contacts of `candidates` (in order) whose constraint gradients are independent: each
-/// is kept when its gradient's part orthogonal to those kept before is at least
-/// `tolerance` of its norm (dense contacts along a rod: a point of a rigid link lying flat
-/// between two others is dependent on them). Needs ForwardKinematics.
-std::vector<int> IndependentContacts(const Model& model, const Data& data,
-                                     const std::vector<int>& candidates,
-                                     double tolerance = 1e-6);
-
 class KktSystem {
  public:
   explicit KktSystem(const Model& model, KktBackend backend = KktBackend::kAuto);

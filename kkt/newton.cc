@@ -34,6 +34,67 @@ double BalanceScale(const Model& model, const VectorXd& theta, const VectorXd& g
   return std::sqrt(std::max(spring2, load2));
 }
 
+// min 1/2 mu^T M mu + q^T mu over mu >= 0 (M symmetric positive semidefinite), by a
+// Lawson-Hanson active set: the dual of the step's inequality QP (SolveStepQp). M is
+// regularised by 1e-12 of its largest diagonal entry, which picks a least-norm multiplier
+// for dependent constraints.
+VectorXd NonNegativeQp(const MatrixXd& M, const VectorXd& q) {
+  const int m = static_cast<int>(q.size());
+  VectorXd mu = VectorXd::Zero(m);
+  if (m == 0) return mu;
+  const double reg = 1e-12 * std::max(1e-300, M.diagonal().cwiseAbs().maxCoeff());
+  const double tol = 1e-13 * std::max(1e-300, q.cwiseAbs().maxCoeff());
+  std::vector<char> is_free(m, 0);
+  std::vector<int> F;
+  VectorXd z(m);
+  for (int outer = 0; outer < 3 * m + 10; ++outer) {
+    const VectorXd w = M * mu + q;
+    int add = -1;
+    double most = -tol;
+    for (int i = 0; i < m; ++i) {
+      if (!is_free[i] && w[i] < most) {
+        most = w[i];
+        add = i;
+      }
+    }
+    if (add < 0) break;
+    is_free[add] = 1;
+    for (int inner = 0; inner < 3 * m + 10; ++inner) {
+      F.clear();
+      for (int i = 0; i < m; ++i)
+        if (is_free[i]) F.push_back(i);
+      const int f = static_cast<int>(F.size());
+      MatrixXd MF(f, f);
+      VectorXd qF(f);
+      for (int a = 0; a < f; ++a) {
+        qF[a] = q[F[a]];
+        for (int b = 0; b < f; ++b) MF(a, b) = M(F[a], F[b]);
+      }
+      MF.diagonal().array() += reg;
+      const VectorXd zF = MF.ldlt().solve(-qF);
+      z.setZero();
+      for (int a = 0; a < f; ++a) z[F[a]] = zF[a];
+      if (zF.minCoeff() > 0.0) {
+        mu = z;
+        break;
+      }
+      // Step from mu towards z until the first free multiplier reaches zero.
+      double alpha = 1.0;
+      for (int i : F) {
+        if (z[i] <= 0.0) alpha = std::min(alpha, mu[i] / std::max(1e-300, mu[i] - z[i]));
+      }
+      mu += alpha * (z - mu);
+      for (int i : F) {
+        if (mu[i] <= 1e-300 || (z[i] <= 0.0 && mu[i] <= 1e-15 * std::max(1e-300, mu.maxCoeff()))) {
+          mu[i] = 0.0;
+          is_free[i] = 0;
+        }
+      }
+    }
+  }
+  return mu;
+}
+
 bool Contains(const std::vector<int>& set, int k) {
   return std::find(set.begin(), set.end(), k) != set.end();
 }
@@ -113,7 +174,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const double U0 = Energy(model, u, data);
     ComputeLoads(model, u, Vec3::Zero(), data);
     Gradient(model, data, grad);
-    const int a = static_cast<int>(W.size());
+    int a = static_cast<int>(W.size());
     ContactGradients(model, data, W, &A);
     h_W.resize(a);
     for (int c = 0; c < a; ++c) h_W[c] = ContactFunction(model, data, W[c]);
@@ -163,8 +224,8 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
 
     // A step that does not descend (an indefinite Hessian): shift the Hessian instead.
     const double rho_d = a > 0 ? 2.0 * lambda_new.cwiseAbs().maxCoeff() + 1e-8 : 0.0;
-    const double h_l1 = a > 0 ? h_W.cwiseAbs().sum() : 0.0;
-    const bool descent = grad.dot(d) - rho_d * h_l1 < 0.0 || (a > 0 && kkt.known_positive_definite());
+    const double h_l1_0 = a > 0 ? h_W.cwiseAbs().sum() : 0.0;
+    const bool descent = grad.dot(d) - rho_d * h_l1_0 < 0.0 || (a > 0 && kkt.known_positive_definite());
     if (newton.verbose) {
       std::cerr << "  step |d| " << d.norm() << " descent " << descent << " pd "
                 << kkt.known_positive_definite() << "\n";
@@ -192,17 +253,60 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       }
     }
 
-    if (a > 0) {
-      // The surface pulls at a contact: release the one that pulls most and solve again.
-      Eigen::Index worst;
-      if (lambda_new.minCoeff(&worst) < 0.0) {
-        lambda[W[worst]] = 0.0;
-        W.erase(W.begin() + worst);
-        continue;
+    if (a > 0 && lambda_new.minCoeff() < 0.0) {
+      // The surface pulls at some contact: W is wrong. The step's inequality QP over every
+      // nearby contact, min g^T d + 1/2 d^T H_L d s.t. h_k + grad h_k^T d <= 0, chooses the
+      // new W, several entering and leaving at once (dual: a non-negative QP in the
+      // multipliers, with H_L^-1 from one factorisation).
+      std::vector<int> C;
+      const double near = 0.05 * model.length();
+      for (int k = 0; k < m; ++k) {
+        if (Contains(W, k) || ContactFunction(model, data, k) > -near) C.push_back(k);
       }
+      MatrixXd A_C, Y;
+      ContactGradients(model, data, C, &A_C);
+      VectorXd h_C(C.size()), y_g;
+      for (size_t c = 0; c < C.size(); ++c) h_C[c] = ContactFunction(model, data, C[c]);
+      if (kkt.Factorize(model, data, std::vector<int>{}) && kkt.known_positive_definite()) {
+        kkt.Solve(A_C, &Y);
+        kkt.Solve(grad, &y_g);
+      } else {
+        // Indefinite: a Levenberg shift makes the QP convex.
+        MatrixXd H(N, N);
+        Hessian(model, data, H);
+        double mu = std::max(1e-12, 1e-3 * H.diagonal().cwiseAbs().maxCoeff());
+        Eigen::LLT<MatrixXd> llt;
+        for (int k = 0; k < 60; ++k, mu *= 4.0) {
+          llt.compute(H + mu * MatrixXd::Identity(N, N));
+          if (llt.info() == Eigen::Success) break;
+        }
+        if (llt.info() != Eigen::Success) {
+          result.message = "no convex step QP at Newton iteration " + std::to_string(iter);
+          break;
+        }
+        Y = llt.solve(A_C);
+        y_g = llt.solve(grad);
+      }
+      const VectorXd mu = NonNegativeQp(A_C.transpose() * Y, A_C.transpose() * y_g - h_C);
+      d = -(y_g + Y * mu);
+      std::vector<int> enter;
+      for (size_t c = 0; c < C.size(); ++c)
+        if (mu[c] > 0.0) enter.push_back(C[c]);
+      W = IndependentContacts(model, data, enter);
+      lambda.setZero();
+      a = static_cast<int>(W.size());
+      lambda_new.resize(a);
+      for (int c = 0; c < a; ++c) {
+        lambda_new[c] = mu[std::find(C.begin(), C.end(), W[c]) - C.begin()];
+      }
+      ContactGradients(model, data, W, &A);
+      h_W.resize(a);
+      for (int c = 0; c < a; ++c) h_W[c] = ContactFunction(model, data, W[c]);
+      if (newton.verbose) std::cerr << "  step QP: |W| " << a << " |d| " << d.norm() << "\n";
     }
 
     // Backtracking on the energy (free) or the l1 merit (contact).
+    const double h_l1 = a > 0 ? h_W.cwiseAbs().sum() : 0.0;
     const double rho = a > 0 ? 2.0 * lambda_new.cwiseAbs().maxCoeff() + 1e-8 : 0.0;
     const double phi0 = U0 + rho * h_l1;
     const double dphi = grad.dot(d) - rho * h_l1;

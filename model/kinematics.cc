@@ -281,6 +281,27 @@ void ContactGradients(const Model& model, const Data& data, const std::vector<in
   for (size_t c = 0; c < points.size(); ++c) ContactGradient(model, data, points[c], A->col(c));
 }
 
+std::vector<int> IndependentContacts(const Model& model, const Data& data,
+                                     const std::vector<int>& candidates, double tolerance) {
+  std::vector<int> kept;
+  std::vector<VectorXd> basis;  // orthonormal, of the kept gradients
+  VectorXd g(model.num_dofs());
+  for (int k : candidates) {
+    ContactGradient(model, data, k, g);
+    const double norm = g.norm();
+    if (!(norm > 0.0)) continue;
+    VectorXd r = g;
+    for (int pass = 0; pass < 2; ++pass) {  // Gram-Schmidt, twice for orthogonality
+      for (const VectorXd& q : basis) r -= q * q.dot(r);
+    }
+    const double rn = r.norm();
+    if (rn < tolerance * norm) continue;
+    basis.push_back(r / rn);
+    kept.push_back(k);
+  }
+  return kept;
+}
+
 Eigen::Vector2d SurfaceCoordinates(const Model& model, const Data& data) {
   assert(model.chart);
   return model.chart->Coordinates(data.tip);

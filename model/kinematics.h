@@ -109,6 +109,14 @@ inline void ContactGradient(const Model& model, const Data& data, Eigen::Ref<Vec
 void ContactGradients(const Model& model, const Data& data, const std::vector<int>& points,
                       MatrixXd* A);
 
+/// The contacts of `candidates` (in order) whose constraint gradients are independent: each
+/// is kept when its gradient's part orthogonal to those kept before is at least
+/// `tolerance` of its norm (dense contacts along a rod: a point of a rigid link lying flat
+/// between two others is dependent on them). Needs ForwardKinematics.
+std::vector<int> IndependentContacts(const Model& model, const Data& data,
+                                     const std::vector<int>& candidates,
+                                     double tolerance = 1e-6);
+
 /// y = [e1 e2]^T (x - o) (m) of the tip in the model's chart. Needs ForwardKinematics and
 /// a chart.
 Eigen::Vector2d SurfaceCoordinates(const Model& model, const Data& data);

@@ -26,22 +26,26 @@ class PlaneSurface final : public Surface {
   Vec3 p0_, n_;
 };
 
+// Sphere and cylinder: h = s (rho^2 - r^2) / 2r, rho the distance from the centre or the
+// axis. On the surface it is the signed distance to first order (h = 0, grad h the unit
+// normal); unlike the distance itself (whose Hessian grows as 1 / rho towards the centre or
+// the axis, which made Ipopt cycle on a rod in a tube) it is smooth everywhere. The zero
+// set, grad h on it, the reduced Hessian of the Lagrangian and the Jacobians are the same
+// as with the exact distance: only Hess h along the normal differs.
 class SphereSurface final : public Surface {
  public:
   SphereSurface(const Vec3& c, double r, bool inside) : c_(c), r_(r), s_(inside ? 1.0 : -1.0) {}
   SurfaceValue Evaluate(const Vec3& x) const override {
     SurfaceValue v;
     const Vec3 d = x - c_;
-    const double rho = d.norm();
-    v.h = s_ * (rho - r_);
-    if (rho > 0.0) {
-      const Vec3 w = d / rho;
-      v.grad = s_ * w;
-      v.hess = s_ * (Mat3::Identity() - w * w.transpose()) / rho;
-    }
+    v.h = s_ * (d.squaredNorm() - r_ * r_) / (2.0 * r_);
+    v.grad = (s_ / r_) * d;
+    v.hess = (s_ / r_) * Mat3::Identity();
     return v;
   }
-  double Value(const Vec3& x) const override { return s_ * ((x - c_).norm() - r_); }
+  double Value(const Vec3& x) const override {
+    return s_ * ((x - c_).squaredNorm() - r_ * r_) / (2.0 * r_);
+  }
   const char* kind() const override { return "sphere"; }
 
  private:
@@ -57,13 +61,9 @@ class CylinderSurface final : public Surface {
     SurfaceValue v;
     const Vec3 d = x - p_;
     const Vec3 radial = d - a_ * a_.dot(d);
-    const double rho = radial.norm();
-    v.h = s_ * (rho - r_);
-    if (rho > 0.0) {
-      const Vec3 w = radial / rho;
-      v.grad = s_ * w;
-      v.hess = s_ * (Mat3::Identity() - a_ * a_.transpose() - w * w.transpose()) / rho;
-    }
+    v.h = s_ * (radial.squaredNorm() - r_ * r_) / (2.0 * r_);
+    v.grad = (s_ / r_) * radial;
+    v.hess = (s_ / r_) * (Mat3::Identity() - a_ * a_.transpose());
     return v;
   }
   const char* kind() const override { return "cylinder"; }

@@ -8,11 +8,15 @@
 // Hessian of h at contact points (model/kinematics.h), never a shape.
 //
 // Shapes (contact.md § One surface, any shape):
-//   plane      h = n^T (p0 - x)                             (exact signed distance)
-//   sphere     h = s (|x - c| - r)                           (exact signed distance)
-//   cylinder   h = s (|(I - a a^T)(x - p)| - r)              (exact signed distance)
+//   plane      h = n^T (p0 - x)                             (the exact signed distance)
+//   sphere     h = s (rho^2 - r^2) / 2r,  rho = |x - c|
+//   cylinder   h = s (rho^2 - r^2) / 2r,  rho = |(I - a a^T)(x - p)|
 //   ellipsoid  h = s g / |grad g|,  g = (|D^-1 R^T (x - c)|^2 - 1) / 2
-//                                                            (a signed distance to first order)
+// The curved ones are signed distances to first order at the surface (h = 0, |grad h| = 1
+// there) and smooth everywhere but the ellipsoid's centre; contact.md allows any such h, and
+// the exact distance to a sphere's centre or a cylinder's axis is not smooth there (see
+// surface.cc). Nothing a result reports depends on the choice: the zero set, the normal,
+// the contact force, the reduced Hessian and the Jacobians are the same.
 //   mesh       model/mesh_surface.h
 // with s = +1 when the free side is inside the shape (`inside`), -1 when it is outside.
 #pragma once

@@ -133,6 +133,24 @@ bool ActuationUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& d
   return true;
 }
 
+bool ProjectViaPoints(const Model& model, const std::vector<Vec3>& points,
+                      std::vector<Eigen::Vector2d>* via, std::string* why) {
+  if (!model.has_surface() || !model.chart) {
+    *why = "the model has no surface chart to read points in (surface.origin, surface.axis)";
+    return false;
+  }
+  via->clear();
+  for (size_t i = 0; i < points.size(); ++i) {
+    Vec3 on;
+    if (!model.surface->Project(points[i], &on)) {
+      *why = "point " + std::to_string(i) + " cannot be projected onto the surface";
+      return false;
+    }
+    via->push_back(model.chart->Coordinates(on));
+  }
+  return true;
+}
+
 double DistanceToPolyline(const std::vector<Eigen::Vector2d>& via, const Eigen::Vector2d& y) {
   if (via.size() == 1) return (y - via[0]).norm();
   double best = std::numeric_limits<double>::infinity();

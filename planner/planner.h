@@ -91,6 +91,12 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                     const std::vector<Eigen::Vector2d>& via_points, const PlanOptions& options,
                     const PlanCallback& callback = {});
 
+/// Points in space projected onto the model's surface (along grad h) and read in its chart
+/// (contact.md): a via-point file's 'x,y,z' form. False with *why naming the point that
+/// cannot be projected, or when the model has no chart.
+bool ProjectViaPoints(const Model& model, const std::vector<Vec3>& points,
+                      std::vector<Eigen::Vector2d>* via, std::string* why);
+
 /// Distance from y to the polyline through the via points (m).
 double DistanceToPolyline(const std::vector<Eigen::Vector2d>& via, const Eigen::Vector2d& y);
 

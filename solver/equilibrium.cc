@@ -1,5 +1,6 @@
 #include "solver/equilibrium.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include <Eigen/Cholesky>
@@ -201,29 +202,19 @@ void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& th
   const double scale = std::max(1.0, grad.norm());
   result->kkt_residual = grad_L.norm() / scale;
 
-  // Degenerate contacts: zero force, or a gradient dependent on the others'.
+  // Degenerate contacts: zero force, or a gradient dependent on those of larger force (the
+  // contacts that carry the load are kept, the ones they determine named).
   std::string degenerate;
-  bool any_dependent = false;
-  if (active.size() > 1) {
-    Eigen::ColPivHouseholderQR<MatrixXd> qr(A);
-    qr.setThreshold(kDependentGradient);
-    any_dependent = qr.rank() < static_cast<Eigen::Index>(active.size());
-  }
-  for (size_t c = 0; c < active.size(); ++c) {
-    ContactState& st = result->contacts[active[c]];
-    bool dependent = false;
-    if (any_dependent) {
-      MatrixXd others(N, static_cast<int>(active.size()) - 1);
-      for (size_t o = 0, col = 0; o < active.size(); ++o) {
-        if (o != c) others.col(col++) = A.col(o);
-      }
-      const VectorXd a = A.col(c);
-      const VectorXd fit = others * Eigen::CompleteOrthogonalDecomposition<MatrixXd>(others).solve(a);
-      dependent = (a - fit).norm() <= kDependentGradient * a.norm();
-    }
+  std::vector<int> by_force = active;
+  std::stable_sort(by_force.begin(), by_force.end(),
+                   [&](int x, int y) { return lambda[x] > lambda[y]; });
+  const std::vector<int> independent = IndependentContacts(model, data, by_force, kDependentGradient);
+  for (int k : active) {
+    ContactState& st = result->contacts[k];
+    const bool dependent = std::find(independent.begin(), independent.end(), k) == independent.end();
     if (st.force <= kZeroForce || dependent) {
       st.degenerate = true;
-      degenerate += (degenerate.empty() ? "" : ", ") + model.contacts[active[c]].name +
+      degenerate += (degenerate.empty() ? "" : ", ") + model.contacts[k].name +
                     (dependent ? " (gradient dependent on the other contacts')" : " (zero force)");
     }
   }
