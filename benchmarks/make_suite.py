@@ -17,6 +17,14 @@ problem's name. Units are SI.
   rod-large-deflection-10                                          P L^2 / EI = 10
   column-near-buckling    a column under 0.95 of its Euler load, pushed sideways onto a plane
   rod-rest-curvature      a precurved rod (rest rotations, 90 deg in all) meeting a plane
+  two-coil-set-free-space the authors' two-coil-set catheter (their parameter file, as
+                          models/derive_paper_catheter.py reads it) cut finer, n = 16,
+                          hanging from a vertical clamp with the 3 T field across it, as in
+                          their set-up; no surface
+  ramp-30-contact         the same catheter over a ramp tilted 30 deg from the horizontal,
+                          its tip pressed onto it (5.8 mN)
+  ramp-30-free            the same ramp, the catheter bent away from it (the constraint
+                          inactive)
   uniform-rod-n<N>        the scaling series, N = 9 ... 1000: tip force P L^2 / EI = 2
 
 The scaling series' models are named "uniform-rod-<N>": the harness fits growth exponents
@@ -28,6 +36,8 @@ import json
 import math
 import os
 import re
+import subprocess
+import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -66,6 +76,25 @@ def request(model, currents=None):
 def paper():
     with open(os.path.join(ROOT, "models", "paper-catheter.json")) as f:
         return json.load(f)
+
+
+def derived_catheter(**settings):
+    """models/derive_paper_catheter.py's catheter with its CATHPLAN_* settings."""
+    env = dict(os.environ)
+    env.update({"CATHPLAN_" + k.upper(): str(v) for k, v in settings.items()})
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "models", "derive_paper_catheter.py")],
+                         env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def two_coil_set():
+    """The two-coil-set catheter hanging straight down from the origin (n = 16), the field
+    across it (world y, as the authors' parameter file has it: [0, 3, 0] T in the base
+    frame), gravity along it; no surface."""
+    m = derived_catheter(tilt_deg=0, field="across", subdivide=2)
+    m["name"] = "two-coil-set"
+    del m["surface"]
+    return m
 
 
 def problems():
@@ -120,6 +149,21 @@ def problems():
     rod["gravity"] = [0, 0, -9.81]
     rod["surface"] = {"plane": {"point": [0.03, 0, 0], "normal": [-1, 0, 0], "axis": [0, 0, 1]}}
     out["rod-rest-curvature"] = request(rod)
+
+    # The authors' two-coil-set catheter in free space: both coil sets driven, radial and
+    # axial coils mixed, bending it about 40 deg out of the vertical.
+    out["two-coil-set-free-space"] = request(two_coil_set(), [0.03, -0.02, 0.05, -0.02, 0.03, -0.04])
+
+    # A ramp 30 deg from the horizontal under the hanging catheter: its normal leans
+    # towards world +y, and it passes 2 mm below the straight tip (104 mm down). Negative
+    # axial currents swing the tip towards -y, onto the ramp; positive ones away from it.
+    ramp = two_coil_set()
+    ramp["name"] = "two-coil-set-ramp-30"
+    slope = math.radians(30)
+    ramp["surface"] = {"plane": {"point": [0, 0, -0.106], "normal": [0, math.sin(slope), math.cos(slope)],
+                                 "axis": [1, 0, 0]}}
+    out["ramp-30-contact"] = request(ramp, [0.01, 0, -0.04, 0, 0.01, -0.03])
+    out["ramp-30-free"] = request(ramp, [0, 0, 0.03, 0, 0, 0.03])
 
     for n in SERIES:
         rod = tip_force(uniform_rod(n, "uniform-rod-%d" % n), [2 * EI / L**2, 0, 0])

@@ -3,7 +3,8 @@
 scipy.optimize.minimize(method='SLSQP') subject to the plane.
 
     /usr/bin/python3 benchmarks/scipy_baseline.py [--repeat 5] [--max-seconds 20]
-        [--budget-seconds 10] PROBLEM.json ...
+        [--budget-seconds 10] [--tolerance 1e-11] [--ladder 1e-11,1e-12,...]
+        [--sweep 1e-05,...,1e-14] [--sweep-repeat 3] [--sweep-budget-seconds 10] PROBLEM.json ...
 
 Each PROBLEM.json is an EquilibriumRequest (proto3 JSON, its model inline; currents and
 start_theta optional) or a plain Model (currents zero). The model is exactly
@@ -20,12 +21,24 @@ S_i = R_{i-1} J_l(phi_i) and tau_i the moment about p_i of every load on links i
 (r - p_i) x F, magnetic moments m x B); grad h likewise with a unit force n at the tip.
 
 SLSQP's stopping test on f is absolute, so U is divided by the mean bending stiffness (a
-dimensionless energy of order rad^2) and h by the catheter's length; ftol = 1e-14.
+dimensionless energy of order rad^2) and h by the catheter's length; ftol = 1e-14 (the
+default setting).
+
+At a target t (the ladder's and the sweep's settings; benchmarks/harness/harness.h) the solve
+stops at the first evaluated point that is feasible (h <= 1e-9 m) and whose scaled KKT
+residual ||grad U + lambda grad h|| / max(1, ||grad U||) is at most t (lambda the
+least-squares fit on the plane, |h| <= 1e-9 m, as the harness measures it), a test SLSQP has
+not got; ftol = 1e-20 then only stops a solve that can no longer improve. The ladder runs
+only while the point misses --tolerance (by this script's own measure; the harness judges
+every point again), then the sweep's other targets until the problem's total time passes
+--sweep-budget-seconds.
 
 Prints one JSON line per problem, in the order given:
     {"name", "file", "theta", "energy" (U at theta, J), "seconds" (median), "min_seconds",
      "max_seconds", "repeats", "runs_agree" (every repeat gave the same theta), "iterations",
-     "status" ("OK" or "NOT_CONVERGED"), "message"}
+     "status" ("OK" or "NOT_CONVERGED"), "message",
+     "sweep": [{"target", "theta", "seconds", "min_seconds", "max_seconds", "repeats",
+                "iterations", "status", "message", "runs_agree"}, ...]}
 Repeats stop early once their total passes --budget-seconds; a solve stops at --max-seconds.
 If numpy or scipy is missing: one line {"error": "..."} and exit status 3.
 """
@@ -168,20 +181,52 @@ class Prb:
         return normal @ (point - tip), -np.einsum("iab,ia->ib", S, arm).ravel()
 
 
+CONTACT_TOLERANCE = 1e-9  # m: |h| below it is contact, h above it infeasible (model.h)
+DEFAULT_FTOL = 1e-14
+TARGET_FTOL = 1e-20
+
+
 class TimeLimit(Exception):
     pass
 
 
-def solve(model, u, start, max_seconds):
-    """One SLSQP solve: (theta, iterations, converged, message)."""
+class KktStop(Exception):
+    def __init__(self, x, evaluations):
+        super().__init__()
+        self.x = x
+        self.evaluations = evaluations
+
+
+def kkt_residual(model, x, u, g=None):
+    """The scaled KKT residual of x as the harness measures it, or None where x is infeasible."""
+    if g is None:
+        g = model.energy_and_gradient(x, u)[1]
+    r = g
+    if model.plane is not None:
+        h, a = model.h_and_gradient(x)
+        if h > CONTACT_TOLERANCE:
+            return None
+        if abs(h) <= CONTACT_TOLERANCE and a.dot(a) > 0:
+            r = g + max(0.0, -a.dot(g) / a.dot(a)) * a
+    return float(np.linalg.norm(r) / max(1.0, np.linalg.norm(g)))
+
+
+def solve(model, u, start, max_seconds, target=0.0):
+    """One SLSQP solve, to the default ftol or to `target`: (theta, iterations, converged, message)."""
     k_scale = float(np.mean(model.k[:, :2]))
     l_scale = max(float(np.sum(model.length)), 1e-12)
     t0 = time.perf_counter()
+    evaluations = [0]
 
     def f(x):
         if time.perf_counter() - t0 > max_seconds:
             raise TimeLimit()
         e, g = model.energy_and_gradient(x, u)
+        evaluations[0] += 1
+        if target > 0:
+            r = kkt_residual(model, x, u, g)
+            if r is not None and r <= target:
+                raise KktStop(np.array(x), evaluations[0])
         return e / k_scale, g / k_scale
 
     constraints = ()
@@ -194,10 +239,35 @@ def solve(model, u, start, max_seconds):
         constraints = ({"type": "ineq", "fun": g_ineq, "jac": g_jac},)
     try:
         res = minimize(f, start, jac=True, method="SLSQP", constraints=constraints,
-                       options={"ftol": 1e-14, "maxiter": 1000})
+                       options={"ftol": TARGET_FTOL if target > 0 else DEFAULT_FTOL, "maxiter": 1000})
     except TimeLimit:
         return start, 0, False, "stopped at the time limit (%g s)" % max_seconds
+    except KktStop as stop:
+        return stop.x, stop.evaluations, True, "KKT residual <= %.3g (evaluations)" % target
     return res.x, int(res.nit), bool(res.success), str(res.message)
+
+
+def timed(model, u, start, a, repeats, target=0.0):
+    """`repeats` solves (fewer past --budget-seconds): the first one's outcome and the times."""
+    times = []
+    agree = True
+    for k in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        outcome = solve(model, u, start, a.max_seconds, target)
+        times.append(time.perf_counter() - t0)
+        if k == 0:
+            theta, nit, ok, message = outcome
+        else:
+            agree = agree and np.array_equal(outcome[0], theta) and outcome[1:3] == (nit, ok)
+        if sum(times) >= a.budget_seconds:
+            break
+    return dict(theta=[float(x) for x in theta], seconds=statistics.median(times), min_seconds=min(times),
+                max_seconds=max(times), repeats=len(times), runs_agree=agree, iterations=nit,
+                status="OK" if ok else "NOT_CONVERGED", message=message), sum(times)
+
+
+def targets(text):
+    return [float(x) for x in text.split(",") if x] if text else []
 
 
 def load(path):
@@ -220,6 +290,11 @@ def main():
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--max-seconds", type=float, default=20.0)
     ap.add_argument("--budget-seconds", type=float, default=10.0)
+    ap.add_argument("--tolerance", type=float, default=1e-11)
+    ap.add_argument("--ladder", type=targets, default=[])
+    ap.add_argument("--sweep", type=targets, default=[])
+    ap.add_argument("--sweep-repeat", type=int, default=3)
+    ap.add_argument("--sweep-budget-seconds", type=float, default=10.0)
     ap.add_argument("problems", nargs="*")
     a = ap.parse_args()
     for path in a.problems:
@@ -231,23 +306,29 @@ def main():
             line.update(status="INVALID_REQUEST", message="%s: %s" % (path, e))
             print(json.dumps(line), flush=True)
             continue
-        times = []
-        agree = True
-        for k in range(max(1, a.repeat)):
-            t0 = time.perf_counter()
-            outcome = solve(model, u, start, a.max_seconds)
-            times.append(time.perf_counter() - t0)
-            if k == 0:
-                theta, nit, ok, message = outcome
-            else:
-                agree = agree and np.array_equal(outcome[0], theta) and outcome[1:3] == (nit, ok)
-            if sum(times) >= a.budget_seconds:
+        point, total = timed(model, u, start, a, a.repeat)
+        theta = np.array(point["theta"])
+        line.update(point, energy=float(model.energy_and_gradient(theta, u)[0]), sweep=[])
+        done = set()
+        residual = kkt_residual(model, theta, u)
+        if residual is None or residual > a.tolerance:
+            for t in a.ladder:
+                point, seconds = timed(model, u, start, a, a.sweep_repeat, t)
+                line["sweep"].append(dict(point, target=t))
+                done.add(t)
+                total += seconds
+                residual = kkt_residual(model, np.array(point["theta"]), u)
+                if residual is not None and residual <= a.tolerance:
+                    break
+        for t in a.sweep:
+            if t in done:
+                continue
+            if total >= a.sweep_budget_seconds:
                 break
-        energy = float(model.energy_and_gradient(theta, u)[0])
-        line.update(theta=[float(x) for x in theta], energy=energy, seconds=statistics.median(times),
-                    min_seconds=min(times), max_seconds=max(times), repeats=len(times),
-                    runs_agree=agree, iterations=nit, status="OK" if ok else "NOT_CONVERGED",
-                    message=message)
+            point, seconds = timed(model, u, start, a, a.sweep_repeat, t)
+            line["sweep"].append(dict(point, target=t))
+            done.add(t)
+            total += seconds
         print(json.dumps(line), flush=True)
 
 

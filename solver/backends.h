@@ -23,9 +23,26 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
                                  const WarmStart& warm = {},
                                  const std::atomic<bool>* cancel = nullptr);
 
+/// NLopt's stopping tests. xtol_rel and ftol_rel are NLopt's own (0 switches one off; the
+/// defaults are what the library has always used). NLopt's L-BFGS also stops, always, once
+/// max_i |dF/dtheta_i| <= 1e-8 (a constant of its Luksan code): it sees the objective
+/// F = objective_scale * U (J), so a scale s moves that test to |grad U|_inf <= 1e-8 / s.
+/// NLopt has no test on the KKT residual, so `kkt_stop` > 0 adds one of ours: the solve
+/// stops at the first evaluated point that is feasible (h <= kContactTolerance) and whose
+/// scaled KKT residual of eq. (8), measured as FinishEquilibrium measures it (lambda
+/// fitted as below), is at most kkt_stop.
+struct NloptStopping {
+  double xtol_rel = 1e-12;
+  double ftol_rel = 1e-15;
+  double objective_scale = 1.0;  // (1/J), > 0
+  double kkt_stop = 0.0;
+};
+
 /// NLopt: SLSQP with the surface constraint, or L-BFGS when there is no surface. NLopt
-/// returns no multiplier: lambda is the least-squares fit of eq. (8), clipped at 0.
+/// returns no multiplier: lambda is the least-squares fit of eq. (8), clipped at 0 (in
+/// contact, |h| <= 1e-7 m; 0 otherwise).
 EquilibriumResult SolveWithNlopt(const Model& model, const VectorXd& u, const VectorXd& start,
-                                 const EquilibriumOptions& options);
+                                 const EquilibriumOptions& options,
+                                 const NloptStopping& stopping = {});
 
 }  // namespace cathplan

@@ -1,10 +1,14 @@
 // The flags of `cathplan bench` (CLI11), filling BenchOptions (harness.h):
 //
-//   cathplan bench [--suite DIR] [--solvers ipopt,ipopt-lbfgs,nlopt,newton] [--repeat N]
-//                  [--out RESULTS.json] [--csv F.csv] [--plot F.svg|png] [--no-scipy]
-//                  [--max-seconds S] [--budget-seconds S] [--no-progress]
+//   cathplan bench [--suite DIR] [--solvers ipopt,ipopt-lbfgs,nlopt,nlopt+polish,newton]
+//                  [--repeat N] [--out RESULTS.json] [--csv F.csv] [--sweep-csv F.csv]
+//                  [--plot F.svg|png] [--accuracy-plot F.svg|png] [--no-scipy]
+//                  [--tolerance T] [--no-tighten] [--sweep T1,T2,...|none] [--sweep-repeat N]
+//                  [--sweep-budget-seconds S] [--max-seconds S] [--budget-seconds S]
+//                  [--no-progress]
 #pragma once
 
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -29,7 +33,47 @@ inline void AddBenchFlags(CLI::App* cmd, BenchOptions* o) {
       ->capture_default_str();
   cmd->add_option("--out", o->out_json, "write the results as JSON (BenchReport, bench.proto)");
   cmd->add_option("--csv", o->out_csv, "write the table as CSV");
-  cmd->add_option("--plot", o->plot, "draw time vs n and time vs accuracy (.svg or .png, gnuplot)");
+  cmd->add_option("--sweep-csv", o->sweep_csv, "write every measured setting (the sweep) as CSV");
+  cmd->add_option("--plot", o->plot,
+                  "draw the time to the tolerance against n and per problem (.svg or .png, gnuplot)");
+  cmd->add_option("--accuracy-plot", o->accuracy_plot,
+                  "draw the residual reached against time per problem, from the sweep (.svg or .png)");
+  cmd->add_option("--tolerance", o->tolerance,
+                  "the rule's tolerance on the contract's kkt_residual (OK: at most this, feasible, "
+                  "stable)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  cmd->add_flag_callback("--no-tighten", [o] { o->tighten = false; },
+                         "do not tighten a backend that misses the tolerance (defaults only)");
+  cmd->add_option_function<std::string>(
+         "--sweep",
+         [o](const std::string& text) {
+           o->sweep.clear();
+           if (text == "none") return;
+           std::stringstream ss(text);
+           for (std::string item; std::getline(ss, item, ',');) {
+             size_t used = 0;
+             double t = 0.0;
+             try {
+               t = std::stod(item, &used);
+             } catch (const std::exception&) {
+               used = 0;
+             }
+             if (used != item.size() || item.empty()) {
+               throw CLI::ValidationError("--sweep", "'" + item + "' is not a number");
+             }
+             o->sweep.push_back(t);
+           }
+         },
+         "the targets of the time-against-accuracy sweep, comma-separated, or none (default: "
+         "1e-5,1e-6,...,1e-14)");
+  cmd->add_option("--sweep-repeat", o->sweep_repeat, "timed solves per setting other than the default")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
+  cmd->add_option("--sweep-budget-seconds", o->sweep_budget_seconds,
+                  "a backend's sweep on one problem takes no new setting past this total (s)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
   cmd->add_flag_callback("--no-scipy", [o] { o->scipy = false; },
                          "do not run the scipy SLSQP baseline");
   cmd->add_flag_callback("--no-progress", [o] { o->progress = false; },
@@ -38,7 +82,7 @@ inline void AddBenchFlags(CLI::App* cmd, BenchOptions* o) {
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
   cmd->add_option("--budget-seconds", o->budget_seconds,
-                  "repeats of one backend on one problem stop past this total (s)")
+                  "the repeats of one setting stop past this total (s)")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
 }

@@ -1,6 +1,7 @@
 #include "benchmarks/harness/harness.h"
 
 #include <malloc.h>  // mallopt (glibc): see FixMallocThresholds()
+#include <sys/utsname.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -12,11 +13,13 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <map>
 #include <memory>
 #include <numeric>
 #include <set>
 #include <sstream>
+#include <thread>
 
 #include <google/protobuf/struct.pb.h>
 
@@ -41,9 +44,6 @@ namespace {
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
-constexpr char kSkipped[] = "SKIPPED";
-constexpr char kError[] = "ERROR";
-constexpr char kOk[] = "OK";
 // The growth series' large-n fit starts here: below it fixed costs dominate.
 constexpr uint32_t kLargeJoints = 100;
 
@@ -53,6 +53,15 @@ constexpr double kMultiplierFitGap = 1e-7;
 // The Python model's energy at its theta against the library's: a relative tolerance well
 // above the round-off of two summation orders, far below any modelling difference.
 constexpr double kEnergyAgreement = 1e-9;
+// NLopt's L-BFGS (Luksan's code) stops once max_i |dF/dtheta_i| <= this, always.
+constexpr double kLuksanGradientTest = 1e-8;
+// For a target t, NLopt's L-BFGS gets F = (kLuksanGradientTest / (kLuksanMargin t)) U, so
+// that its own test would stop it only at |grad U|_inf <= kLuksanMargin t, and the KKT
+// test at t (a 2-norm) decides.
+constexpr double kLuksanMargin = 0.1;
+// The stall guards of NLopt's and scipy's KKT-test settings: they stop a solve that can no
+// longer improve (a target below what round-off allows) long before its evaluation limit.
+constexpr double kNloptStallXtol = 1e-15;
 
 /// Natural order: digit runs compare as numbers, so "rod-n9" < "rod-n25".
 bool NaturalLess(const std::string& a, const std::string& b) {
@@ -106,10 +115,21 @@ double Median(std::vector<double> v) {
   return k % 2 ? v[k / 2] : 0.5 * (v[k / 2 - 1] + v[k / 2]);
 }
 
+/// A target as a map key: three significant digits, so that 1e-11 * 0.1 is 1e-12.
+double Canonical(double t) { return std::stod(Format("%.3g", t)); }
+
+/// A list of targets as the command line writes it: "1e-05,1e-06".
+std::string TargetList(const std::vector<double>& targets) {
+  std::string s;
+  for (double t : targets) s += (s.empty() ? "" : ",") + Format("%.3g", t);
+  return s;
+}
+
 std::string Method(const std::string& backend, const Problem& p) {
   if (backend == "ipopt") return "interior point, exact Hessian";
   if (backend == "ipopt-lbfgs") return "interior point, L-BFGS Hessian";
   if (backend == "nlopt") return p.model.has_surface() ? "SLSQP" : "L-BFGS";
+  if (backend == "nlopt+polish") return p.model.has_surface() ? "SLSQP, then Newton-KKT" : "L-BFGS, then Newton-KKT";
   if (backend == "newton") {
     return p.model.num_joints() < kStructuredKktMinJoints ? "Newton-KKT, dense"
                                                           : "Newton-KKT, structured O(n)";
@@ -117,44 +137,77 @@ std::string Method(const std::string& backend, const Problem& p) {
   return "SLSQP (scipy, numpy model)";
 }
 
-/// One timed solve: the wall time of the backend call alone (Newton's workspace is built
-/// before the clock starts, as a caller that keeps one would).
-EquilibriumResult SolveOnce(const std::string& backend, const Problem& p,
-                            const EquilibriumOptions& options, double* seconds) {
+// ---------------------------------------------------------------------------------------
+// Settings: a backend's default, or a target t for the residual (harness.h).
+
+/// The target a backend's default stands for: the library's EquilibriumOptions::tolerance
+/// where its knob is that tolerance; 0 (a setting of its own) for NLopt and scipy.
+double DefaultTarget(const std::string& backend) {
+  if (backend == "nlopt" || backend == kScipyBackend) return 0.0;
+  return Canonical(EquilibriumOptions().tolerance);
+}
+
+/// The map key of a setting: 0 asks for the default.
+double SettingKey(const std::string& backend, double target) {
+  return target > 0.0 ? Canonical(target) : DefaultTarget(backend);
+}
+
+std::string SettingName(const std::string& backend, double key) {
+  if (key == DefaultTarget(backend)) return "default";
+  const std::string t = Format("%.2g", key);
+  if (backend == "nlopt" || backend == kScipyBackend) return "kkt_stop=" + t;
+  if (backend == "nlopt+polish") return "newton_tol=" + t;
+  return "tol=" + t;
+}
+
+/// NLopt at target t (t = 0: the library's defaults); harness.h says why.
+NloptStopping NloptAtTarget(const Model& model, double t) {
+  NloptStopping s;
+  if (!(t > 0.0)) return s;
+  s.kkt_stop = t;
+  s.xtol_rel = kNloptStallXtol;
+  s.ftol_rel = 0.0;
+  if (model.has_surface()) {
+    double k = 0.0;
+    for (const Vec3& k_i : model.stiffness) k += 0.5 * (k_i[0] + k_i[1]);
+    s.objective_scale = model.num_joints() / k;
+  } else {
+    s.objective_scale = kLuksanGradientTest / (kLuksanMargin * t);
+  }
+  return s;
+}
+
+/// One timed solve at setting `key`: the wall time of the backend call alone (Newton's
+/// workspace is built before the clock starts, as a caller that keeps one would).
+EquilibriumResult SolveOnce(const std::string& backend, const Problem& p, EquilibriumOptions o,
+                            double key, double* seconds) {
   EquilibriumResult r;
-  if (backend == "newton") {
+  if (backend != "nlopt" && key > 0.0) o.tolerance = key;
+  if (backend == "newton" || backend == "nlopt+polish") {
     NewtonWorkspace ws(p.model);
     const auto t0 = Clock::now();
-    r = SolveWithNewton(p.model, p.u, p.start, 0.0, options, ws);
+    if (backend == "newton") {
+      r = SolveWithNewton(p.model, p.u, p.start, 0.0, o, ws);
+    } else {
+      EquilibriumOptions first = o;
+      first.check_stability = false;  // Newton's point is the one that counts
+      const EquilibriumResult n = SolveWithNlopt(p.model, p.u, p.start, first);
+      r = SolveWithNewton(p.model, p.u, n.theta, n.contact_force, o, ws);
+      r.message = "NLopt: " + std::to_string(n.iterations) + " evaluations (" + StatusName(n.status) +
+                  "), then Newton: " + std::to_string(r.iterations) + " iterations" +
+                  (r.message.empty() ? "" : "; " + r.message);
+      r.iterations += n.iterations;
+    }
     *seconds = std::chrono::duration<double>(Clock::now() - t0).count();
     return r;
   }
-  EquilibriumOptions o = options;
   o.solver = backend == "ipopt-lbfgs" ? SolverKind::kIpoptLbfgs : SolverKind::kIpopt;
+  const NloptStopping stopping = NloptAtTarget(p.model, backend == "nlopt" ? key : 0.0);
   const auto t0 = Clock::now();
-  r = backend == "nlopt" ? SolveWithNlopt(p.model, p.u, p.start, o) : SolveWithIpopt(p.model, p.u, p.start, o);
+  r = backend == "nlopt" ? SolveWithNlopt(p.model, p.u, p.start, o, stopping)
+                         : SolveWithIpopt(p.model, p.u, p.start, o);
   *seconds = std::chrono::duration<double>(Clock::now() - t0).count();
   return r;
-}
-
-void FillOutcome(const EquilibriumResult& r, BackendResult* b) {
-  b->set_status(StatusName(r.status));
-  b->set_message(r.message);
-  b->set_iterations(static_cast<uint32_t>(std::max(0, r.iterations)));
-  b->set_kkt_residual(r.kkt_residual);
-  b->set_in_contact(r.in_contact);
-  b->set_contact_force(r.contact_force);
-  b->set_energy(r.energy);
-  b->set_stable(r.stable);
-  b->clear_theta();
-  for (int i = 0; i < r.theta.size(); ++i) b->add_theta(r.theta[i]);
-}
-
-void FillTimes(const std::vector<double>& seconds, BackendResult* b) {
-  b->set_runs(static_cast<uint32_t>(seconds.size()));
-  b->set_median_ms(1e3 * Median(seconds));
-  b->set_min_ms(1e3 * *std::min_element(seconds.begin(), seconds.end()));
-  b->set_max_ms(1e3 * *std::max_element(seconds.begin(), seconds.end()));
 }
 
 /// glibc adapts its mmap and trim thresholds to what it has seen freed, so a backend's first
@@ -174,36 +227,253 @@ void FixMallocThresholds() {
   (void)done;
 }
 
-/// The stability of the points of one problem, checked once each: a backend whose theta
-/// lies within kSamePoint of a point already checked (and on the same side of the
-/// contact) shares its verdict. The check is a dense O(n^3) eigenvalue problem, ~7 s at
-/// n = 1000, and the backends' solutions agree far more closely than this.
+/// The stability of the points of one problem, checked once each: a point within
+/// kSamePoint of one already checked (and on the same side of the contact) shares its
+/// verdict. The check is a dense O(n^3) eigenvalue problem, ~7 s at n = 1000, and the
+/// backends' accurate points agree far more closely than this.
 constexpr double kSamePoint = 1e-6;  // rad, ||theta - theta_checked||_2
 
 class StabilityCache {
  public:
-  /// `r` converged (status kOk from a run without the check): fills stable and status.
-  void Check(const Problem& p, const EquilibriumOptions& timed, EquilibriumResult* r) {
-    for (const EquilibriumResult& c : checked_) {
-      if (c.in_contact == r->in_contact && (c.theta - r->theta).norm() <= kSamePoint) {
-        r->stable = c.stable;
-        r->status = c.status;
-        if (!c.stable) r->message = c.message;
-        return;
-      }
+  explicit StabilityCache(const Problem& p) : p_(p) {}
+  bool Stable(const VectorXd& theta, bool in_contact, double lambda) {
+    for (const auto& [point, contact, stable] : checked_) {
+      if (contact == in_contact && (point - theta).norm() <= kSamePoint) return stable;
     }
-    EquilibriumOptions check = timed;
+    EquilibriumOptions check;
     check.check_stability = true;
-    Data data(p.model);
-    FinishEquilibrium(p.model, p.u, r->theta, r->contact_force, true, check, data, r);
-    checked_.push_back(*r);
+    Data data(p_.model);
+    EquilibriumResult r;
+    FinishEquilibrium(p_.model, p_.u, theta, lambda, true, check, data, &r);
+    checked_.emplace_back(theta, in_contact, r.stable);
+    return r.stable;
   }
 
  private:
-  std::vector<EquilibriumResult> checked_;
+  const Problem& p_;
+  std::vector<std::tuple<VectorXd, bool, bool>> checked_;
 };
 
 bool Skipped(const BackendResult& b) { return b.status() == kSkipped || b.status() == kError; }
+
+// ---------------------------------------------------------------------------------------
+// Measured settings.
+
+/// One setting of one backend on one problem: what it returned (its first run) and the
+/// times of its runs, with the harness's verdict (status and residuals) in `judged`.
+struct Measured {
+  double key = 0.0;  // SettingKey
+  std::string setting;
+  std::string backend_status, message;
+  uint32_t iterations = 0;
+  VectorXd theta;
+  double lambda = 0.0;
+  uint32_t runs = 0;
+  double median_ms = 0.0, min_ms = 0.0, max_ms = 0.0, total_seconds = 0.0;
+  bool runs_agree = true;
+  BackendResult judged;
+};
+
+/// The settings of one backend on one problem, each measured at most once: by `measure`
+/// (the C++ backends, on demand) or as given (scipy's, from the baseline's output).
+class Points {
+ public:
+  using MeasureFn = std::function<Measured(double key, int repeats)>;
+  Points(std::string backend, MeasureFn measure) : backend_(std::move(backend)), measure_(std::move(measure)) {}
+
+  void Add(Measured m) {
+    total_ += m.total_seconds;
+    const double key = m.key;
+    points_[key] = std::move(m);
+  }
+  /// The setting `target` (0: the default); nullptr when it was not measured and cannot be.
+  const Measured* At(double target, int repeats) {
+    const double key = SettingKey(backend_, target);
+    auto it = points_.find(key);
+    if (it != points_.end()) return &it->second;
+    if (!measure_) return nullptr;
+    Add(measure_(key, repeats));
+    return &points_.at(key);
+  }
+  bool Has(double target) const { return points_.count(SettingKey(backend_, target)) > 0; }
+  double total_seconds() const { return total_; }
+  /// The default first, then the targets from loose to tight.
+  std::vector<const Measured*> InOrder() const {
+    std::vector<const Measured*> out;
+    const double def = DefaultTarget(backend_);
+    if (points_.count(def)) out.push_back(&points_.at(def));
+    for (auto it = points_.rbegin(); it != points_.rend(); ++it) {
+      if (it->first != def) out.push_back(&it->second);
+    }
+    return out;
+  }
+
+ private:
+  std::string backend_;
+  MeasureFn measure_;
+  std::map<double, Measured> points_;
+  double total_ = 0.0;
+};
+
+void SetTimes(const std::vector<double>& seconds, Measured* m) {
+  m->runs = static_cast<uint32_t>(seconds.size());
+  m->median_ms = 1e3 * Median(seconds);
+  m->min_ms = 1e3 * *std::min_element(seconds.begin(), seconds.end());
+  m->max_ms = 1e3 * *std::max_element(seconds.begin(), seconds.end());
+  m->total_seconds = std::accumulate(seconds.begin(), seconds.end(), 0.0);
+}
+
+/// A C++ backend at one setting: `repeats` timed solves (fewer past budget_seconds), the
+/// first one judged.
+Measured MeasureCpp(const std::string& backend, const Problem& p, const EquilibriumOptions& timed,
+                    double key, int repeats, const BenchOptions& options, StabilityCache& stability) {
+  Measured m;
+  m.key = key;
+  m.setting = SettingName(backend, key);
+  std::vector<double> seconds;
+  EquilibriumResult first;
+  double total = 0.0;
+  for (int k = 0; k < repeats; ++k) {
+    double s = 0.0;
+    EquilibriumResult r = SolveOnce(backend, p, timed, key, &s);
+    seconds.push_back(s);
+    total += s;
+    if (k == 0) {
+      first = std::move(r);
+    } else {
+      m.runs_agree = m.runs_agree && r.status == first.status && r.iterations == first.iterations &&
+                     r.theta.size() == first.theta.size() && r.theta == first.theta;
+    }
+    if (total >= options.budget_seconds) break;
+  }
+  SetTimes(seconds, &m);
+  m.backend_status = StatusName(first.status);
+  m.message = first.message;
+  m.iterations = static_cast<uint32_t>(std::max(0, first.iterations));
+  m.theta = first.theta;
+  m.lambda = first.contact_force;
+  Judge(p, m.theta, m.lambda, options.tolerance,
+        [&](const VectorXd& th, bool c, double l) { return stability.Stable(th, c, l); }, &m.judged);
+  return m;
+}
+
+/// scipy's lambda, which it does not return: the least-squares fit of eq. (8) within
+/// kMultiplierFitGap of the plane, as NLopt's.
+double FitMultiplier(const Problem& p, const VectorXd& theta) {
+  if (!p.model.has_surface() || theta.size() != p.model.num_dofs() || !theta.allFinite()) return 0.0;
+  const int N = p.model.num_dofs();
+  Data data(p.model);
+  ForwardKinematics(p.model, theta, data);
+  if (std::abs(ContactFunction(p.model, data)) > kMultiplierFitGap) return 0.0;
+  VectorXd g(N), a(N);
+  ComputeLoads(p.model, p.u, Vec3::Zero(), data);
+  Gradient(p.model, data, g);
+  ContactGradient(p.model, data, a);
+  return a.squaredNorm() > 0.0 ? std::max(0.0, -a.dot(g) / a.squaredNorm()) : 0.0;
+}
+
+/// The baseline's point at one setting, judged like every other.
+Measured MeasureScipy(const Problem& p, double key, const google::protobuf::RepeatedField<double>& theta,
+                      double seconds, double min_seconds, double max_seconds, uint32_t repeats,
+                      uint32_t iterations, const std::string& status, const std::string& message,
+                      bool runs_agree, double tolerance, StabilityCache& stability) {
+  Measured m;
+  m.key = key;
+  m.setting = SettingName(kScipyBackend, key);
+  m.backend_status = status;
+  m.message = message;
+  m.iterations = iterations;
+  m.theta = Eigen::Map<const VectorXd>(theta.data(), theta.size());
+  m.lambda = FitMultiplier(p, m.theta);
+  m.runs = repeats;
+  m.median_ms = 1e3 * seconds;
+  m.min_ms = 1e3 * min_seconds;
+  m.max_ms = 1e3 * max_seconds;
+  m.total_seconds = seconds * repeats;
+  m.runs_agree = runs_agree;
+  Judge(p, m.theta, m.lambda, tolerance,
+        [&](const VectorXd& th, bool c, double l) { return stability.Stable(th, c, l); }, &m.judged);
+  return m;
+}
+
+void AddSweepPoint(const Measured& m, BackendResult* b) {
+  SweepPoint* s = b->add_sweep();
+  s->set_target(m.key);
+  s->set_setting(m.setting);
+  s->set_status(m.judged.status());
+  s->set_backend_status(m.backend_status);
+  s->set_kkt_residual(m.judged.kkt_residual());
+  s->set_iterations(m.iterations);
+  s->set_runs(m.runs);
+  s->set_median_ms(m.median_ms);
+  s->set_min_ms(m.min_ms);
+  s->set_max_ms(m.max_ms);
+}
+
+/// A backend's row: its default, the time to the tolerance (the ladder), then the sweep.
+void FillRow(Points& points, const BenchOptions& options, BackendResult* b) {
+  const Measured* d = points.At(0.0, options.repeat);
+  if (d == nullptr) {
+    b->set_status(kError);
+    b->set_message("no result at the default settings");
+    return;
+  }
+  const BackendResult& j = d->judged;
+  b->set_status(j.status());
+  b->set_backend_status(d->backend_status);
+  b->set_message(d->message);
+  b->set_iterations(d->iterations);
+  b->set_kkt_residual(j.kkt_residual());
+  b->set_relative_residual(j.relative_residual());
+  b->set_contact_gap(j.contact_gap());
+  b->set_in_contact(j.in_contact());
+  b->set_contact_force(j.contact_force());
+  b->set_energy(j.energy());
+  b->set_stable(j.stable());
+  b->clear_theta();
+  for (int i = 0; i < d->theta.size(); ++i) b->add_theta(d->theta[i]);
+  b->set_runs(d->runs);
+  b->set_median_ms(d->median_ms);
+  b->set_min_ms(d->min_ms);
+  b->set_max_ms(d->max_ms);
+  b->set_runs_agree(d->runs_agree);
+
+  // The time to the tolerance: the default, else the ladder up to its first point that is
+  // not INACCURATE.
+  const Measured* at = j.status() == kOk ? d : nullptr;
+  double best = j.kkt_residual();
+  if (at == nullptr && options.tighten && j.status() == kInaccurate) {
+    for (double f : kLadder) {
+      const Measured* m = points.At(options.tolerance * f, options.sweep_repeat);
+      if (m == nullptr) break;
+      best = std::min(best, m->judged.kkt_residual());
+      if (m->judged.status() == kInaccurate) continue;
+      if (m->judged.status() == kOk) at = m;
+      break;
+    }
+  }
+  b->set_best_residual(best);
+  if (at != nullptr) {
+    b->set_time_to_tolerance_ms(at->median_ms);
+    b->set_tolerance_setting(at->setting);
+  } else {
+    b->set_tolerance_setting("-");
+  }
+
+  // The rest of the sweep, within its budget.
+  for (double t : options.sweep) {
+    if (points.Has(t)) continue;
+    if (points.total_seconds() >= options.sweep_budget_seconds) {
+      b->set_sweep_truncated(true);
+      break;
+    }
+    if (points.At(t, options.sweep_repeat) == nullptr) {  // scipy's: past its own budget
+      b->set_sweep_truncated(true);
+      break;
+    }
+  }
+  for (const Measured* m : points.InOrder()) AddSweepPoint(*m, b);
+}
 
 class ProgressBar {
  public:
@@ -231,6 +501,15 @@ class ProgressBar {
   int done_ = 0;
 };
 
+/// The ladder's targets (when tightening): tolerance times kLadder.
+std::vector<double> LadderTargets(const BenchOptions& options) {
+  std::vector<double> out;
+  if (options.tighten) {
+    for (double f : kLadder) out.push_back(Canonical(options.tolerance * f));
+  }
+  return out;
+}
+
 /// The baseline's lines by problem file, or why there are none.
 struct ScipyOutcome {
   std::string why;  // empty: it ran
@@ -253,7 +532,12 @@ ScipyOutcome RunScipy(const BenchOptions& options, const std::vector<const Probl
   const fs::path log = fs::temp_directory_path() / ("cathplan-bench-scipy-" + std::to_string(::getpid()) + ".log");
   std::ostringstream cmd;
   cmd << ShellQuote(options.python) << " " << ShellQuote(script) << " --repeat " << options.repeat
-      << " --max-seconds " << options.max_seconds << " --budget-seconds " << options.budget_seconds;
+      << " --max-seconds " << options.max_seconds << " --budget-seconds " << options.budget_seconds
+      << " --tolerance " << Format("%.17g", options.tolerance) << " --sweep-repeat " << options.sweep_repeat
+      << " --sweep-budget-seconds " << options.sweep_budget_seconds;
+  const std::vector<double> ladder = LadderTargets(options);
+  if (!ladder.empty()) cmd << " --ladder " << TargetList(ladder);
+  if (!options.sweep.empty()) cmd << " --sweep " << TargetList(options.sweep);
   for (const Problem* p : problems) cmd << " " << ShellQuote(p->file);
   cmd << " 2>" << ShellQuote(log.string());
   bar.Show(std::string(kScipyBackend) + ": " + problems.front()->name);
@@ -299,10 +583,10 @@ ScipyOutcome RunScipy(const BenchOptions& options, const std::vector<const Probl
   return outcome;
 }
 
-/// scipy's theta measured as every other row: lambda fitted as for NLopt, then the
-/// library's FinishEquilibrium (stability included; n <= kMaxSlsqpJoints keeps it cheap).
-void FillScipyRow(const Problem& p, const ScipyLine& line, const EquilibriumOptions& options,
-                  BackendResult* b) {
+/// scipy's row: its points measured as every other row's (lambda fitted as for NLopt,
+/// then the harness's rule), the Python model's energy checked against the library's.
+void FillScipyRow(const Problem& p, const ScipyLine& line, const BenchOptions& options,
+                  StabilityCache& stability, BackendResult* b) {
   const int N = p.model.num_dofs();
   b->set_iterations(line.iterations());
   if (line.theta_size() != N) {
@@ -312,35 +596,21 @@ void FillScipyRow(const Problem& p, const ScipyLine& line, const EquilibriumOpti
                                           : line.message());
     return;
   }
-  const VectorXd theta = Eigen::Map<const VectorXd>(line.theta().data(), N);
-  Data data(p.model);
-  double lambda = 0.0;
-  if (p.model.has_surface()) {
-    ForwardKinematics(p.model, theta, data);
-    if (std::abs(ContactFunction(p.model, data)) <= kMultiplierFitGap) {
-      VectorXd g(N), a(N);
-      ComputeLoads(p.model, p.u, Vec3::Zero(), data);
-      Gradient(p.model, data, g);
-      ContactGradient(p.model, data, a);
-      if (a.squaredNorm() > 0.0) lambda = std::max(0.0, -a.dot(g) / a.squaredNorm());
-    }
+  Points points(kScipyBackend, nullptr);
+  points.Add(MeasureScipy(p, 0.0, line.theta(), line.seconds(), line.min_seconds(), line.max_seconds(),
+                          line.repeats(), line.iterations(), line.status(), line.message(), line.runs_agree(),
+                          options.tolerance, stability));
+  for (const ScipySweepPoint& s : line.sweep()) {
+    if (s.theta_size() != N) continue;
+    points.Add(MeasureScipy(p, Canonical(s.target()), s.theta(), s.seconds(), s.min_seconds(), s.max_seconds(),
+                            s.repeats(), s.iterations(), s.status(), s.message(), s.runs_agree(),
+                            options.tolerance, stability));
   }
-  EquilibriumResult r;
-  r.message = line.message();
-  r.iterations = static_cast<int>(line.iterations());
-  EquilibriumOptions o = options;
-  o.check_stability = true;
-  FinishEquilibrium(p.model, p.u, theta, lambda, line.status() == kOk, o, data, &r);
-  FillOutcome(r, b);
-  if (std::abs(line.energy() - r.energy) > kEnergyAgreement * std::max(1e-12, std::abs(r.energy))) {
+  FillRow(points, options, b);
+  if (std::abs(line.energy() - b->energy()) > kEnergyAgreement * std::max(1e-12, std::abs(b->energy()))) {
     b->set_message(b->message() + "; the Python model's energy " + Format("%.17g", line.energy()) +
-                   " J differs from the library's " + Format("%.17g", r.energy) + " J");
+                   " J differs from the library's " + Format("%.17g", b->energy()) + " J");
   }
-  b->set_runs(line.repeats());
-  b->set_median_ms(1e3 * line.seconds());
-  b->set_min_ms(1e3 * line.min_seconds());
-  b->set_max_ms(1e3 * line.max_seconds());
-  b->set_runs_agree(line.runs_agree());
 }
 
 /// theta_best, distances and ratios of one problem.
@@ -352,7 +622,7 @@ void Compare(ProblemResult* pr) {
   }
   const BackendResult* scipy = nullptr;
   for (const BackendResult& b : pr->backends()) {
-    if (b.backend() == kScipyBackend && b.status() == kOk) scipy = &b;
+    if (b.backend() == kScipyBackend && b.has_time_to_tolerance_ms()) scipy = &b;
   }
   if (best >= 0) pr->set_best_backend(pr->backends(best).backend());
   const VectorXd theta_best =
@@ -363,8 +633,9 @@ void Compare(ProblemResult* pr) {
       const VectorXd theta = Eigen::Map<const VectorXd>(b.theta().data(), b.theta_size());
       b.set_distance_to_best((theta - theta_best).norm());
     }
-    if (scipy && b.backend() != kScipyBackend && b.status() == kOk && b.median_ms() > 0.0) {
-      b.set_speedup_vs_scipy(scipy->median_ms() / b.median_ms());
+    // Speed at equal accuracy only: both times are times to the tolerance.
+    if (scipy && b.backend() != kScipyBackend && b.has_time_to_tolerance_ms() && b.time_to_tolerance_ms() > 0.0) {
+      b.set_speedup_vs_scipy(scipy->time_to_tolerance_ms() / b.time_to_tolerance_ms());
     }
   }
 }
@@ -388,9 +659,9 @@ void FitGrowth(BenchReport* report, const std::vector<std::string>& backends) {
     for (const ProblemResult& pr : report->problems()) {
       if (!pr.growth_series()) continue;
       for (const BackendResult& b : pr.backends()) {
-        if (b.backend() != name || b.status() != kOk || !(b.median_ms() > 0.0)) continue;
+        if (b.backend() != name || !b.has_time_to_tolerance_ms() || !(b.time_to_tolerance_ms() > 0.0)) continue;
         x.push_back(std::log(static_cast<double>(pr.joints())));
-        y.push_back(std::log(b.median_ms()));
+        y.push_back(std::log(b.time_to_tolerance_ms()));
         joints.insert(pr.joints());
         if (pr.joints() >= kLargeJoints) {
           x_large.push_back(x.back());
@@ -428,10 +699,112 @@ bool ParentExists(const std::string& path) {
   return parent.empty() || fs::is_directory(parent, ec);
 }
 
+/// The first line of a file, or "".
+std::string FirstLine(const std::string& path) {
+  std::ifstream f(path);
+  std::string line;
+  std::getline(f, line);
+  return line;
+}
+
+/// The load averages (1, 5, 15 min) of /proc/loadavg.
+std::string LoadAverage() {
+  std::istringstream is(FirstLine("/proc/loadavg"));
+  std::string a, b, c;
+  is >> a >> b >> c;
+  return a.empty() ? "unknown" : a + " " + b + " " + c;
+}
+
+/// CPU model, logical CPUs and kernel.
+std::string Machine() {
+  std::string model = "unknown CPU";
+  std::ifstream f("/proc/cpuinfo");
+  for (std::string line; std::getline(f, line);) {
+    if (line.rfind("model name", 0) == 0 && line.find(':') != std::string::npos) {
+      model = line.substr(line.find(':') + 2);
+      break;
+    }
+  }
+  struct utsname u;
+  const std::string kernel = ::uname(&u) == 0 ? std::string(u.sysname) + " " + u.release : "unknown kernel";
+  return model + ", " + std::to_string(std::thread::hardware_concurrency()) + " logical CPUs, " + kernel;
+}
+
+bool CheckPlotPath(const char* flag, const std::string& path, std::string* why) {
+  if (path.empty()) return true;
+  const std::string ext = fs::path(path).extension().string();
+  if (ext != ".svg" && ext != ".png") {
+    *why = std::string(flag) + ": the file must end in .svg or .png (got '" + path + "')";
+    return false;
+  }
+  return true;
+}
+
+std::string Terminal(const std::string& path, int width, int height) {
+  const std::string ext = fs::path(path).extension().string();
+  if (ext == ".svg") {
+    return "svg size " + std::to_string(width) + "," + std::to_string(height) +
+           " dynamic enhanced background rgb 'white' font 'Sans,12'";
+  }
+  return "pngcairo size " + std::to_string(width) + "," + std::to_string(height) + " enhanced font 'Sans,10'";
+}
+
+const std::map<std::string, std::string>& Colors() {
+  static const std::map<std::string, std::string> color = {
+      {"ipopt", "#1f77b4"}, {"ipopt-lbfgs", "#ff7f0e"}, {"nlopt", "#2ca02c"},
+      {"nlopt+polish", "#8c564b"}, {"newton", "#d62728"}, {kScipyBackend, "#9467bd"}};
+  return color;
+}
+
 }  // namespace
 
+void Judge(const Problem& p, const VectorXd& theta, double lambda, double tolerance,
+           const StabilityCheck& stable, BackendResult* out) {
+  const Model& m = p.model;
+  out->set_stable(false);
+  if (theta.size() != m.num_dofs() || !theta.allFinite() || !std::isfinite(lambda)) {
+    out->set_status(kInaccurate);
+    out->set_kkt_residual(std::numeric_limits<double>::infinity());
+    out->set_relative_residual(std::numeric_limits<double>::infinity());
+    return;
+  }
+  // The residual as the contract defines it, by the library's one implementation of it.
+  EquilibriumOptions measure;
+  measure.check_stability = false;
+  Data data(m);
+  EquilibriumResult r;
+  FinishEquilibrium(m, p.u, theta, lambda, true, measure, data, &r);
+  out->set_kkt_residual(r.kkt_residual);
+  out->set_contact_gap(r.contact_gap);
+  out->set_in_contact(r.in_contact);
+  out->set_contact_force(r.contact_force);
+  out->set_energy(r.energy);
+
+  // Beside it, for information: relative to the elastic moments K (theta - rest).
+  const int n = m.num_joints();
+  double elastic = 0.0;
+  for (int i = 0; i < n; ++i) {
+    elastic += m.stiffness[i].cwiseProduct(theta.segment<3>(3 * i) - m.rest[i]).squaredNorm();
+  }
+  elastic = std::sqrt(elastic);
+  VectorXd g(m.num_dofs());
+  ComputeLoads(m, p.u, Vec3::Zero(), data);
+  Gradient(m, data, g);
+  const double imbalance = r.kkt_residual * std::max(1.0, g.norm());
+  out->set_relative_residual(elastic > 0.0 ? imbalance / elastic
+                                           : imbalance > 0.0 ? std::numeric_limits<double>::infinity() : 0.0);
+
+  const bool feasible = (!m.has_surface() || r.contact_gap <= kContactTolerance) && r.contact_force >= 0.0;
+  if (!(r.kkt_residual <= tolerance) || !feasible) {
+    out->set_status(kInaccurate);
+    return;
+  }
+  out->set_stable(stable(theta, r.in_contact, r.contact_force));
+  out->set_status(out->stable() ? kOk : kUnstable);
+}
+
 const std::vector<std::string>& AllBackends() {
-  static const std::vector<std::string> names = {"ipopt", "ipopt-lbfgs", "nlopt", "newton"};
+  static const std::vector<std::string> names = {"ipopt", "ipopt-lbfgs", "nlopt", "nlopt+polish", "newton"};
   return names;
 }
 
@@ -451,12 +824,32 @@ bool BenchOptions::IsValid(std::string* why) const {
     *why = "--budget-seconds must be a finite number >= 0";
     return false;
   }
+  if (!(tolerance > 0.0) || !std::isfinite(tolerance)) {
+    *why = "--tolerance must be a finite number > 0";
+    return false;
+  }
+  for (double t : sweep) {
+    if (!(t > 0.0) || !std::isfinite(t)) {
+      *why = "--sweep: every target must be a finite number > 0 (got " + Format("%g", t) + ")";
+      return false;
+    }
+  }
+  if (sweep_repeat < 1) {
+    *why = "--sweep-repeat must be >= 1";
+    return false;
+  }
+  if (!(sweep_budget_seconds >= 0.0) || !std::isfinite(sweep_budget_seconds)) {
+    *why = "--sweep-budget-seconds must be a finite number >= 0";
+    return false;
+  }
   std::set<std::string> seen;
   for (const std::string& s : solvers) {
     const auto& all = AllBackends();
     if (std::find(all.begin(), all.end(), s) == all.end()) {
-      *why = "--solvers: unknown backend '" + s + "' (expected ipopt, ipopt-lbfgs, nlopt, newton; " +
-             "the scipy baseline is on unless --no-scipy)";
+      std::string list;
+      for (const std::string& n : all) list += (list.empty() ? "" : ", ") + n;
+      *why = "--solvers: unknown backend '" + s + "' (expected " + list +
+             "; the scipy baseline is on unless --no-scipy)";
       return false;
     }
     if (!seen.insert(s).second) {
@@ -464,15 +857,12 @@ bool BenchOptions::IsValid(std::string* why) const {
       return false;
     }
   }
-  if (!plot.empty()) {
-    const std::string ext = fs::path(plot).extension().string();
-    if (ext != ".svg" && ext != ".png") {
-      *why = "--plot: the file must end in .svg or .png (got '" + plot + "')";
-      return false;
-    }
+  if (!CheckPlotPath("--plot", plot, why) || !CheckPlotPath("--accuracy-plot", accuracy_plot, why)) {
+    return false;
   }
   for (const auto& [flag, path] : {std::pair<const char*, const std::string*>{"--out", &out_json},
-                                   {"--csv", &out_csv}, {"--plot", &plot}}) {
+                                   {"--csv", &out_csv}, {"--sweep-csv", &sweep_csv}, {"--plot", &plot},
+                                   {"--accuracy-plot", &accuracy_plot}}) {
     if (!path->empty() && !ParentExists(*path)) {
       *why = std::string(flag) + ": the folder of '" + *path + "' does not exist";
       return false;
@@ -581,12 +971,21 @@ bool RunSuite(const BenchOptions& options, const std::vector<Problem>& problems,
               BenchReport* report, std::string* error, std::ostream* progress) {
   if (!options.IsValid(error)) return false;
   FixMallocThresholds();
+  const auto t_start = Clock::now();
   const std::vector<std::string>& backends = options.solvers.empty() ? AllBackends() : options.solvers;
   report->Clear();
   report->set_suite(options.suite_dir.empty() ? DefaultSuiteDir() : options.suite_dir);
   report->set_repeat(static_cast<uint32_t>(options.repeat));
   report->set_max_seconds(options.max_seconds);
   report->set_budget_seconds(options.budget_seconds);
+  report->set_tolerance(options.tolerance);
+  report->set_max_gap(kContactTolerance);
+  report->set_tighten(options.tighten);
+  for (double t : options.sweep) report->add_sweep(t);
+  report->set_sweep_repeat(static_cast<uint32_t>(options.sweep_repeat));
+  report->set_sweep_budget_seconds(options.sweep_budget_seconds);
+  report->set_machine(Machine());
+  report->set_load_start(LoadAverage());
 
   std::vector<const Problem*> for_scipy;
   for (const Problem& p : problems) {
@@ -603,6 +1002,8 @@ bool RunSuite(const BenchOptions& options, const std::vector<Problem>& problems,
     report->set_scipy("not run (--no-scipy)");
   }
   const bool with_scipy = options.scipy && scipy.why.empty();
+  const std::string slsqp_skipped =
+      "SLSQP is O(N^3) per iteration: skipped above " + std::to_string(kMaxSlsqpJoints) + " joints";
 
   for (const Problem& p : problems) {
     ProblemResult* pr = report->add_problems();
@@ -615,44 +1016,25 @@ bool RunSuite(const BenchOptions& options, const std::vector<Problem>& problems,
     EquilibriumOptions timed;
     timed.max_seconds = options.max_seconds;
     timed.check_stability = !large;
-    StabilityCache stability;
+    StabilityCache stability(p);
 
     for (const std::string& backend : backends) {
       bar.Show(p.name + " " + backend);
       BackendResult* b = pr->add_backends();
       b->set_backend(backend);
       b->set_method(Method(backend, p));
-      if (backend == "nlopt" && p.model.has_surface() && p.model.num_joints() > kMaxSlsqpJoints) {
+      if ((backend == "nlopt" || backend == "nlopt+polish") && p.model.has_surface() &&
+          p.model.num_joints() > kMaxSlsqpJoints) {
         b->set_status(kSkipped);
-        b->set_message("SLSQP is O(N^3) per iteration: skipped above " + std::to_string(kMaxSlsqpJoints) + " joints");
+        b->set_message(slsqp_skipped);
         bar.Step();
         continue;
       }
-      std::vector<double> seconds;
-      EquilibriumResult first;
-      bool agree = true;
-      double total = 0.0;
-      for (int k = 0; k < options.repeat; ++k) {
-        double s = 0.0;
-        EquilibriumResult r = SolveOnce(backend, p, timed, &s);
-        seconds.push_back(s);
-        total += s;
-        if (k == 0) {
-          first = std::move(r);
-        } else {
-          agree = agree && r.status == first.status && r.iterations == first.iterations &&
-                  r.theta.size() == first.theta.size() && r.theta == first.theta;
-        }
-        if (total >= options.budget_seconds) break;
-      }
-      if (large && first.status == Status::kOk) {
-        // Converged (the timed runs skipped the check): the reduced Hessian, once.
-        stability.Check(p, timed, &first);
-        b->set_stability_outside_timing(true);
-      }
-      FillOutcome(first, b);
-      FillTimes(seconds, b);
-      b->set_runs_agree(agree);
+      Points points(backend, [&](double key, int repeats) {
+        return MeasureCpp(backend, p, timed, key, repeats, options, stability);
+      });
+      FillRow(points, options, b);
+      b->set_stability_outside_timing(large);
       bar.Step();
     }
 
@@ -663,12 +1045,12 @@ bool RunSuite(const BenchOptions& options, const std::vector<Problem>& problems,
       const auto it = scipy.by_file.find(p.file);
       if (p.model.num_joints() > kMaxSlsqpJoints) {
         b->set_status(kSkipped);
-        b->set_message("SLSQP is O(N^3) per iteration: skipped above " + std::to_string(kMaxSlsqpJoints) + " joints");
+        b->set_message(slsqp_skipped);
       } else if (it == scipy.by_file.end()) {
         b->set_status(kError);
         b->set_message("no result from the baseline");
       } else {
-        FillScipyRow(p, it->second, timed, b);
+        FillScipyRow(p, it->second, options, stability, b);
       }
     }
     Compare(pr);
@@ -677,12 +1059,15 @@ bool RunSuite(const BenchOptions& options, const std::vector<Problem>& problems,
   std::vector<std::string> fitted = backends;
   if (with_scipy) fitted.push_back(kScipyBackend);
   FitGrowth(report, fitted);
+  report->set_load_end(LoadAverage());
+  report->set_wall_seconds(std::chrono::duration<double>(Clock::now() - t_start).count());
   return true;
 }
 
 std::string FormatTable(const BenchReport& report) {
-  const std::vector<std::string> header = {"problem", "n", "backend", "status", "iters", "kkt_residual",
-                                           "|theta-best|", "median_ms", "spread_ms", "vs_scipy"};
+  const std::vector<std::string> header = {"problem", "n", "backend", "status", "said", "iters",
+                                           "kkt_residual", "rel_res", "|theta-best|", "median_ms",
+                                           "spread_ms", "at_tol_ms", "setting", "vs_scipy"};
   std::vector<std::vector<std::string>> rows;
   bool footnote = false;
   for (const ProblemResult& pr : report.problems()) {
@@ -691,13 +1076,17 @@ std::string FormatTable(const BenchReport& report) {
                                       b.status() + (b.stability_outside_timing() ? "*" : "")};
       footnote = footnote || b.stability_outside_timing();
       if (Skipped(b)) {
-        row.insert(row.end(), {"-", "-", "-", "-", "-", "-"});
+        row.resize(header.size(), "-");
       } else {
+        row.push_back(b.backend_status().empty() ? "-" : b.backend_status());
         row.push_back(std::to_string(b.iterations()));
         row.push_back(Format("%.1e", b.kkt_residual()));
+        row.push_back(Format("%.1e", b.relative_residual()));
         row.push_back(b.has_distance_to_best() ? Format("%.1e", b.distance_to_best()) : "-");
         row.push_back(Ms(b.median_ms()));
         row.push_back(Ms(b.min_ms()) + "-" + Ms(b.max_ms()) + (b.runs() < report.repeat() ? " (" + std::to_string(b.runs()) + ")" : ""));
+        row.push_back(b.has_time_to_tolerance_ms() ? Ms(b.time_to_tolerance_ms()) : "cannot");
+        row.push_back(b.tolerance_setting().empty() ? "-" : b.tolerance_setting());
         row.push_back(b.has_speedup_vs_scipy() ? Ratio(b.speedup_vs_scipy()) : "-");
       }
       rows.push_back(row);
@@ -711,7 +1100,7 @@ std::string FormatTable(const BenchReport& report) {
   std::ostringstream os;
   auto print = [&](const std::vector<std::string>& r) {
     for (size_t c = 0; c < r.size(); ++c) {
-      const bool left = c == 0 || c == 2 || c == 3;
+      const bool left = c == 0 || c == 2 || c == 3 || c == 4 || c == 12;
       const std::string pad(width[c] - r[c].size(), ' ');
       os << (c ? "  " : "") << (left ? r[c] + (c + 1 < r.size() ? pad : "") : pad + r[c]);
     }
@@ -724,18 +1113,56 @@ std::string FormatTable(const BenchReport& report) {
     prev = rows[k][0];
     print(rows[k]);
   }
-  os << "\nmedian and spread (min-max) of " << report.repeat() << " runs, wall time in ms"
-     << " (fewer runs, in parentheses, past " << report.budget_seconds() << " s); |theta-best|: "
-     << "distance to the OK result with the smallest KKT residual; vs_scipy: scipy's median / "
-     << "the backend's, both OK.\n";
-  if (footnote) {
-    os << "*: n > " << kTimedStabilityMaxJoints << ": the timed runs skip the stability check"
-       << " (check_stability = false); it was done once after them.\n";
+  const std::string tol = Format("%.2g", report.tolerance());
+  os << "\nstatus: the harness's rule, the same for every backend, on the point it returned at its"
+     << " default settings:\n  OK when kkt_residual <= " << tol
+     << " (the contract's ||grad U + lambda grad h|| / max(1, ||grad U||); the scale is 1 here, so"
+     << " N m),\n  h <= " << Format("%.2g", report.max_gap()) << " m with lambda >= 0, and stable"
+     << " (reduced Hessian positive definite, checked by the harness); INACCURATE when it misses\n"
+     << "  the tolerance or feasibility, UNSTABLE at a saddle. said: the backend's own verdict."
+     << " rel_res: ||grad U + lambda grad h||\n  / ||K (theta - rest)||, for information.\n"
+     << "median and spread (min-max) of " << report.repeat() << " runs at the default settings, wall"
+     << " time in ms (fewer runs, in parentheses, past " << report.budget_seconds() << " s).\n";
+  if (report.tighten()) {
+    os << "at_tol_ms: the median time (" << report.sweep_repeat() << " runs) of the first OK setting of"
+       << " default, then the backend's target t = " << tol;
+    for (size_t k = 1; k < std::size(kLadder); ++k) os << ", " << Format("%.2g", report.tolerance() * kLadder[k]);
+    os << " (setting: which);\n  cannot: none was OK. vs_scipy: scipy's at_tol_ms / the backend's"
+       << " (the same accuracy, the same run).\n";
+  } else {
+    os << "at_tol_ms: the median time at the default settings where they are OK (--no-tighten);"
+       << " vs_scipy: scipy's at_tol_ms / the backend's.\n";
   }
+  if (footnote) {
+    os << "*: n > " << kTimedStabilityMaxJoints << ": the timed runs skip the library's stability check"
+       << " (check_stability = false).\n";
+  }
+  os << "machine: " << report.machine() << "; load average " << report.load_start() << " at the start, "
+     << report.load_end() << " at the end; " << Format("%.0f", report.wall_seconds()) << " s in all.\n";
   os << "scipy baseline: " << report.scipy() << "\n";
+
+  // Where a backend cannot reach the tolerance, even tightened.
+  std::map<std::string, std::vector<std::string>> cannot;
+  std::vector<std::string> cannot_order;
+  for (const ProblemResult& pr : report.problems()) {
+    for (const BackendResult& b : pr.backends()) {
+      if (Skipped(b) || b.has_time_to_tolerance_ms() || b.status() == kUnstable) continue;
+      if (!cannot.count(b.backend())) cannot_order.push_back(b.backend());
+      cannot[b.backend()].push_back(pr.name() + " (" + Format("%.1e", b.best_residual()) + ")");
+    }
+  }
+  if (!cannot_order.empty()) {
+    os << "\nno OK point at " << tol << (report.tighten() ? ", tightened" : "")
+       << " (the smallest residual reached):\n";
+    for (const std::string& name : cannot_order) {
+      os << "  " << name << std::string(14 - std::min<size_t>(13, name.size()), ' ');
+      for (size_t k = 0; k < cannot[name].size(); ++k) os << (k ? ", " : "") << cannot[name][k];
+      os << "\n";
+    }
+  }
   if (report.growth_size() > 0) {
-    os << "\ngrowth exponents, time ~ c n^p (least squares on log t vs log n, " << kGrowthSeriesPrefix
-       << " problems where OK):\n";
+    os << "\ngrowth exponents of the time to " << tol << ", time ~ c n^p (least squares on log t vs"
+       << " log n, " << kGrowthSeriesPrefix << " problems where it reaches it):\n";
     for (const GrowthFit& g : report.growth()) {
       os << "  " << g.backend() << std::string(14 - std::min<size_t>(13, g.backend().size()), ' ')
          << "p = " << Format("%.2f", g.exponent()) << "  (" << g.points() << " points, n = "
@@ -747,7 +1174,7 @@ std::string FormatTable(const BenchReport& report) {
       os << "\n";
     }
   }
-  // The speed ratio against scipy per backend, over the problems where both are OK.
+  // The speed ratio against scipy per backend, over the problems where both reach the tolerance.
   std::map<std::string, std::vector<double>> ratios;
   std::vector<std::string> order;
   for (const ProblemResult& pr : report.problems()) {
@@ -758,7 +1185,7 @@ std::string FormatTable(const BenchReport& report) {
     }
   }
   if (!order.empty()) {
-    os << "\nspeed against scipy-slsqp (scipy median / backend median, same run):\n";
+    os << "\nspeed against scipy-slsqp at " << tol << " (scipy's at_tol_ms / the backend's, same run):\n";
     for (const std::string& name : order) {
       const std::vector<double>& r = ratios[name];
       os << "  " << name << std::string(14 - std::min<size_t>(13, name.size()), ' ') << "median "
@@ -772,18 +1199,22 @@ std::string FormatTable(const BenchReport& report) {
 std::string FormatCsv(const BenchReport& report) {
   std::ostringstream os;
   os.precision(17);
-  os << "problem,joints,backend,method,status,iterations,kkt_residual,distance_to_best,median_ms,"
-        "min_ms,max_ms,runs,speedup_vs_scipy,stable,in_contact,contact_force,energy,message\n";
+  os << "problem,joints,backend,method,status,backend_status,iterations,kkt_residual,relative_residual,"
+        "contact_gap,distance_to_best,median_ms,min_ms,max_ms,runs,time_to_tolerance_ms,"
+        "tolerance_setting,speedup_vs_scipy,stable,in_contact,contact_force,energy,message\n";
   for (const ProblemResult& pr : report.problems()) {
     for (const BackendResult& b : pr.backends()) {
       os << Csv(pr.name()) << "," << pr.joints() << "," << b.backend() << "," << Csv(b.method()) << ","
          << b.status() << ",";
       if (Skipped(b)) {
-        os << ",,,,,,,,,,,,";
+        os << ",,,,,,,,,,,,,,,,,";
       } else {
-        os << b.iterations() << "," << b.kkt_residual() << ",";
+        os << b.backend_status() << "," << b.iterations() << "," << b.kkt_residual() << ","
+           << b.relative_residual() << "," << b.contact_gap() << ",";
         if (b.has_distance_to_best()) os << b.distance_to_best();
         os << "," << b.median_ms() << "," << b.min_ms() << "," << b.max_ms() << "," << b.runs() << ",";
+        if (b.has_time_to_tolerance_ms()) os << b.time_to_tolerance_ms();
+        os << "," << b.tolerance_setting() << ",";
         if (b.has_speedup_vs_scipy()) os << b.speedup_vs_scipy();
         os << "," << (b.stable() ? 1 : 0) << "," << (b.in_contact() ? 1 : 0) << "," << b.contact_force()
            << "," << b.energy() << ",";
@@ -794,48 +1225,57 @@ std::string FormatCsv(const BenchReport& report) {
   return os.str();
 }
 
-bool PlotReport(const BenchReport& report, const std::string& path, std::string* why) {
-  const std::string ext = fs::path(path).extension().string();
-  std::string terminal;
-  if (ext == ".svg") {
-    terminal = "svg size 1200,500 dynamic enhanced background rgb 'white' font 'Sans,12'";
-  } else if (ext == ".png") {
-    terminal = "pngcairo size 1200,500 enhanced font 'Sans,10'";
-  } else {
-    *why = "--plot: the file must end in .svg or .png (got '" + path + "')";
-    return false;
+std::string FormatSweepCsv(const BenchReport& report) {
+  std::ostringstream os;
+  os.precision(17);
+  os << "problem,backend,target,setting,status,backend_status,iterations,kkt_residual,median_ms,min_ms,"
+        "max_ms,runs\n";
+  for (const ProblemResult& pr : report.problems()) {
+    for (const BackendResult& b : pr.backends()) {
+      for (const SweepPoint& s : b.sweep()) {
+        os << Csv(pr.name()) << "," << b.backend() << "," << s.target() << "," << s.setting() << ","
+           << s.status() << "," << s.backend_status() << "," << s.iterations() << "," << s.kkt_residual()
+           << "," << s.median_ms() << "," << s.min_ms() << "," << s.max_ms() << "," << s.runs() << "\n";
+      }
+    }
   }
+  return os.str();
+}
+
+bool PlotReport(const BenchReport& report, const std::string& path, std::string* why) {
+  if (!CheckPlotPath("--plot", path, why)) return false;
   const fs::path dir = MakePlotDirectory("bench-plot");
+  const std::string tol = Format("%.2g", report.tolerance());
 
   std::vector<std::string> names = AllBackends();
   names.push_back(kScipyBackend);
-  const std::map<std::string, std::string> color = {{"ipopt", "#1f77b4"}, {"ipopt-lbfgs", "#ff7f0e"},
-                                                    {"nlopt", "#2ca02c"}, {"newton", "#d62728"},
-                                                    {kScipyBackend, "#9467bd"}};
-  std::ostringstream growth_plot, accuracy_plot;
+  std::ostringstream growth_plot, problem_plot, xtics;
+  for (int i = 0; i < report.problems_size(); ++i) {
+    xtics << (i ? ", " : "") << "'" << report.problems(i).name() << "' " << i + 1;
+  }
   for (size_t k = 0; k < names.size(); ++k) {
     const std::string& name = names[k];
     const fs::path gfile = dir / ("growth" + std::to_string(k) + ".dat");
-    const fs::path afile = dir / ("accuracy" + std::to_string(k) + ".dat");
-    int gpoints = 0, apoints = 0;
+    const fs::path pfile = dir / ("problem" + std::to_string(k) + ".dat");
+    int gpoints = 0, ppoints = 0;
     {
-      std::ofstream g(gfile), a(afile);
+      std::ofstream g(gfile), q(pfile);
       g.precision(10);
-      a.precision(10);
-      for (const ProblemResult& pr : report.problems()) {
+      q.precision(10);
+      for (int i = 0; i < report.problems_size(); ++i) {
+        const ProblemResult& pr = report.problems(i);
         for (const BackendResult& b : pr.backends()) {
-          if (b.backend() != name || Skipped(b)) continue;
-          // A residual of exactly 0 has no place on a log axis: draw it at 1e-20.
-          a << std::max(b.kkt_residual(), 1e-20) << " " << b.median_ms() << " " << (b.status() == kOk ? 1 : 0) << "\n";
-          ++apoints;
-          if (pr.growth_series() && b.status() == kOk) {
-            g << pr.joints() << " " << b.median_ms() << "\n";
+          if (b.backend() != name || !b.has_time_to_tolerance_ms()) continue;
+          q << i + 1 << " " << b.time_to_tolerance_ms() << "\n";
+          ++ppoints;
+          if (pr.growth_series()) {
+            g << pr.joints() << " " << b.time_to_tolerance_ms() << "\n";
             ++gpoints;
           }
         }
       }
     }
-    const std::string c = color.at(name);
+    const std::string c = Colors().at(name);
     if (gpoints > 0) {
       std::string title = name;
       for (const GrowthFit& fit : report.growth()) {
@@ -853,19 +1293,18 @@ bool PlotReport(const BenchReport& report, const std::string& path, std::string*
       growth_plot << (growth_plot.tellp() > 0 ? ", " : "") << "'" << gfile.string()
                   << "' using 1:2 with points pt 7 ps 0.8 lc rgb '" << c << "' title '" << title << "'";
     }
-    if (apoints > 0) {
-      accuracy_plot << (accuracy_plot.tellp() > 0 ? ", " : "") << "'" << afile.string()
-                    << "' using 1:($3==1?$2:1/0) with points pt 7 ps 0.8 lc rgb '" << c << "' title '"
-                    << name << "', '" << afile.string()
-                    << "' using 1:($3==0?$2:1/0) with points pt 6 ps 0.8 lc rgb '" << c << "' notitle";
+    if (ppoints > 0) {
+      problem_plot << (problem_plot.tellp() > 0 ? ", " : "") << "'" << pfile.string()
+                   << "' using 1:2 with points pt " << 5 + 2 * k << " ps 0.9 lc rgb '" << c
+                   << "' title '" << name << "'";
     }
   }
   std::ostringstream gp;
-  gp << "set encoding utf8\nset terminal " << terminal << "\nset output '" << path << "'\n"
-     << "set multiplot layout 1,2 title 'cathplan bench: median of up to " << report.repeat()
-     << " runs per problem and backend'\n"
-     << "set grid\nset logscale xy\nset format y '10^{%L}'\nset ylabel 'median time (ms)'\n"
-     << "set title 'time against n: uniform rod, tip force P L^2/EI = 2'\n"
+  gp << "set encoding utf8\nset terminal " << Terminal(path, 1400, 560) << "\nset output '" << path << "'\n"
+     << "set multiplot layout 1,2 title 'cathplan bench: time to the KKT residual " << tol
+     << " (the harness''s rule), median per problem and backend'\n"
+     << "set grid\nset logscale y\nset format y '10^{%L}'\nset ylabel 'time to " << tol << " (ms)'\n"
+     << "set logscale x\nset title 'against n: uniform rod, tip force P L^2/EI = 2'\n"
      << "set xlabel 'joints n'\nset key top left\n";
   if (growth_plot.tellp() > 0) {
     gp << "plot " << growth_plot.str() << "\n";
@@ -873,12 +1312,76 @@ bool PlotReport(const BenchReport& report, const std::string& path, std::string*
     gp << "set xrange [1:10]\nset yrange [1:10]\nset label 1 'no " << kGrowthSeriesPrefix
        << " problems' at graph 0.5,0.5 center\nplot 1/0 notitle\nunset label 1\nset autoscale\n";
   }
-  gp << "set title 'time against accuracy: every problem (open: not OK)'\n"
-     << "set xlabel 'KKT residual of eq. (8)'\nset format x '10^{%L}'\nset key top right\n";
-  if (accuracy_plot.tellp() > 0) {
-    gp << "plot " << accuracy_plot.str() << "\n";
+  gp << "unset logscale x\nset title 'every problem (no point: it cannot reach " << tol << ")'\n"
+     << "set xlabel ''\nset xtics rotate by -50 left font ',9' (" << xtics.str() << ")\n"
+     << "set xrange [0.5:" << report.problems_size() + 0.5 << "]\nset key top left font ',10'\n"
+     << "set bmargin 9\n";
+  if (problem_plot.tellp() > 0) {
+    gp << "plot " << problem_plot.str() << "\n";
   } else {
-    gp << "set xrange [1:10]\nset yrange [1:10]\nplot 1/0 notitle\n";
+    gp << "set yrange [1:10]\nplot 1/0 notitle\n";
+  }
+  gp << "unset multiplot\n";
+  return RunGnuplot(dir, gp.str(), why);
+}
+
+bool PlotAccuracy(const BenchReport& report, const std::string& path, std::string* why) {
+  if (!CheckPlotPath("--accuracy-plot", path, why)) return false;
+  const int count = std::max(1, report.problems_size());
+  const int cols = std::min(4, count), rows = (count + cols - 1) / cols;
+  const fs::path dir = MakePlotDirectory("bench-accuracy");
+  const std::string tol = Format("%.2g", report.tolerance());
+  std::vector<std::string> names = AllBackends();
+  names.push_back(kScipyBackend);
+
+  std::ostringstream gp;
+  gp << "set encoding utf8\nset terminal " << Terminal(path, 430 * cols, 330 * rows + 60) << "\nset output '"
+     << path << "'\nset multiplot layout " << rows << "," << cols << " title 'cathplan bench: the KKT"
+     << " residual reached against the median time, a sweep of each backend''s target (open square:"
+     << " its default; dashed: " << tol << ")'\n"
+     << "set grid\nset logscale xy\nset format y '10^{%L}'\nset format x '10^{%L}'\n"
+     << "set xlabel 'ms' offset 0,0.5\nset ylabel 'KKT residual' offset 1,0\n";
+  for (int i = 0; i < report.problems_size(); ++i) {
+    const ProblemResult& pr = report.problems(i);
+    std::ostringstream plot;
+    for (size_t k = 0; k < names.size(); ++k) {
+      const BackendResult* b = nullptr;
+      for (const BackendResult& r : pr.backends()) {
+        if (r.backend() == names[k] && r.sweep_size() > 0) b = &r;
+      }
+      if (b == nullptr) continue;
+      std::vector<const SweepPoint*> curve;
+      const SweepPoint* def = nullptr;
+      for (const SweepPoint& s : b->sweep()) {
+        if (s.target() > 0.0) curve.push_back(&s);
+        if (s.setting() == "default") def = &s;
+      }
+      std::sort(curve.begin(), curve.end(), [](const SweepPoint* a, const SweepPoint* c) { return a->target() > c->target(); });
+      const fs::path file = dir / ("p" + std::to_string(i) + "_" + std::to_string(k) + ".dat");
+      {
+        std::ofstream f(file);
+        f.precision(10);
+        // A residual of exactly 0 has no place on a log axis: drawn at 1e-20.
+        for (const SweepPoint* s : curve) f << s->median_ms() << " " << std::max(s->kkt_residual(), 1e-20) << "\n";
+        f << "\n\n";
+        if (def) f << def->median_ms() << " " << std::max(def->kkt_residual(), 1e-20) << "\n";
+      }
+      const std::string c = Colors().at(names[k]);
+      plot << (plot.tellp() > 0 ? ", " : "") << "'" << file.string() << "' index 0 using 1:2 with linespoints pt 7"
+           << " ps 0.6 lw 1.2 lc rgb '" << c << "' " << (i == 0 ? "title '" + names[k] + "'" : "notitle");
+      if (def) {
+        plot << ", '" << file.string() << "' index 1 using 1:2 with points pt 4 ps 1.4 lw 1.5 lc rgb '" << c
+             << "' notitle";
+      }
+    }
+    gp << "set title '" << pr.name() << " (n = " << pr.joints() << ")' font ',11'\n";
+    gp << (i == 0 ? "set key top right font ',8' samplen 1.5\n" : "unset key\n");
+    if (plot.tellp() > 0) {
+      gp << "plot " << plot.str() << ", " << Format("%.17g", report.tolerance())
+         << " with lines dt 2 lc rgb 'black' notitle\n";
+    } else {
+      gp << "plot 1/0 notitle\n";
+    }
   }
   gp << "unset multiplot\n";
   return RunGnuplot(dir, gp.str(), why);
@@ -905,28 +1408,32 @@ int RunBench(const BenchOptions& options, std::ostream& out, std::ostream& err) 
     err << "cathplan bench: the scipy baseline did not run (" << report.scipy() << "); continuing without it\n";
   }
   out << FormatTable(report) << std::flush;
-  if (!options.out_json.empty()) {
-    std::ofstream f(options.out_json);
-    if (!(f << proto::PrintJson(report) << "\n")) {
-      err << "cathplan bench: --out: cannot write '" << options.out_json << "'\n";
+  const std::vector<std::tuple<const char*, const std::string*, std::function<std::string()>>> files = {
+      {"--out", &options.out_json, [&] { return proto::PrintJson(report) + "\n"; }},
+      {"--csv", &options.out_csv, [&] { return FormatCsv(report); }},
+      {"--sweep-csv", &options.sweep_csv, [&] { return FormatSweepCsv(report); }}};
+  for (const auto& [flag, path, body] : files) {
+    if (path->empty()) continue;
+    std::ofstream f(*path);
+    if (!(f << body())) {
+      err << "cathplan bench: " << flag << ": cannot write '" << *path << "'\n";
       return 2;
     }
   }
-  if (!options.out_csv.empty()) {
-    std::ofstream f(options.out_csv);
-    if (!(f << FormatCsv(report))) {
-      err << "cathplan bench: --csv: cannot write '" << options.out_csv << "'\n";
-      return 2;
-    }
-  }
-  if (!options.plot.empty()) {
-    if (!PlotReport(report, options.plot, &why)) {
+  int rc = 0;
+  for (const auto& [path, plot] :
+       {std::pair<const std::string*, bool (*)(const BenchReport&, const std::string&, std::string*)>{
+            &options.plot, &PlotReport},
+        {&options.accuracy_plot, &PlotAccuracy}}) {
+    if (path->empty()) continue;
+    if (!plot(report, *path, &why)) {
       err << "cathplan bench: " << why << "\n";
-      return 1;
+      rc = 1;
+    } else {
+      err << "cathplan bench: wrote " << *path << "\n";
     }
-    err << "cathplan bench: wrote " << options.plot << "\n";
   }
-  return 0;
+  return rc;
 }
 
 int RunBench(const BenchOptions& options) { return RunBench(options, std::cout, std::cerr); }
