@@ -22,6 +22,12 @@ add_executable(cathplan_bench_suite bench_main.cc)
 cathplan_target(cathplan_bench_suite)
 target_link_libraries(cathplan_bench_suite PRIVATE cathplan::bench_harness)
 
+# Which of NLopt's stopping settings reach the harness's tolerance (README, RESULTS.md):
+#   build/benchmarks/harness/cathplan_nlopt_study
+add_executable(cathplan_nlopt_study nlopt_study.cc)
+cathplan_target(cathplan_nlopt_study)
+target_link_libraries(cathplan_nlopt_study PRIVATE cathplan::bench_harness)
+
 if(CATHPLAN_BUILD_TESTS)
   include(GoogleTest)
   add_executable(harness_test harness_test.cc)

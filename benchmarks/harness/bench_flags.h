@@ -41,7 +41,6 @@ inline void AddBenchFlags(CLI::App* cmd, BenchOptions* o) {
   cmd->add_option("--tolerance", o->tolerance,
                   "the rule's tolerance on the contract's kkt_residual (OK: at most this, feasible, "
                   "stable)")
-      ->check(CLI::PositiveNumber)
       ->capture_default_str();
   cmd->add_flag_callback("--no-tighten", [o] { o->tighten = false; },
                          "do not tighten a backend that misses the tolerance (defaults only)");
@@ -72,7 +71,6 @@ inline void AddBenchFlags(CLI::App* cmd, BenchOptions* o) {
       ->capture_default_str();
   cmd->add_option("--sweep-budget-seconds", o->sweep_budget_seconds,
                   "a backend's sweep on one problem takes no new setting past this total (s)")
-      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   cmd->add_flag_callback("--no-scipy", [o] { o->scipy = false; },
                          "do not run the scipy SLSQP baseline");

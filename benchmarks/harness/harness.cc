@@ -160,23 +160,6 @@ std::string SettingName(const std::string& backend, double key) {
   return "tol=" + t;
 }
 
-/// NLopt at target t (t = 0: the library's defaults); harness.h says why.
-NloptStopping NloptAtTarget(const Model& model, double t) {
-  NloptStopping s;
-  if (!(t > 0.0)) return s;
-  s.kkt_stop = t;
-  s.xtol_rel = kNloptStallXtol;
-  s.ftol_rel = 0.0;
-  if (model.has_surface()) {
-    double k = 0.0;
-    for (const Vec3& k_i : model.stiffness) k += 0.5 * (k_i[0] + k_i[1]);
-    s.objective_scale = model.num_joints() / k;
-  } else {
-    s.objective_scale = kLuksanGradientTest / (kLuksanMargin * t);
-  }
-  return s;
-}
-
 /// One timed solve at setting `key`: the wall time of the backend call alone (Newton's
 /// workspace is built before the clock starts, as a caller that keeps one would).
 EquilibriumResult SolveOnce(const std::string& backend, const Problem& p, EquilibriumOptions o,
@@ -208,23 +191,6 @@ EquilibriumResult SolveOnce(const std::string& backend, const Problem& p, Equili
                          : SolveWithIpopt(p.model, p.u, p.start, o);
   *seconds = std::chrono::duration<double>(Clock::now() - t0).count();
   return r;
-}
-
-/// glibc adapts its mmap and trim thresholds to what it has seen freed, so a backend's first
-/// runs page-fault fresh memory that later runs reuse (NLopt's L-BFGS work array: 35 ms
-/// against 0.3 ms at n = 100), and a row's times depend on the rows before it. Fixed
-/// thresholds, as in equilibrium_bench.cc, leave only the first run cold;
-/// CATHPLAN_BENCH_DEFAULT_MALLOC=1 keeps glibc's adaptive behaviour.
-void FixMallocThresholds() {
-  static const bool done = [] {
-    const char* keep = std::getenv("CATHPLAN_BENCH_DEFAULT_MALLOC");
-    if (keep == nullptr || std::string(keep) != "1") {
-      mallopt(M_MMAP_THRESHOLD, 64 << 20);
-      mallopt(M_TRIM_THRESHOLD, 256 << 20);
-    }
-    return true;
-  }();
-  (void)done;
 }
 
 /// The stability of the points of one problem, checked once each: a point within
@@ -441,23 +407,30 @@ void FillRow(Points& points, const BenchOptions& options, BackendResult* b) {
   // The time to the tolerance: the default, else the ladder up to its first point that is
   // not INACCURATE.
   const Measured* at = j.status() == kOk ? d : nullptr;
-  double best = j.kkt_residual();
+  const Measured* last = d;  // the ladder's end
+  const Measured* best = d;  // its smallest residual
   if (at == nullptr && options.tighten && j.status() == kInaccurate) {
     for (double f : kLadder) {
       const Measured* m = points.At(options.tolerance * f, options.sweep_repeat);
       if (m == nullptr) break;
-      best = std::min(best, m->judged.kkt_residual());
+      last = m;
+      if (m->judged.kkt_residual() < best->judged.kkt_residual()) best = m;
       if (m->judged.status() == kInaccurate) continue;
       if (m->judged.status() == kOk) at = m;
       break;
     }
   }
-  b->set_best_residual(best);
+  b->set_best_residual(best->judged.kkt_residual());
   if (at != nullptr) {
     b->set_time_to_tolerance_ms(at->median_ms);
     b->set_tolerance_setting(at->setting);
   } else {
     b->set_tolerance_setting("-");
+    b->set_tolerance_note(last->judged.status() == kUnstable
+                              ? std::string(kUnstable) + " at " + last->setting + " (" +
+                                    Format("%.1e", last->judged.kkt_residual()) + ")"
+                              : "smallest " + Format("%.1e", best->judged.kkt_residual()) + " (" +
+                                    best->setting + ")");
   }
 
   // The rest of the sweep, within its budget.
@@ -757,6 +730,34 @@ const std::map<std::string, std::string>& Colors() {
 }
 
 }  // namespace
+
+void FixMallocThresholds() {
+  static const bool done = [] {
+    const char* keep = std::getenv("CATHPLAN_BENCH_DEFAULT_MALLOC");
+    if (keep == nullptr || std::string(keep) != "1") {
+      mallopt(M_MMAP_THRESHOLD, 64 << 20);
+      mallopt(M_TRIM_THRESHOLD, 256 << 20);
+    }
+    return true;
+  }();
+  (void)done;
+}
+
+NloptStopping NloptAtTarget(const Model& model, double target) {
+  NloptStopping s;
+  if (!(target > 0.0)) return s;
+  s.kkt_stop = target;
+  s.xtol_rel = kNloptStallXtol;
+  s.ftol_rel = 0.0;
+  if (model.has_surface()) {
+    double k = 0.0;
+    for (const Vec3& k_i : model.stiffness) k += 0.5 * (k_i[0] + k_i[1]);
+    s.objective_scale = model.num_joints() / k;  // 1 / the mean bending stiffness
+  } else {
+    s.objective_scale = kLuksanGradientTest / (kLuksanMargin * target);
+  }
+  return s;
+}
 
 void Judge(const Problem& p, const VectorXd& theta, double lambda, double tolerance,
            const StabilityCheck& stable, BackendResult* out) {
@@ -1148,12 +1149,12 @@ std::string FormatTable(const BenchReport& report) {
     for (const BackendResult& b : pr.backends()) {
       if (Skipped(b) || b.has_time_to_tolerance_ms() || b.status() == kUnstable) continue;
       if (!cannot.count(b.backend())) cannot_order.push_back(b.backend());
-      cannot[b.backend()].push_back(pr.name() + " (" + Format("%.1e", b.best_residual()) + ")");
+      cannot[b.backend()].push_back(pr.name() + ": " + b.tolerance_note());
     }
   }
   if (!cannot_order.empty()) {
     os << "\nno OK point at " << tol << (report.tighten() ? ", tightened" : "")
-       << " (the smallest residual reached):\n";
+       << " (where the ladder ended; rows that are UNSTABLE at their defaults left out):\n";
     for (const std::string& name : cannot_order) {
       os << "  " << name << std::string(14 - std::min<size_t>(13, name.size()), ' ');
       for (size_t k = 0; k < cannot[name].size(); ++k) os << (k ? ", " : "") << cannot[name][k];

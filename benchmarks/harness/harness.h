@@ -84,6 +84,7 @@
 #include "benchmarks/harness/bench.pb.h"
 #include "cathplan/v1/cathplan.pb.h"
 #include "model/model.h"
+#include "solver/backends.h"
 
 namespace cathplan::bench {
 
@@ -162,6 +163,16 @@ bool LoadSuite(const std::string& dir, std::vector<Problem>* problems, std::stri
 /// only for bad options.
 bool RunSuite(const BenchOptions& options, const std::vector<Problem>& problems,
               BenchReport* report, std::string* error, std::ostream* progress = nullptr);
+
+/// glibc adapts its mmap and trim thresholds to what it has seen freed, so a backend's first
+/// runs page-fault fresh memory that later runs reuse (NLopt's L-BFGS work array: 35 ms
+/// against 0.3 ms at n = 100), and a row's times depend on the rows before it. Fixed
+/// thresholds, as in equilibrium_bench.cc, leave only the first run cold;
+/// CATHPLAN_BENCH_DEFAULT_MALLOC=1 keeps glibc's adaptive behaviour. Once per process.
+void FixMallocThresholds();
+
+/// NLopt's settings at target t (harness.h, the nlopt row); t = 0: the library's defaults.
+NloptStopping NloptAtTarget(const Model& model, double target);
 
 /// The rule: the verdict on one point (theta, lambda) of problem p, measured by the
 /// library's FinishEquilibrium. `stable` is asked only of a point that meets the tolerance

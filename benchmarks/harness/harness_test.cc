@@ -428,7 +428,8 @@ TEST_F(HarnessTest, ABackendThatStopsEarlyIsInaccurateAndItsSpeedUpIsNotCounted)
   const bool scipy_reaches = scipy.has_time_to_tolerance_ms();
   EXPECT_EQ(newton.has_speedup_vs_scipy(), scipy_reaches);
   const std::string table = FormatTable(plain);
-  EXPECT_NE(table.find("no OK point at 1e-11 (the smallest residual reached):\n  nlopt         free-rod"),
+  EXPECT_NE(table.find("no OK point at 1e-11 (where the ladder ended; rows that are UNSTABLE at their "
+                       "defaults left out):\n  nlopt         free-rod: smallest "),
             std::string::npos)
       << table;
   const size_t summary = table.find("speed against scipy-slsqp");
