@@ -1125,8 +1125,8 @@ std::string FormatTable(const BenchReport& report) {
      << "median and spread (min-max) of " << report.repeat() << " runs at the default settings, wall"
      << " time in ms (fewer runs, in parentheses, past " << report.budget_seconds() << " s).\n";
   if (report.tighten()) {
-    os << "at_tol_ms: the median time (" << report.sweep_repeat() << " runs) of the first OK setting of"
-       << " default, then the backend's target t = " << tol;
+    os << "at_tol_ms: the median time of the first OK setting (" << report.repeat() << " runs of the default, "
+       << report.sweep_repeat() << " of the others) of default, then the backend's target t = " << tol;
     for (size_t k = 1; k < std::size(kLadder); ++k) os << ", " << Format("%.2g", report.tolerance() * kLadder[k]);
     os << " (setting: which);\n  cannot: none was OK. vs_scipy: scipy's at_tol_ms / the backend's"
        << " (the same accuracy, the same run).\n";
