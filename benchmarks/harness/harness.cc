@@ -1341,6 +1341,7 @@ bool PlotAccuracy(const BenchReport& report, const std::string& path, std::strin
      << " residual reached against the median time, a sweep of each backend''s target (open square:"
      << " its default; dashed: " << tol << ")'\n"
      << "set grid\nset logscale xy\nset format y '10^{%L}'\nset format x '10^{%L}'\n"
+     << "unset mxtics\nunset mytics\nset ytics 100\n"  // 20 panels: a lighter file
      << "set xlabel 'ms' offset 0,0.5\nset ylabel 'KKT residual' offset 1,0\n";
   for (int i = 0; i < report.problems_size(); ++i) {
     const ProblemResult& pr = report.problems(i);
