@@ -20,11 +20,12 @@ problem's name. Units are SI.
   two-coil-set-free-space the authors' two-coil-set catheter (their parameter file, as
                           models/derive_paper_catheter.py reads it) cut finer, n = 16,
                           hanging from a vertical clamp with the 3 T field across it, as in
-                          their set-up; no surface
+                          their set-up; no surface; the tip bent 51 deg from the vertical
+  two-coil-set-free-space-63deg   the same, bent further (63 deg)
   ramp-30-contact         the same catheter over a ramp tilted 30 deg from the horizontal,
                           its tip pressed onto it (5.8 mN)
-  ramp-30-free            the same ramp, the catheter bent away from it (the constraint
-                          inactive)
+  ramp-30-free            the same ramp, the catheter bent 24 deg away from it (the
+                          constraint inactive, 21 mm off)
   uniform-rod-n<N>        the scaling series, N = 9 ... 1000: tip force P L^2 / EI = 2
 
 The scaling series' models are named "uniform-rod-<N>": the harness fits growth exponents
@@ -151,8 +152,9 @@ def problems():
     out["rod-rest-curvature"] = request(rod)
 
     # The authors' two-coil-set catheter in free space: both coil sets driven, radial and
-    # axial coils mixed, bending it about 40 deg out of the vertical.
-    out["two-coil-set-free-space"] = request(two_coil_set(), [0.03, -0.02, 0.05, -0.02, 0.03, -0.04])
+    # axial coils mixed, its tip bent 51 deg out of the vertical; and further, 63 deg.
+    out["two-coil-set-free-space"] = request(two_coil_set(), [0.03, -0.02, 0.08, -0.02, 0.03, 0.06])
+    out["two-coil-set-free-space-63deg"] = request(two_coil_set(), [0.05, -0.03, 0.1, -0.03, 0.05, 0.08])
 
     # A ramp 30 deg from the horizontal under the hanging catheter: its normal leans
     # towards world +y, and it passes 2 mm below the straight tip (104 mm down). Negative

@@ -15,11 +15,11 @@
 #include <iostream>
 #include <limits>
 #include <map>
-#include <memory>
 #include <numeric>
 #include <set>
 #include <sstream>
 #include <thread>
+#include <tuple>
 
 #include <google/protobuf/struct.pb.h>
 
