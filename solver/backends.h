@@ -23,8 +23,9 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
                                  const WarmStart& warm = {},
                                  const std::atomic<bool>* cancel = nullptr);
 
-/// NLopt's stopping tests. xtol_rel and ftol_rel are NLopt's own (0 switches one off; the
-/// defaults are what the library has always used). NLopt's L-BFGS also stops, always, once
+/// NLopt's stopping tests. xtol_rel and ftol_rel are NLopt's own (0 switches one off, but
+/// L-BFGS reads an ftol_rel of 0 as 1e-14; the defaults are what the library has always
+/// used). NLopt's L-BFGS also stops, always, once
 /// max_i |dF/dtheta_i| <= 1e-8 (a constant of its Luksan code): it sees the objective
 /// F = objective_scale * U (J), so a scale s moves that test to |grad U|_inf <= 1e-8 / s.
 /// NLopt has no test on the KKT residual, so `kkt_stop` > 0 adds one of ours: the solve

@@ -59,9 +59,11 @@ constexpr double kLuksanGradientTest = 1e-8;
 // that its own test would stop it only at |grad U|_inf <= kLuksanMargin t, and the KKT
 // test at t (a 2-norm) decides.
 constexpr double kLuksanMargin = 0.1;
-// The stall guards of NLopt's and scipy's KKT-test settings: they stop a solve that can no
-// longer improve (a target below what round-off allows) long before its evaluation limit.
+// The stall guards of NLopt's KKT-test settings: they stop a solve that can no longer
+// improve (a target below what round-off allows) long before its evaluation limit. SLSQP
+// gets no ftol_rel test; L-BFGS a negligible one, as its Luksan code reads 0 as 1e-14.
 constexpr double kNloptStallXtol = 1e-15;
+constexpr double kLuksanStallFtol = 1e-20;
 
 /// Natural order: digit runs compare as numbers, so "rod-n9" < "rod-n25".
 bool NaturalLess(const std::string& a, const std::string& b) {
@@ -748,7 +750,7 @@ NloptStopping NloptAtTarget(const Model& model, double target) {
   if (!(target > 0.0)) return s;
   s.kkt_stop = target;
   s.xtol_rel = kNloptStallXtol;
-  s.ftol_rel = 0.0;
+  s.ftol_rel = model.has_surface() ? 0.0 : kLuksanStallFtol;
   if (model.has_surface()) {
     double k = 0.0;
     for (const Vec3& k_i : model.stiffness) k += 0.5 * (k_i[0] + k_i[1]);

@@ -36,11 +36,12 @@
 //   ipopt, ipopt-lbfgs  Ipopt's tol = t (default 1e-11, EquilibriumOptions::tolerance)
 //   newton              its tolerance = t (default 1e-11)
 //   nlopt+polish        Newton's tolerance = t after NLopt at its defaults (default 1e-11)
-//   nlopt               NloptStopping: kkt_stop = t (a test on the KKT residual that NLopt
-//                       lacks), xtol_rel = 1e-15 and ftol_rel off as stall guards, and the
-//                       objective scaled: by 1/mean bending stiffness for SLSQP (its
-//                       quasi-Newton matrix starts as the identity), by 1e-7/t for L-BFGS
-//                       (whose fixed test max|dF/dtheta| <= 1e-8 would stop it first).
+//   nlopt               NloptAtTarget(): kkt_stop = t (a test on the KKT residual that
+//                       NLopt lacks), xtol_rel = 1e-15 as a stall guard, ftol_rel off (for
+//                       L-BFGS 1e-20: its Luksan code reads 0 as 1e-14), and the objective
+//                       scaled: by 1/mean bending stiffness for SLSQP (its quasi-Newton
+//                       matrix starts as the identity), by 1e-7/t for L-BFGS (whose fixed
+//                       test max|dF/dtheta| <= 1e-8 would stop it first).
 //                       Default: the library's own settings (xtol_rel 1e-12, ftol_rel 1e-15).
 //   scipy-slsqp         the same KKT test in a wrapper, ftol = 1e-20 (default: ftol = 1e-14)
 //

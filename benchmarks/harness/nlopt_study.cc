@@ -5,8 +5,9 @@
 //
 //   defaults       xtol_rel 1e-12, ftol_rel 1e-15 (the library's)
 //   no x/f tests   xtol_rel = ftol_rel = 0: only the evaluation limit and NLopt's own
-//                  internal tests stop it
-//   KKT test       kkt_stop = tolerance, xtol_rel 1e-15 as a stall guard, ftol_rel off
+//                  internal tests stop it (L-BFGS's Luksan code reads them as 1e-16, 1e-14)
+//   KKT test       the harness's setting at target = tolerance (NloptAtTarget), unscaled:
+//                  kkt_stop, xtol_rel 1e-15 as a stall guard, ftol_rel off (L-BFGS: 1e-20)
 //   scaled         the objective scaled as the harness scales it (SLSQP: 1/mean bending
 //                  stiffness; L-BFGS: 1e-7 / tolerance), NLopt's tests at their defaults
 //   scaled + KKT   both: the harness's setting at target = tolerance
