@@ -1,3 +1,4 @@
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 
@@ -9,13 +10,66 @@
 namespace cathplan {
 namespace {
 
+// Within this distance of the surface (m) a contact of NLopt's point is given a
+// least-squares multiplier.
+constexpr double kMultiplierFitGap = 1e-7;
+
 struct NloptProblem {
   const Model* model;
   const VectorXd* u;
   Data data;
   VectorXd theta;
   int evaluations = 0;
+  double scale = 1.0;     // NloptStopping::objective_scale
+  double kkt_stop = 0.0;  // NloptStopping::kkt_stop
+  VectorXd grad_h;        // work for the KKT test
+  bool stopped = false;   // by the KKT test, at stop_theta
+  VectorXd stop_theta;
 };
+
+/// The multipliers NLopt does not return: min |g + A lambda| over lambda >= 0, A the
+/// gradients of the contacts within `gap` (m) of the surface, by dropping negative ones.
+/// Needs ForwardKinematics; g = grad U there.
+VectorXd FitMultipliers(const Model& model, const Data& data, const VectorXd& g, double gap) {
+  VectorXd lambda = VectorXd::Zero(model.num_contacts());
+  std::vector<int> on;
+  for (int k = 0; k < model.num_contacts(); ++k) {
+    if (std::abs(ContactFunction(model, data, k)) <= gap) on.push_back(k);
+  }
+  MatrixXd A;
+  while (!on.empty()) {
+    ContactGradients(model, data, on, &A);
+    const VectorXd l = Eigen::CompleteOrthogonalDecomposition<MatrixXd>(A).solve(VectorXd(-g));
+    Eigen::Index worst;
+    if (l.minCoeff(&worst) >= 0.0) {
+      for (size_t c = 0; c < on.size(); ++c) lambda[on[c]] = l[c];
+      break;
+    }
+    on.erase(on.begin() + worst);
+  }
+  return lambda;
+}
+
+/// NloptStopping::kkt_stop at the evaluated point (kinematics and gradient g in p): the
+/// residual as FinishEquilibrium measures it, the multipliers fitted on the surface
+/// (|h| <= kContactTolerance); an infeasible point never stops.
+bool MeetsKktStop(NloptProblem* p, const Eigen::Map<VectorXd>& g) {
+  const Model& model = *p->model;
+  for (int k = 0; k < model.num_contacts(); ++k) {
+    if (ContactFunction(model, p->data, k) > kContactTolerance) return false;
+  }
+  VectorXd g_L = g;
+  if (model.num_contacts() > 0) {
+    const VectorXd lambda = FitMultipliers(model, p->data, g, kContactTolerance);
+    for (int k = 0; k < model.num_contacts(); ++k) {
+      if (lambda[k] == 0.0) continue;
+      p->grad_h.resize(g.size());
+      ContactGradient(model, p->data, k, p->grad_h);
+      g_L += lambda[k] * p->grad_h;
+    }
+  }
+  return g_L.norm() / std::max(1.0, g.norm()) <= p->kkt_stop;
+}
 
 double Objective(unsigned n, const double* x, double* grad, void* user) {
   auto* p = static_cast<NloptProblem*>(user);
@@ -24,9 +78,16 @@ double Objective(unsigned n, const double* x, double* grad, void* user) {
   ++p->evaluations;
   if (grad) {
     ComputeLoads(*p->model, *p->u, Vec3::Zero(), p->data);
-    Gradient(*p->model, p->data, Eigen::Map<VectorXd>(grad, n));
+    Eigen::Map<VectorXd> g(grad, n);
+    Gradient(*p->model, p->data, g);
+    if (p->kkt_stop > 0.0 && MeetsKktStop(p, g)) {
+      p->stopped = true;
+      p->stop_theta = p->theta;
+      throw nlopt::forced_stop();  // optimize() rethrows it once NLopt has unwound
+    }
+    if (p->scale != 1.0) g *= p->scale;
   }
-  return Energy(*p->model, *p->u, p->data);
+  return p->scale * Energy(*p->model, *p->u, p->data);
 }
 
 // Every contact point's h_k(theta) <= 0; grad is m x n, row-major.
@@ -48,19 +109,28 @@ void Constraints(unsigned m, double* result, unsigned n, const double* x, double
 }  // namespace
 
 EquilibriumResult SolveWithNlopt(const Model& model, const VectorXd& u, const VectorXd& start,
-                                 const EquilibriumOptions& options) {
+                                 const EquilibriumOptions& options,
+                                 const NloptStopping& stopping) {
   const auto t0 = std::chrono::steady_clock::now();
   EquilibriumResult result;
   result.solver = SolverKind::kNlopt;
+  if (!(stopping.objective_scale > 0.0) || !std::isfinite(stopping.objective_scale) ||
+      !(stopping.kkt_stop >= 0.0) || !(stopping.xtol_rel >= 0.0) || !(stopping.ftol_rel >= 0.0)) {
+    result.status = Status::kInvalidRequest;
+    result.message = "NloptStopping: objective_scale must be a finite number > 0, and kkt_stop, "
+                     "xtol_rel and ftol_rel numbers >= 0";
+    return result;
+  }
   const unsigned N = static_cast<unsigned>(model.num_dofs());
-  NloptProblem problem{&model, &u, Data(model), VectorXd(N)};
+  NloptProblem problem{&model, &u, Data(model), VectorXd(N), 0, stopping.objective_scale,
+                       stopping.kkt_stop, VectorXd(), false, VectorXd()};
 
   const unsigned m = static_cast<unsigned>(model.num_contacts());
   nlopt::opt opt(m > 0 ? nlopt::LD_SLSQP : nlopt::LD_LBFGS, N);
   opt.set_min_objective(Objective, &problem);
   if (m > 0) opt.add_inequality_mconstraint(Constraints, &problem, std::vector<double>(m, 0.0));
-  opt.set_xtol_rel(1e-12);
-  opt.set_ftol_rel(1e-15);
+  opt.set_xtol_rel(stopping.xtol_rel);
+  opt.set_ftol_rel(stopping.ftol_rel);
   opt.set_maxeval(std::max(10, 20 * options.max_iterations));
   opt.set_maxtime(options.max_seconds);
 
@@ -73,35 +143,23 @@ EquilibriumResult SolveWithNlopt(const Model& model, const VectorXd& u, const Ve
     if (!converged) result.message = "NLopt stopped at its evaluation or time limit";
   } catch (const nlopt::roundoff_limited&) {
     converged = true;  // as accurate as it gets in floating point
+  } catch (const nlopt::forced_stop&) {
+    converged = problem.stopped;
+    if (problem.stopped) x.assign(problem.stop_theta.data(), problem.stop_theta.data() + N);
+    if (!converged) result.message = "NLopt was stopped";
   } catch (const std::exception& e) {
     result.message = std::string("NLopt failed: ") + e.what();
   }
   const VectorXd theta = Eigen::Map<const VectorXd>(x.data(), N);
 
-  // The multipliers NLopt does not return: min |grad U + A lambda| over lambda >= 0, A the
-  // gradients of the contacts on the surface (to 1e-7 m), by dropping negative ones.
   VectorXd lambda = VectorXd::Zero(m);
   if (m > 0) {
     Data& data = problem.data;
     ForwardKinematics(model, theta, data);
-    std::vector<int> on;
-    for (unsigned k = 0; k < m; ++k) {
-      if (std::abs(ContactFunction(model, data, static_cast<int>(k))) <= 1e-7) on.push_back(k);
-    }
     VectorXd g(N);
     ComputeLoads(model, u, Vec3::Zero(), data);
     Gradient(model, data, g);
-    while (!on.empty()) {
-      MatrixXd A;
-      ContactGradients(model, data, on, &A);
-      const VectorXd l = Eigen::CompleteOrthogonalDecomposition<MatrixXd>(A).solve(VectorXd(-g));
-      Eigen::Index worst;
-      if (l.minCoeff(&worst) >= 0.0) {
-        for (size_t c = 0; c < on.size(); ++c) lambda[on[c]] = l[c];
-        break;
-      }
-      on.erase(on.begin() + worst);
-    }
+    lambda = FitMultipliers(model, data, g, kMultiplierFitGap);
   }
   result.iterations = problem.evaluations;
   Data data(model);
