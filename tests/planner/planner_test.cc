@@ -1,10 +1,184 @@
 // The actuation update of eq. (12) and Algorithm 1's guarantees: bounded, limited, named.
+#include <limits>
+
+#include <Eigen/SVD>
+
 #include "kkt/solve.h"
 #include "planner/planner.h"
 #include "tests/fixtures.h"
 
 namespace cathplan {
 namespace {
+
+// W = I + gamma (H_e J_q)^T (H_e J_q), with H_e's rows an orthonormal basis of the internal
+// motions (the null space of J_k, from an SVD), as eq. (12) writes it: not the planner's
+// projector formula.
+MatrixXd PaperMetric(const Jacobians& J, double gamma) {
+  const Eigen::JacobiSVD<MatrixXd> svd(J.J_tip_theta, Eigen::ComputeFullV);
+  const int N = static_cast<int>(J.J_tip_theta.cols());
+  const MatrixXd He = svd.matrixV().rightCols(N - 3).transpose();
+  const MatrixXd HeJq = He * J.dtheta_du;
+  return MatrixXd::Identity(J.dtheta_du.cols(), J.dtheta_du.cols()) + gamma * HeJq.transpose() * HeJq;
+}
+
+// |dv| = |H_e J_q du| (rad), from the same SVD.
+double InternalMotion(const Jacobians& J, const VectorXd& du) {
+  const Eigen::JacobiSVD<MatrixXd> svd(J.J_tip_theta, Eigen::ComputeFullV);
+  const int N = static_cast<int>(J.J_tip_theta.cols());
+  return (svd.matrixV().rightCols(N - 3).transpose() * (J.dtheta_du * du)).norm();
+}
+
+struct QpSolution {
+  bool feasible = false;
+  VectorXd du;
+  double objective = std::numeric_limits<double>::infinity();
+  int bounds_active = 0;
+};
+
+// min 1/2 du^T W du  s.t.  A du = b,  |u_k + du_k| <= u_max (u_max = 0: unbounded), by
+// enumerating the active sets: every current free, at +u_max or at -u_max (3^m sets). Each
+// equality-constrained QP is solved by the null-space method (an SVD of A's free columns);
+// a set whose point breaks a bound or the constraint is dropped. W is positive definite,
+// so the QP is strictly convex and the feasible point of least objective is its unique
+// minimiser. Nothing here is shared with ActuationUpdate's active set.
+QpSolution SolveBoundedQpByEnumeration(const MatrixXd& W, const MatrixXd& A, const VectorXd& b,
+                                       const VectorXd& u, double u_max) {
+  const int M = static_cast<int>(W.rows());
+  const double kFeasible = 1e-10;  // relative: the constraint and the bounds
+  int sets = 1;
+  if (u_max > 0.0) {
+    for (int k = 0; k < M; ++k) sets *= 3;
+  }
+  QpSolution best;
+  std::vector<int> state(M, 0);  // 0 free, 1 at +u_max, 2 at -u_max
+  for (int code = 0; code < sets; ++code) {
+    std::vector<int> free_idx;
+    VectorXd x = VectorXd::Zero(M);
+    int c = code, active = 0;
+    for (int k = 0; k < M; ++k) {
+      state[k] = u_max > 0.0 ? c % 3 : 0;
+      c /= 3;
+      if (state[k] == 0) {
+        free_idx.push_back(k);
+      } else {
+        x[k] = (state[k] == 1 ? u_max : -u_max) - u[k];
+        ++active;
+      }
+    }
+    const int F = static_cast<int>(free_idx.size());
+    MatrixXd AF(A.rows(), F), WFF(F, F);
+    for (int i = 0; i < F; ++i) {
+      AF.col(i) = A.col(free_idx[i]);
+      for (int j = 0; j < F; ++j) WFF(i, j) = W(free_idx[i], free_idx[j]);
+    }
+    const VectorXd r = b - A * x;
+    VectorXd z = VectorXd::Zero(F);
+    if (F > 0) {
+      const Eigen::JacobiSVD<MatrixXd> svd(AF, Eigen::ComputeFullU | Eigen::ComputeFullV);
+      const double s_max = svd.singularValues().size() ? svd.singularValues()[0] : 0.0;
+      int rank = 0;
+      for (int k = 0; k < svd.singularValues().size(); ++k) {
+        if (svd.singularValues()[k] > 1e-12 * s_max) ++rank;
+      }
+      // The least-norm solution of A_F z = r, then the null-space correction.
+      const MatrixXd& V = svd.matrixV();
+      const MatrixXd& U = svd.matrixU();
+      for (int k = 0; k < rank; ++k) {
+        z += V.col(k) * (U.col(k).dot(r) / svd.singularValues()[k]);
+      }
+      if (rank < F) {
+        const MatrixXd Z = V.rightCols(F - rank);
+        VectorXd x0 = x;
+        for (int i = 0; i < F; ++i) x0[free_idx[i]] = z[i];
+        VectorXd g(F);
+        const VectorXd Wx0 = W * x0;
+        for (int i = 0; i < F; ++i) g[i] = Wx0[free_idx[i]];
+        z += Z * (Z.transpose() * WFF * Z).llt().solve(-Z.transpose() * g);
+      }
+    }
+    for (int i = 0; i < F; ++i) x[free_idx[i]] = z[i];
+    if ((A * x - b).norm() > kFeasible * (b.norm() + A.norm() * x.norm())) continue;
+    bool within = true;
+    if (u_max > 0.0) {
+      for (int k = 0; k < M; ++k) within = within && std::abs(u[k] + x[k]) <= u_max * (1 + kFeasible);
+    }
+    if (!within) continue;
+    const double objective = 0.5 * x.dot(W * x);
+    if (objective < best.objective) {
+      best.feasible = true;
+      best.du = x;
+      best.objective = objective;
+      best.bounds_active = active;
+    }
+  }
+  return best;
+}
+
+struct QpSetUp {
+  std::string name;
+  Model model;
+  VectorXd u;
+  bool force_row = false;  // the planner's third row: dlambda/du du = target - lambda
+  Eigen::Vector2d dy;
+  Jacobians J;
+  MatrixXd A;
+  VectorXd b;
+};
+
+// A uniform rod with three actuators (9 currents) above a tilted plane: a catheter of our
+// own making, not the bundled one.
+Model ThreeActuatorRod() {
+  v1::Model proto = testing::UniformRodProto(10, 0.08, 3e-5, 2e-5);
+  const int links[3] = {4, 7, 10};
+  for (int k = 0; k < 3; ++k) {
+    auto* a = proto.add_actuators();
+    a->set_link(links[k]);
+    const double c = std::cos(0.5 * k), s = std::sin(0.5 * k);
+    testing::SetVec(a->mutable_coil_axes(), {c, -s, 0, s, c, 0, 0, 0, 1});
+    testing::SetVec(a->mutable_turns_area(), {1.2e-3, 1.0e-3, 0.8e-3});
+  }
+  testing::SetVec(proto.mutable_field(), {0.0, 0.3, 3.0});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0, 0, 0.07});
+  const double cn = std::cos(0.3), sn = std::sin(0.3);
+  testing::SetVec(pl->mutable_normal(), {sn, 0, -cn});
+  testing::SetVec(pl->mutable_axis(), {cn, 0, sn});
+  return testing::Validated(proto);
+}
+
+std::vector<QpSetUp> QpSetUps() {
+  std::vector<QpSetUp> out;
+  auto add = [&](const std::string& name, const Model& model, std::vector<double> u, bool force_row,
+                 Eigen::Vector2d dy) {
+    QpSetUp s{name, model, Eigen::Map<VectorXd>(u.data(), u.size()), force_row, dy, {}, {}, {}};
+    const EquilibriumResult eq = SolveEquilibrium(s.model, s.u, VectorXd::Zero(s.model.num_dofs()), {});
+    EXPECT_TRUE(eq.is_success()) << name << ": " << eq.message;
+    Data data(s.model);
+    KktSystem kkt(s.model);
+    std::string why;
+    EXPECT_TRUE(ComputeJacobians(s.model, s.u, eq, data, kkt, &s.J, &why)) << name << ": " << why;
+    s.A = s.J.J_surface_u;
+    s.b = dy;
+    if (force_row) {
+      EXPECT_TRUE(eq.in_contact) << name;
+      s.A.conservativeResize(3, Eigen::NoChange);
+      s.A.row(2) = s.J.dlambda_du.transpose() * (0.002 / 0.002);
+      s.b.conservativeResize(3);
+      s.b[2] = 0.0003;
+    }
+    out.push_back(std::move(s));
+  };
+  const Model paper = testing::PaperCatheter();
+  add("paper_contact_mixed", paper, {0.05, -0.05, 0, 0.05, -0.05, 0.02}, false, {0.001, -0.0005});
+  add("paper_contact_mixed_force_row", paper, {0.05, -0.05, 0, 0.05, -0.05, 0.02}, true, {-0.0007, 0.0012});
+  add("paper_contact_c1_force_row", paper, {-0.036, 0.133, 0.017, 0.036, -0.149, -0.050}, true,
+      {0.0015, 0.0004});
+  add("paper_free", paper, {0.05, 0.02, 0, 0.05, 0.02, 0}, false, {0.002, 0.001});
+  add("three_actuator_rod", ThreeActuatorRod(), {0.05, -0.03, 0.02, 0.04, 0.06, -0.02, -0.03, 0.05, 0.01},
+      false, {0.001, 0.0008});
+  return out;
+}
+
 
 struct ContactPoint {
   Model model = testing::PaperCatheter();
@@ -31,14 +205,18 @@ TEST(ActuationUpdateTest, MeetsTheSurfaceMotionAndIsTheMinimiser) {
   std::string why;
   ASSERT_TRUE(ActuationUpdate(c.J.J_surface_u, c.J, dy, c.u, options, &du, &dv, &why)) << why;
   EXPECT_LT((c.J.J_surface_u * du - dy).norm(), 1e-12 * dy.norm());
-  // Optimality: any feasible perturbation (in the null space of A) raises the objective.
-  const MatrixXd& Jq = c.J.dtheta_du;
-  const MatrixXd Jk = c.J.J_tip_theta;
-  const MatrixXd P = MatrixXd::Identity(27, 27) - Jk.transpose() * (Jk * Jk.transpose()).inverse() * Jk;
-  auto objective = [&](const VectorXd& x) {
-    return 0.5 * (x.squaredNorm() + options.gamma * (P * Jq * x).squaredNorm());
-  };
-  Eigen::FullPivLU<MatrixXd> lu(c.J.J_surface_u);
+  // Optimality against the closed form of eq. (12), du* = W^-1 A^T (A W^-1 A^T)^-1 dy,
+  // with W built from an orthonormal basis of the internal motions (PaperMetric), not from
+  // the planner's projector: a 1 % error in gamma moves du by far more than kAgreement.
+  constexpr double kAgreement = 1e-9;  // relative: two exact solves of one linear system
+  const MatrixXd W = PaperMetric(c.J, options.gamma);
+  const MatrixXd& A = c.J.J_surface_u;
+  const MatrixXd Winv_At = W.ldlt().solve(A.transpose());
+  const VectorXd du_closed = Winv_At * (A * Winv_At).ldlt().solve(dy);
+  EXPECT_LT((du - du_closed).norm(), kAgreement * du_closed.norm());
+  // Any feasible perturbation (in the null space of A) raises the objective.
+  auto objective = [&](const VectorXd& x) { return 0.5 * x.dot(W * x); };
+  Eigen::FullPivLU<MatrixXd> lu(A);
   const MatrixXd null = lu.kernel();
   ASSERT_EQ(null.cols(), 4);
   for (int k = 0; k < null.cols(); ++k) {
@@ -46,7 +224,7 @@ TEST(ActuationUpdateTest, MeetsTheSurfaceMotionAndIsTheMinimiser) {
       EXPECT_GT(objective(du + eps * null.col(k)), objective(du));
     }
   }
-  EXPECT_NEAR(dv, (P * Jq * du).norm(), 1e-12 + 1e-9 * dv);
+  EXPECT_NEAR(dv, InternalMotion(c.J, du), 1e-12 + kAgreement * dv);
 }
 
 TEST(ActuationUpdateTest, GammaDampsInternalMotion) {
@@ -67,19 +245,22 @@ TEST(ActuationUpdateTest, GammaDampsInternalMotion) {
 }
 
 TEST(ActuationUpdateTest, CurrentLimitIsNeverExceeded) {
+  // A limit halfway between the largest current now and after the unbounded update: the
+  // limit binds, the bounded update exists, meets dy and keeps every current within it.
   ContactPoint c;
   PlanOptions options;
-  options.max_current = 0.055;
   const Eigen::Vector2d dy(0.0005, 0.0002);
   VectorXd du;
   double dv = 0.0;
   std::string why;
-  if (ActuationUpdate(c.J.J_surface_u, c.J, dy, c.u, options, &du, &dv, &why)) {
-    EXPECT_LE((c.u + du).cwiseAbs().maxCoeff(), options.max_current * (1 + 1e-12));
-    EXPECT_LT((c.J.J_surface_u * du - dy).norm(), 1e-10);
-  } else {
-    EXPECT_NE(why.find("current limit"), std::string::npos) << why;
-  }
+  ASSERT_TRUE(ActuationUpdate(c.J.J_surface_u, c.J, dy, c.u, options, &du, &dv, &why)) << why;
+  const double now = c.u.cwiseAbs().maxCoeff(), unbounded = (c.u + du).cwiseAbs().maxCoeff();
+  ASSERT_GT(unbounded, now);
+  options.max_current = 0.5 * (now + unbounded);
+  ASSERT_TRUE(ActuationUpdate(c.J.J_surface_u, c.J, dy, c.u, options, &du, &dv, &why)) << why;
+  EXPECT_LE((c.u + du).cwiseAbs().maxCoeff(), options.max_current * (1 + 1e-12));
+  EXPECT_GE((c.u + du).cwiseAbs().maxCoeff(), options.max_current * (1 - 1e-12));  // it binds
+  EXPECT_LT((c.J.J_surface_u * du - dy).norm(), 1e-12 * dy.norm());
 }
 
 TEST(PlannerTest, ViaPointOffTheWorkspaceEndsUnreachableInBoundedTimeNamingIt) {
@@ -93,17 +274,35 @@ TEST(PlannerTest, ViaPointOffTheWorkspaceEndsUnreachableInBoundedTimeNamingIt) {
 }
 
 TEST(PlannerTest, EveryStepStaysWithinTheCurrentLimit) {
+  // Limits below the unbounded plans' largest current (0.26 to 0.29 A): every trajectory
+  // still completes within its path error bounds, no current of any step exceeds the limit,
+  // and the limit binds (some step has a current at it).
   const Model model = testing::PaperCatheter();
-  PlanOptions options;
-  options.max_current = 0.08;
-  const auto via = Trajectory("circle", DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
-  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, options);
-  ASSERT_GT(plan.steps.size(), 3u) << plan.message;
-  for (const PlanStep& s : plan.steps) {
-    EXPECT_LE(s.currents.cwiseAbs().maxCoeff(), options.max_current * (1 + 1e-12));
-  }
-  if (!plan.is_success()) {
-    EXPECT_FALSE(plan.message.empty());
+  for (const char* kind : {"circle", "rectangle", "rhomboid"}) {
+    const auto via = Trajectory(kind, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+    const PlanResult free = PlanPath(model, VectorXd::Zero(6), via, {});
+    ASSERT_EQ(free.status, Status::kOk) << kind << ": " << free.message;
+    double largest = 0.0;
+    for (const PlanStep& s : free.steps) largest = std::max(largest, s.currents.cwiseAbs().maxCoeff());
+    for (double limit : {0.225, 0.25}) {
+      SCOPED_TRACE(std::string(kind) + " max_current " + std::to_string(limit));
+      ASSERT_LT(limit, largest);
+      PlanOptions options;
+      options.max_current = limit;
+      const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, options);
+      ASSERT_EQ(plan.status, Status::kOk) << plan.message;
+      EXPECT_LT(plan.rms_error, 0.3e-3);
+      EXPECT_LT(plan.max_error, 1e-3);
+      int at_limit = 0;
+      for (const PlanStep& s : plan.steps) {
+        const double peak = s.currents.cwiseAbs().maxCoeff();
+        EXPECT_LE(peak, limit * (1 + 1e-12));
+        if (peak >= limit * (1 - 1e-12)) ++at_limit;
+      }
+      std::printf("  %s, max_current %.3f A: %zu steps, %d at the limit, rms %.3f mm, max %.3f mm\n", kind,
+                  limit, plan.steps.size(), at_limit, 1e3 * plan.rms_error, 1e3 * plan.max_error);
+      EXPECT_GE(at_limit, 1);
+    }
   }
 }
 
@@ -158,13 +357,28 @@ TEST_P(PaperTrajectoryTest, CompletesWithinThePathErrorBounds) {
               1e3 * plan.rms_error, 1e3 * plan.max_error);
   EXPECT_LT(plan.rms_error, 0.3e-3);
   EXPECT_LT(plan.max_error, 1e-3);
-  // Independent of the plan's own bookkeeping: every path step is in contact, near the
-  // polyline, and the closed path ends where it began.
+  // Independent of the plan's own bookkeeping: every path step is in contact and near the
+  // polyline, by the distance to points sampled along it every kSample (not the planner's
+  // DistanceToPolyline), which also gives the plan's rms and max error to within kSample;
+  // and the closed path ends where it began.
+  constexpr double kSample = 1e-6;  // m
+  std::vector<Eigen::Vector2d> samples;
+  for (size_t i = 0; i + 1 < via.size(); ++i) {
+    const int pieces = std::max(1, static_cast<int>(std::ceil((via[i + 1] - via[i]).norm() / kSample)));
+    for (int k = 0; k <= pieces; ++k) samples.push_back(via[i] + (via[i + 1] - via[i]) * (double(k) / pieces));
+  }
   ASSERT_GE(plan.first_path_step, 0);
+  double sum2 = 0.0, worst = 0.0;
   for (size_t s = plan.first_path_step; s < plan.steps.size(); ++s) {
     EXPECT_TRUE(plan.steps[s].in_contact) << "step " << s;
-    EXPECT_LT(DistanceToPolyline(via, plan.steps[s].surface), 1e-3) << "step " << s;
+    double d = std::numeric_limits<double>::infinity();
+    for (const Eigen::Vector2d& q : samples) d = std::min(d, (plan.steps[s].surface - q).norm());
+    EXPECT_LT(d, 1e-3) << "step " << s;
+    sum2 += d * d;
+    worst = std::max(worst, d);
   }
+  EXPECT_NEAR(plan.max_error, worst, kSample);
+  EXPECT_NEAR(plan.rms_error, std::sqrt(sum2 / (plan.steps.size() - plan.first_path_step)), kSample);
   EXPECT_LT((plan.steps.back().surface - via.front()).norm(), options.alpha * options.step + 1e-12);
 }
 
@@ -173,3 +387,116 @@ INSTANTIATE_TEST_SUITE_P(Paper, PaperTrajectoryTest,
 
 }  // namespace
 }  // namespace cathplan
+
+namespace cathplan {
+namespace {
+
+TEST(PlannerTest, PredictedStepsAreFirstOrderAccurateOnCurvedPaths) {
+  // The planner moves by its Jacobian's first-order prediction y + (dy/du) du and then
+  // re-solves. Along the paper's three paths (curved, and with corners), at every path
+  // step: the error of that prediction against the planner's own re-solved step must be of
+  // second order in du, i.e. halving du (a re-solve at u + du/2) divides it by about 4. A
+  // Jacobian that is wrong to first order (the Hessian without the contact term, a wrong
+  // dlambda/du) gives a ratio near 2, and the plan still completes.
+  constexpr double kMedianLow = 3.5, kMedianHigh = 4.5;  // 2^p for p within 1.8 .. 2.2
+  constexpr double kEveryStep = 3.0;
+  const Model model = testing::PaperCatheter();
+  Data data(model);
+  KktSystem kkt(model);
+  NewtonWorkspace ws(model);
+  EquilibriumOptions tight;
+  tight.tolerance = 1e-14;
+  for (const char* kind : {"circle", "rectangle", "rhomboid"}) {
+    SCOPED_TRACE(kind);
+    const auto via = Trajectory(kind, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+    PlanOptions options;
+    const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, options);
+    ASSERT_EQ(plan.status, Status::kOk) << plan.message;
+    std::vector<double> ratios;
+    double force_low = 1.0, force_high = 0.0;
+    for (size_t s = plan.first_path_step; s + 1 < plan.steps.size(); ++s) {
+      const PlanStep& from = plan.steps[s];
+      const PlanStep& to = plan.steps[s + 1];
+      EquilibriumResult eq;
+      eq.status = Status::kOk;
+      eq.theta = from.theta;
+      eq.in_contact = from.in_contact;
+      eq.contact_force = from.contact_force;
+      Jacobians J;
+      std::string why;
+      ASSERT_TRUE(ComputeJacobians(model, from.currents, eq, data, kkt, &J, &why)) << why;
+      const VectorXd du = to.currents - from.currents;
+      const double e_full = (to.surface - from.surface - J.J_surface_u * du).norm();
+      const EquilibriumResult half =
+          SolveWithNewton(model, from.currents + 0.5 * du, from.theta, from.contact_force, tight, ws);
+      ASSERT_TRUE(half.is_success() && half.in_contact) << "step " << s << ": " << half.message;
+      const double e_half = (half.surface_coords - from.surface - J.J_surface_u * (0.5 * du)).norm();
+      ratios.push_back(e_full / e_half);
+      EXPECT_GT(ratios.back(), kEveryStep) << "step " << s;
+      force_low = std::min(force_low, to.contact_force);
+      force_high = std::max(force_high, to.contact_force);
+    }
+    ASSERT_GE(ratios.size(), 20u);
+    std::vector<double> sorted = ratios;
+    std::sort(sorted.begin(), sorted.end());
+    const double median = sorted[sorted.size() / 2];
+    std::printf("  %s: %zu steps, error ratio per halving min %.2f, median %.2f, max %.2f; force %.3f .. %.3f mN\n",
+                kind, ratios.size(), sorted.front(), median, sorted.back(), 1e3 * force_low, 1e3 * force_high);
+    EXPECT_GT(median, kMedianLow);
+    EXPECT_LT(median, kMedianHigh);
+    // The force row holds the contact force near its target on every path step.
+    EXPECT_GT(force_low, 0.95 * options.contact_force);
+    EXPECT_LT(force_high, 1.05 * options.contact_force);
+  }
+}
+
+TEST(ActuationUpdateTest, IsTheMinimiserOfTheBoundedQpOnEverySetUp) {
+  // On catheters and tasks of several kinds, for several gamma and limits from unbounded
+  // to tight: ActuationUpdate's du equals the enumerated minimiser to 1e-9 relative, or, if
+  // it reports that the limits cannot be met, no feasible point exists.
+  constexpr double kAgreement = 1e-9;  // relative: two exact solves of the same QP
+  int binding = 0, multiple = 0, infeasible = 0;
+  for (const QpSetUp& s : QpSetUps()) {
+    for (double gamma : {0.0, 1.0, 10.0}) {
+      PlanOptions options;
+      options.gamma = gamma;
+      const MatrixXd W = PaperMetric(s.J, gamma);
+      const QpSolution free = SolveBoundedQpByEnumeration(W, s.A, s.b, s.u, 0.0);
+      ASSERT_TRUE(free.feasible) << s.name;
+      const double reach = (s.u + free.du).cwiseAbs().maxCoeff();
+      for (double fraction : {0.0, 0.99, 0.95, 0.9, 0.8, 0.7, 0.5}) {
+        SCOPED_TRACE(s.name + " gamma " + std::to_string(gamma) + " limit fraction " +
+                     std::to_string(fraction));
+        options.max_current = fraction * reach;
+        const QpSolution truth = SolveBoundedQpByEnumeration(W, s.A, s.b, s.u, options.max_current);
+        VectorXd du;
+        double dv = 0.0;
+        std::string why;
+        const bool ok = ActuationUpdate(s.A, s.J, s.b, s.u, options, &du, &dv, &why);
+        if (!ok) {
+          EXPECT_FALSE(truth.feasible) << why << "; yet the QP has a minimiser";
+          EXPECT_NE(why.find("current limit"), std::string::npos) << why;
+          ++infeasible;
+          continue;
+        }
+        ASSERT_TRUE(truth.feasible) << "ActuationUpdate found a point the enumeration did not";
+        EXPECT_LT((du - truth.du).norm(), kAgreement * truth.du.norm());
+        EXPECT_NEAR(0.5 * du.dot(W * du), truth.objective, kAgreement * truth.objective);
+        EXPECT_NEAR(dv, InternalMotion(s.J, du), kAgreement * (dv + du.norm()));
+        if (options.max_current > 0.0) {
+          EXPECT_LE((s.u + du).cwiseAbs().maxCoeff(), options.max_current * (1 + 1e-12));
+        }
+        if (truth.bounds_active > 0) ++binding;
+        if (truth.bounds_active > 1) ++multiple;
+      }
+    }
+  }
+  std::printf("  %d bounded minimisers with a bound active (%d with more than one), %d infeasible\n",
+              binding, multiple, infeasible);
+  EXPECT_GE(binding, 20);
+  EXPECT_GE(multiple, 5);
+}
+
+}  // namespace
+}  // namespace cathplan
+
