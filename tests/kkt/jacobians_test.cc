@@ -50,7 +50,19 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
 
   const int N = model_.num_dofs(), M = model_.num_currents();
   MatrixXd fd_theta(N, M), fd_tip(3, M), fd_surface(2, M);
-  VectorXd fd_lambda(M);
+  VectorXd fd_lambda(M), fd_lambda_fit(M);
+  // The multiplier that fits eq. (8) best at a re-solved equilibrium, -a^T grad U / |a|^2:
+  // measured from the gradient, not the multiplier the solver reports (0 in free space by
+  // construction).
+  auto lambda_fit = [&](const EquilibriumResult& r, const VectorXd& u) {
+    Data d(model_);
+    ForwardKinematics(model_, r.theta, d);
+    ComputeLoads(model_, u, Vec3::Zero(), d);
+    VectorXd g(N), a(N);
+    Gradient(model_, d, g);
+    ContactGradient(model_, d, a);
+    return -a.dot(g) / a.squaredNorm();
+  };
   const double du = 1e-5;  // A; truncation ~du^2, round-off ~1e-16 / du
   for (int k = 0; k < M; ++k) {
     VectorXd up = u_, um = u_;
@@ -64,6 +76,7 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
     fd_tip.col(k) = (p.tip - m.tip) / (2 * du);
     fd_surface.col(k) = (p.surface_coords - m.surface_coords) / (2 * du);
     fd_lambda[k] = (p.contact_force - m.contact_force) / (2 * du);
+    fd_lambda_fit[k] = (lambda_fit(p, up) - lambda_fit(m, um)) / (2 * du);
   }
   EXPECT_LT(RelativeError(J.dtheta_du, fd_theta), 1e-6);
   EXPECT_LT(RelativeError(J.J_tip_u, fd_tip), 1e-6);
@@ -73,8 +86,18 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
     // The tip stays on the plane: no normal motion, to round-off.
     const double normal = (model_.plane->normal.transpose() * J.J_tip_u).cwiseAbs().maxCoeff();
     EXPECT_LT(normal, 1e-12 * J.J_tip_u.cwiseAbs().maxCoeff());
+    EXPECT_LT(RelativeError(J.dlambda_du, fd_lambda_fit), 1e-6);
   } else {
-    EXPECT_EQ(J.dlambda_du.cwiseAbs().maxCoeff(), 0.0);
+    // Off the plane no force arises as the currents change: dlambda/du is zero, relative to
+    // the scale it would have in contact, |d(grad U)/du| / |a| (N/A).
+    ForwardKinematics(model_, eq_.theta, data);
+    MatrixXd df_du(N, M);
+    ActuationMatrix(model_, data, df_du);
+    VectorXd a(N);
+    ContactGradient(model_, data, a);
+    const double scale = df_du.cwiseAbs().maxCoeff() / a.norm();
+    EXPECT_LT(fd_lambda_fit.cwiseAbs().maxCoeff(), 1e-6 * scale);
+    EXPECT_LT((J.dlambda_du - fd_lambda_fit).cwiseAbs().maxCoeff(), 1e-6 * scale);
   }
 }
 

@@ -71,10 +71,14 @@ TEST_P(DerivativesTest, HessianMatchesGradientDifferencesWithContactForce) {
   EXPECT_LT(RelativeError(H, fd), kTolerance);
   // Exactly symmetric by construction, and symmetric as a second derivative must be.
   EXPECT_LT(RelativeError(H, H.transpose()), 1e-12);
+  // HessianDiagonalBlock (what the structured and sparse KKT systems use) against the
+  // differences themselves, not against Hessian(), which is built from it; relative to
+  // the largest entry of the whole Hessian, as above.
+  const double scale = fd.cwiseAbs().maxCoeff();
   for (int j = 1; j <= model_.num_joints(); ++j) {
-    EXPECT_LT(RelativeError(HessianDiagonalBlock(model_, data, j),
-                            H.block<3, 3>(3 * (j - 1), 3 * (j - 1))),
-              1e-14);
+    const Mat3 fd_jj = fd.block<3, 3>(3 * (j - 1), 3 * (j - 1));
+    EXPECT_LT((HessianDiagonalBlock(model_, data, j) - fd_jj).cwiseAbs().maxCoeff(), kTolerance * scale)
+        << "joint " << j;
   }
 }
 

@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include <google/protobuf/util/message_differencer.h>
 #include <gtest/gtest.h>
 
 #include "proto/json.h"
@@ -338,6 +339,13 @@ const std::vector<RejectCase>& RejectCases() {
       {"TurnsAreaTwoNumbers",
        [](v1::Model* m) { SetVec(m->mutable_actuators(1)->mutable_turns_area(), {1e-3, 1e-3}); },
        "actuators[1].turns_area"},
+      // turns_area >= 0, each of the three (zero is accepted: ModelAccepts.ZeroTurnsArea).
+      {"TurnsAreaNegative",
+       [](v1::Model* m) { SetVec(m->mutable_actuators(1)->mutable_turns_area(), {1e-3, -1e-9, 1e-3}); },
+       "actuators[1].turns_area[1]"},
+      {"TurnsAreaNegativeLast",
+       [](v1::Model* m) { SetVec(m->mutable_actuators(0)->mutable_turns_area(), {1e-3, 1e-3, -1e-3}); },
+       "actuators[0].turns_area[2]"},
       // Point forces: link in range, distance within [0, length], force 3 numbers.
       {"ForceLinkOutOfRange", [](v1::Model* m) { m->mutable_forces(0)->set_link(kN + 1); },
        "forces[0].link"},
@@ -617,11 +625,34 @@ std::string RichJsonWith(const std::function<void(v1::Model*, double)>& put,
 }
 
 TEST(ParseModelJson, RoundTripOfRichModelIsAccepted) {
+  // Printed and parsed back: the same message, field by field, and the same model as the
+  // one validated from the original message.
+  const v1::Model original = RichProto(kN);
   v1::Model proto;
-  Model m;
+  Model m, expected;
   std::string error;
-  EXPECT_TRUE(ParseModelJson(proto::PrintJson(RichProto(kN)), &proto, &m, &error)) << error;
+  ASSERT_TRUE(ParseModelJson(proto::PrintJson(original), &proto, &m, &error)) << error;
+  EXPECT_TRUE(google::protobuf::util::MessageDifferencer::Equals(proto, original))
+      << proto.DebugString() << "\nis not\n" << original.DebugString();
+  ASSERT_TRUE(ModelFromProto(original, &expected, &error)) << error;
   EXPECT_EQ(m.num_joints(), kN);
+  EXPECT_EQ(m.link_length, expected.link_length);
+  EXPECT_EQ(m.link_mass, expected.link_mass);
+  for (int i = 0; i < kN; ++i) {
+    EXPECT_EQ(m.stiffness[i], expected.stiffness[i]);
+    EXPECT_EQ(m.rest[i], expected.rest[i]);
+  }
+  ASSERT_EQ(m.actuators.size(), expected.actuators.size());
+  for (size_t k = 0; k < m.actuators.size(); ++k) {
+    EXPECT_EQ(m.actuators[k].link, expected.actuators[k].link);
+    EXPECT_EQ(m.actuators[k].moment_map, expected.actuators[k].moment_map);
+  }
+  EXPECT_EQ(m.field, expected.field);
+  EXPECT_EQ(m.gravity, expected.gravity);
+  EXPECT_EQ(m.R_base, expected.R_base);
+  ASSERT_TRUE(m.plane && expected.plane);
+  EXPECT_EQ(m.plane->normal, expected.plane->normal);
+  EXPECT_EQ(m.plane->point, expected.plane->point);
 }
 
 TEST(ParseModelJson, NaNStringLengthIsRejectedByValidation) {

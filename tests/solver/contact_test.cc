@@ -14,6 +14,46 @@ struct Case {
 
 class PaperCatheterContactTest : public ::testing::TestWithParam<Case> {};
 
+// Eq. (8) at (theta, lambda), measured here from the model's gradient: the residual
+// relative to the terms it balances, |K d - S^T tau + lambda a| / (|K d| + |S^T tau| +
+// lambda |a|) with d = phi - rest and S^T tau the loads' torques, which means the same on
+// any catheter (the contract's kkt_residual divides by max(1, |grad U|), which is 1 for
+// these catheters: an absolute bound); and the multiplier that fits eq. (8) best in the
+// least-squares sense, -a^T grad U / |a|^2, with the force (N) at the tip that the
+// balanced terms amount to, (|K d| + |S^T tau|) / |a|, as its scale.
+struct Balance {
+  double relative_residual = 0.0;
+  double lambda_fit = 0.0;
+  double force_scale = 0.0;
+};
+
+Balance MeasureBalance(const Model& model, const VectorXd& u, const VectorXd& theta, double lambda) {
+  const int N = model.num_dofs();
+  Data data(model);
+  ForwardKinematics(model, theta, data);
+  ComputeLoads(model, u, Vec3::Zero(), data);
+  VectorXd g(N), a(N), spring(N);
+  Gradient(model, data, g);
+  ContactGradient(model, data, a);
+  for (int i = 0; i < model.num_joints(); ++i) {
+    spring.segment<3>(3 * i) = model.stiffness[i].cwiseProduct(theta.segment<3>(3 * i) - model.rest[i]);
+  }
+  const VectorXd load = spring - g;  // S^T tau
+  Balance b;
+  const double scale = spring.norm() + load.norm() + lambda * a.norm();
+  b.relative_residual = scale > 0.0 ? (g + lambda * a).norm() / scale : 0.0;
+  if (a.squaredNorm() > 0.0) {
+    b.lambda_fit = -a.dot(g) / a.squaredNorm();
+    b.force_scale = (spring.norm() + load.norm()) / a.norm();
+  }
+  return b;
+}
+
+// Relative residuals of eq. (8) each solver reaches (MeasureBalance): Newton stops at
+// kkt_residual 1e-11, absolute here, which is 1e-8 relative to terms of 1e-3 N m; Ipopt and
+// NLopt (SLSQP) stop on tests of their own.
+constexpr double kNewtonRelative = 1e-8, kIpoptRelative = 1e-5, kNloptRelative = 1e-4;
+
 EquilibriumResult Solve(const Model& model, const VectorXd& u, SolverKind solver) {
   EquilibriumOptions options;
   options.solver = solver;
@@ -26,17 +66,27 @@ TEST_P(PaperCatheterContactTest, EveryBackendBalancesTheGradientWithTheContactFo
   const EquilibriumResult newton = Solve(model, u, SolverKind::kNewton);
   const EquilibriumResult ipopt = Solve(model, u, SolverKind::kIpopt);
   const EquilibriumResult nlopt = Solve(model, u, SolverKind::kNlopt);
+  // Relative residuals of eq. (8), measured here (MeasureBalance), per solver: Newton to
+  // round-off, Ipopt and NLopt (SLSQP) to their stopping tests.
+  const double kRelative[] = {kNewtonRelative, kIpoptRelative, kNloptRelative};
+  int k = 0;
   for (const EquilibriumResult* r : {&newton, &ipopt, &nlopt}) {
     SCOPED_TRACE(SolverName(r->solver));
     ASSERT_EQ(r->status, Status::kOk) << r->message;
     EXPECT_EQ(r->in_contact, GetParam().contact);
     EXPECT_GE(r->contact_force, 0.0);
-    if (!GetParam().contact) {
-      EXPECT_EQ(r->contact_force, 0.0);
-    }
     EXPECT_LE(r->contact_gap, kContactTolerance);
+    const Balance b = MeasureBalance(model, u, r->theta, r->contact_force);
+    std::printf("  %-6s relative residual %.2e, lambda %.4e N, least-squares lambda %.4e N (scale %.2e N)\n",
+                SolverName(r->solver), b.relative_residual, r->contact_force, b.lambda_fit, b.force_scale);
+    if (!GetParam().contact) {
+      // In free space eq. (8) holds with no contact force: the least-squares multiplier of
+      // the solver's point is zero, relative to the force scale, to the same tolerance.
+      EXPECT_LT(std::abs(b.lambda_fit), kRelative[k] * b.force_scale);
+    }
+    EXPECT_LT(b.relative_residual, kRelative[k++]);
   }
-  // Newton meets its tolerance on eq. (8), Ipopt the contract's 1e-9; SLSQP stops near it.
+  // The contract's kkt_residual: Newton meets its tolerance, Ipopt the contract's 1e-9.
   EXPECT_LE(newton.kkt_residual, EquilibriumOptions().tolerance);
   EXPECT_LT(ipopt.kkt_residual, 1e-9);
   EXPECT_LT(nlopt.kkt_residual, 1e-8);
@@ -57,7 +107,8 @@ TEST_P(PaperCatheterContactTest, EveryBackendBalancesTheGradientWithTheContactFo
     ContactGradient(model, data, a);
     const double lambda_fit = -a.dot(g) / a.squaredNorm();
     EXPECT_NEAR(lambda_fit, newton.contact_force, 1e-9 * newton.contact_force);
-    EXPECT_GT(g.norm(), 1e3 * (g + newton.contact_force * a).norm());
+    // With lambda the residual is round-off relative to |grad U|; without it, all of it.
+    EXPECT_LT((g + newton.contact_force * a).norm(), 1e-9 * g.norm());
   }
 }
 
@@ -71,11 +122,32 @@ INSTANTIATE_TEST_SUITE_P(
     [](const ::testing::TestParamInfo<Case>& param) { return param.param.name; });
 
 TEST(ContactTest, FreeSpaceModelHasNoContactForce) {
-  const Model model = testing::Validated(testing::UniformRodProto(8));
-  const EquilibriumResult r = Solve(model, VectorXd(), SolverKind::kIpopt);
-  ASSERT_TRUE(r.is_success()) << r.message;
-  EXPECT_FALSE(r.in_contact);
-  EXPECT_EQ(r.contact_force, 0.0);
+  // A rod bent by gravity away from a plane it cannot reach: every solver finds it off the
+  // plane, and eq. (8) holds there with no contact force (the least-squares multiplier is
+  // zero relative to the force scale), which the reported lambda = 0 must agree with.
+  v1::Model proto = testing::UniformRodProto(8);
+  for (auto& link : *proto.mutable_links()) link.set_mass(0.002);
+  testing::SetVec(proto.mutable_gravity(), {-9.81, 0, 0});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0.02, 0, 0});
+  testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+  testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+  const Model model = testing::Validated(proto);
+  const double kRelative[] = {kNewtonRelative, kIpoptRelative, kNloptRelative};
+  int k = 0;
+  for (SolverKind solver : {SolverKind::kNewton, SolverKind::kIpopt, SolverKind::kNlopt}) {
+    SCOPED_TRACE(SolverName(solver));
+    const EquilibriumResult r = Solve(model, VectorXd(), solver);
+    ASSERT_TRUE(r.is_success()) << r.message;
+    EXPECT_FALSE(r.in_contact);
+    EXPECT_LT(r.contact_gap, -0.01);  // m: clearly off the plane
+    EXPECT_LT(r.tip.x(), -0.01);      // bent by gravity towards -x
+    const Balance b = MeasureBalance(model, VectorXd(), r.theta, r.contact_force);
+    EXPECT_LT(b.relative_residual, kRelative[k]);
+    EXPECT_LT(std::abs(b.lambda_fit), kRelative[k] * b.force_scale);
+    EXPECT_EQ(r.contact_force, 0.0);
+    ++k;
+  }
 }
 
 // A uniform rod along z pressed sideways onto the plane x = 0 (normal -x) by a lateral
@@ -100,7 +172,8 @@ Model PressedColumn(double P_over_Euler) {
 
 TEST(ContactTest, ColumnPressedOntoThePlaneBelowItsBucklingLoadIsStable) {
   const Model model = PressedColumn(0.8);
-  for (SolverKind s : {SolverKind::kNewton, SolverKind::kIpopt}) {
+  for (SolverKind s : {SolverKind::kDefault, SolverKind::kNewton, SolverKind::kIpopt, SolverKind::kIpoptLbfgs,
+                       SolverKind::kNlopt}) {
     const EquilibriumResult r = Solve(model, VectorXd(), s);
     EXPECT_EQ(r.status, Status::kOk) << SolverName(s) << ": " << r.message;
     EXPECT_TRUE(r.stable);
@@ -111,7 +184,8 @@ TEST(ContactTest, ColumnPressedOntoThePlaneBelowItsBucklingLoadIsStable) {
 
 TEST(ContactTest, ColumnPressedOntoThePlaneBeyondItsBucklingLoadIsReportedUnstable) {
   const Model model = PressedColumn(1.5);
-  for (SolverKind s : {SolverKind::kDefault, SolverKind::kNewton, SolverKind::kIpopt}) {
+  for (SolverKind s : {SolverKind::kDefault, SolverKind::kNewton, SolverKind::kIpopt, SolverKind::kIpoptLbfgs,
+                       SolverKind::kNlopt}) {
     const EquilibriumResult r = Solve(model, VectorXd(), s);
     EXPECT_EQ(r.status, Status::kUnstable) << SolverName(s) << ": " << r.message;
     EXPECT_FALSE(r.stable);
@@ -134,19 +208,35 @@ TEST(ContactTest, BadRequestsAreStatusesNamingTheField) {
 
 TEST(ContactTest, HardProblemsEndInBoundedTimeWithAStatus) {
   // Enormous currents: a hard, violently bent problem. Whatever the outcome, a status and
-  // finite numbers come back within the iteration limits.
+  // finite numbers come back within the iteration limits (NLopt counts evaluations, up to
+  // 20 per iteration); an OK is a true equilibrium: eq. (8) holds to the solver's relative
+  // tolerance, measured here, the tip and energy are those of its theta, and it lies on
+  // the free side of the plane.
   const Model model = testing::PaperCatheter();
   VectorXd u = VectorXd::Constant(6, 50.0);
   for (SolverKind s : {SolverKind::kDefault, SolverKind::kIpopt, SolverKind::kNlopt}) {
+    SCOPED_TRACE(SolverName(s));
     EquilibriumOptions options;
     options.solver = s;
     options.max_iterations = 50;
     options.max_seconds = 2.0;
     const EquilibriumResult r = SolveEquilibrium(model, u, VectorXd::Zero(27), options);
-    EXPECT_TRUE(r.theta.allFinite());
+    ASSERT_TRUE(r.theta.allFinite());
+    EXPECT_LE(r.iterations, (s == SolverKind::kNlopt ? 20 : 1) * options.max_iterations);
     if (!r.is_success()) {
+      EXPECT_TRUE(r.status == Status::kNotConverged || r.status == Status::kUnstable) << StatusName(r.status);
       EXPECT_FALSE(r.message.empty());
+      continue;
     }
+    const Balance b = MeasureBalance(model, u, r.theta, r.contact_force);
+    EXPECT_LT(b.relative_residual, r.solver == SolverKind::kNewton  ? kNewtonRelative
+                                   : r.solver == SolverKind::kNlopt ? kNloptRelative
+                                                                    : kIpoptRelative);
+    Data data(model);
+    ForwardKinematics(model, r.theta, data);
+    EXPECT_LT((data.tip - r.tip).norm(), 1e-12);
+    EXPECT_NEAR(Energy(model, u, data), r.energy, 1e-12 * std::abs(r.energy));
+    EXPECT_LE(ContactFunction(model, data), kContactTolerance);
   }
 }
 
