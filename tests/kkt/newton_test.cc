@@ -116,6 +116,56 @@ TEST(NewtonTest, SingularKktMatrixIsAStatusWithAMessage) {
   EXPECT_FALSE(sparse.Factorize(model, data, /*active=*/true));
 }
 
+TEST(NewtonTest, ReleasesTheContactWhenThePlanePulls) {
+  // Warm-started from an equilibrium in contact (on the plane, with its force), at
+  // currents or loads whose equilibrium is off the plane: Newton starts with the contact
+  // active, must let it go when the multiplier turns negative, and reach the free
+  // equilibrium that Ipopt finds from the same start. On the paper's catheter and on a
+  // rod of our own pushed onto a plane and then pulled off it.
+  struct Release {
+    const char* name;
+    Model pressed, pulled;
+    VectorXd u_pressed, u_pulled;
+  };
+  auto rod = [](double lateral) {
+    v1::Model proto = testing::UniformRodProto(6);
+    auto* f = proto.add_forces();
+    f->set_link(6);
+    f->set_distance(proto.links(6).length());
+    testing::SetVec(f->mutable_force(), {lateral, 0, 0});
+    auto* pl = proto.mutable_surface()->mutable_plane();
+    testing::SetVec(pl->mutable_point(), {0.004, 0, 0});
+    testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+    testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+    return testing::Validated(proto);
+  };
+  const Model paper = testing::PaperCatheter();
+  VectorXd u_contact(6), u_free(6);
+  u_contact << 0.05, -0.05, 0, 0.05, -0.05, 0.02;
+  u_free << 0, 0.1, 0, 0, 0.1, 0;
+  const std::vector<Release> cases = {{"paper", paper, paper, u_contact, u_free},
+                                      {"rod", rod(0.004), rod(-0.004), VectorXd(), VectorXd()}};
+  for (const Release& c : cases) {
+    SCOPED_TRACE(c.name);
+    NewtonWorkspace ws(c.pressed);
+    const VectorXd straight = VectorXd::Zero(c.pressed.num_dofs());
+    const EquilibriumResult on = SolveWithNewton(c.pressed, c.u_pressed, straight, 0.0, {}, ws);
+    ASSERT_TRUE(on.is_success()) << on.message;
+    ASSERT_TRUE(on.in_contact);
+    ASSERT_GT(on.contact_force, 0.0);
+    const EquilibriumResult off = SolveWithNewton(c.pulled, c.u_pulled, on.theta, on.contact_force, {}, ws);
+    ASSERT_TRUE(off.is_success()) << off.message;
+    EXPECT_FALSE(off.in_contact);
+    EXPECT_LT(off.contact_gap, -1e-4);
+    EquilibriumOptions tight;
+    tight.tolerance = 1e-14;
+    const EquilibriumResult ipopt = SolveWithIpopt(c.pulled, c.u_pulled, on.theta, tight);
+    ASSERT_TRUE(ipopt.is_success()) << ipopt.message;
+    EXPECT_FALSE(ipopt.in_contact);
+    EXPECT_LT((off.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-9);
+  }
+}
+
 TEST(NewtonTest, DefaultSolverSaysWhichBackendAnswered) {
   const Model model = testing::PaperCatheter();
   const EquilibriumResult r = SolveEquilibrium(model, VectorXd::Zero(6), VectorXd::Zero(27), {});

@@ -280,6 +280,22 @@ TEST_F(BadRequests, EachGetsItsStatusAndTheServerStillServes) {
   EXPECT_EQ(plan.status(), v1::STATUS_OK);
 }
 
+TEST_F(BadRequests, RequestsAtTheLimitsAreServed) {
+  // The limits are inclusive: max_steps equal to --max-steps, and a model with exactly
+  // --max-joints joints, are answered (the table above has the requests one beyond).
+  const server::ServerOptions limits = TestOptions();
+  v1::PlanRequest r = CirclePlanRequest();
+  r.set_max_steps(static_cast<uint32_t>(limits.max_steps));
+  v1::Plan plan;
+  grpc::Status status = t_.client->Plan(r, &plan);
+  ASSERT_TRUE(status.ok()) << status.error_message();
+  EXPECT_EQ(plan.status(), v1::STATUS_OK) << plan.message();
+  v1::Equilibrium eq;
+  status = t_.client->Equilibrium(Inline(Rod(limits.max_joints), {0, 0, 0}), &eq);
+  ASSERT_TRUE(status.ok()) << status.error_message();
+  EXPECT_EQ(eq.theta_size(), 3 * limits.max_joints);
+}
+
 TEST_F(BadRequests, ANumericalFailureIsAnAnswerNotAnError) {
   // A via point far off the workspace: the plan is UNREACHABLE, the RPC is OK.
   v1::PlanRequest r = CirclePlanRequest();
