@@ -2,6 +2,7 @@
 // re-solved equilibria, for both KKT backends, in free space and in contact.
 #include "kkt/jacobians.h"
 #include "kkt/newton.h"
+#include "kkt/solve.h"
 #include "tests/fixtures.h"
 
 namespace cathplan {
@@ -180,6 +181,64 @@ TEST(KktSystemTest, EveryBackendSolvesTheSameSystem) {
 
 namespace cathplan {
 namespace {
+
+TEST(KktSystemTest, EveryBackendSolvesTheSameSystemAtStableContacts) {
+  // At stable equilibria in contact the dense backend takes its Cholesky path (H_L, or
+  // H_L + rho a a^T), which the random points above, mostly indefinite, rarely reach: every
+  // backend, through both Solve()s, must give the solution of [H_L a; a^T 0] x = r, with a
+  // non-zero constraint row r_N, by the residual of that system itself.
+  const Model paper = testing::PaperCatheter();
+  // A rod of our own bent onto a plane by a lateral tip force.
+  v1::Model proto = testing::UniformRodProto(10);
+  auto* f = proto.add_forces();
+  f->set_link(10);
+  f->set_distance(proto.links(10).length());
+  testing::SetVec(f->mutable_force(), {0.004, 0.001, 0});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0.01, 0, 0});
+  testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+  testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+  const Model rod = testing::Validated(proto);
+  std::mt19937 rng(5);
+  struct Point { const Model* model; VectorXd u; };
+  VectorXd u1(6), u2(6);
+  u1 << 0.05, -0.05, 0, 0.05, -0.05, 0.02;
+  u2 << -0.036, 0.133, 0.017, 0.036, -0.149, -0.050;
+  int checked = 0;
+  for (const Point& p : {Point{&paper, u1}, Point{&paper, u2}, Point{&rod, VectorXd()}}) {
+    const Model& model = *p.model;
+    const int N = model.num_dofs();
+    const EquilibriumResult eq = SolveEquilibrium(model, p.u, VectorXd::Zero(N), {});
+    ASSERT_TRUE(eq.is_success() && eq.in_contact) << eq.message;
+    Data data(model);
+    ForwardKinematics(model, eq.theta, data);
+    ComputeLoads(model, p.u, eq.contact_force * model.plane->normal, data);
+    MatrixXd K = MatrixXd::Zero(N + 1, N + 1);
+    Hessian(model, data, K.topLeftCorner(N, N));
+    VectorXd a(N);
+    ContactGradient(model, data, a);
+    K.topRightCorner(N, 1) = a;
+    K.bottomLeftCorner(1, N) = a.transpose();
+    MatrixXd R(N + 1, 3);
+    for (int c = 0; c < 3; ++c) R.col(c) = testing::RandomVector(N + 1, 1.0, rng);
+    for (KktBackend backend : {KktBackend::kDense, KktBackend::kStructured, KktBackend::kSparse}) {
+      SCOPED_TRACE(KktBackendName(backend));
+      KktSystem kkt(model, backend);
+      ASSERT_TRUE(kkt.Factorize(model, data, /*active=*/true));
+      if (backend != KktBackend::kSparse) {
+        EXPECT_TRUE(kkt.known_positive_definite());
+      }
+      MatrixXd X;
+      kkt.Solve(R, &X);
+      EXPECT_LT((K * X - R).norm(), 1e-10 * K.norm() * X.norm());
+      VectorXd x;
+      kkt.Solve(VectorXd(R.col(1)), &x);
+      EXPECT_LT((K * x - R.col(1)).norm(), 1e-10 * K.norm() * x.norm());
+      ++checked;
+    }
+  }
+  EXPECT_EQ(checked, 9);
+}
 
 TEST(KktSystemTest, StructuredInertiaDecidesStabilityLikeTheEigenvalues) {
   // Random configurations and loads, many of them indefinite: the O(n) block LDL^T's

@@ -166,6 +166,41 @@ TEST(NewtonTest, ReleasesTheContactWhenThePlanePulls) {
   }
 }
 
+TEST(NewtonTest, LeavesASaddleInContactForTheBuckledMinimum) {
+  // A column pressed sideways onto a plane and compressed beyond its Euler load, started
+  // slightly bent along the plane: the Hessian of the Lagrangian is indefinite on the
+  // tangent space there, so Newton must take its shifted (Levenberg) steps in contact, and
+  // it must reach the buckled minimum that Ipopt reaches from the same start: tip still
+  // on the plane with the same force, bent along it, stable.
+  const double L = 0.1, EI = 2e-5;
+  v1::Model proto = testing::UniformRodProto(12, L, EI);
+  auto* f = proto.add_forces();
+  f->set_link(12);
+  f->set_distance(proto.links(12).length());
+  testing::SetVec(f->mutable_force(), {0.002, 0, -1.5 * M_PI * M_PI * EI / (4 * L * L)});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0, 0, 0});
+  testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+  testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+  const Model model = testing::Validated(proto);
+  VectorXd start = VectorXd::Zero(model.num_dofs());
+  for (int i = 0; i < model.num_joints(); ++i) start[3 * i] = 0.01;  // about x: the tip moves along the plane
+  NewtonWorkspace ws(model);
+  const EquilibriumResult newton = SolveWithNewton(model, VectorXd(), start, 0.002, {}, ws);
+  ASSERT_TRUE(newton.is_success()) << newton.message;
+  EquilibriumOptions tight;
+  tight.tolerance = 1e-14;
+  const EquilibriumResult ipopt = SolveWithIpopt(model, VectorXd(), start, tight);
+  ASSERT_TRUE(ipopt.is_success()) << ipopt.message;
+  EXPECT_TRUE(newton.in_contact);
+  EXPECT_TRUE(newton.stable);
+  EXPECT_GT(std::abs(newton.tip.y()), 0.01);  // m: buckled along the plane
+  EXPECT_NEAR(newton.contact_force, 0.002, 1e-9);
+  EXPECT_LT((newton.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-7);
+  std::printf("  %d Newton iterations; tip (%.4f, %.4f, %.4f) m\n", newton.iterations, newton.tip.x(),
+              newton.tip.y(), newton.tip.z());
+}
+
 TEST(NewtonTest, DefaultSolverSaysWhichBackendAnswered) {
   const Model model = testing::PaperCatheter();
   const EquilibriumResult r = SolveEquilibrium(model, VectorXd::Zero(6), VectorXd::Zero(27), {});

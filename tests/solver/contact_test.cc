@@ -1,5 +1,9 @@
 // Contact: the multiplier is the normal force that balances eq. (8); every backend reaches
 // the same equilibrium; a saddle is reported as unstable.
+#include <Eigen/Eigenvalues>
+#include <Eigen/SVD>
+
+#include "kkt/newton.h"
 #include "kkt/solve.h"
 #include "tests/fixtures.h"
 
@@ -191,6 +195,65 @@ TEST(ContactTest, ColumnPressedOntoThePlaneBeyondItsBucklingLoadIsReportedUnstab
     EXPECT_FALSE(r.stable);
     EXPECT_FALSE(r.is_success());
     EXPECT_FALSE(r.message.empty());
+  }
+}
+
+// The column of PressedColumn made five times stiffer in bending about x (the tip moving
+// along the plane) than about y (the tip moving into it), compressed to 1.5 times its soft
+// Euler load: its first buckling mode pushes the tip into the plane, which holds it.
+Model PressedAnisotropicColumn() {
+  const double L = 0.1, EI = 2e-5, n = 12;
+  const double euler = M_PI * M_PI * EI / (4 * L * L);
+  v1::Model proto = testing::UniformRodProto(12, L, EI);
+  for (auto& joint : *proto.mutable_joints()) joint.mutable_stiffness()->Set(0, 5 * EI / (L / n));
+  auto* f = proto.add_forces();
+  f->set_link(12);
+  f->set_distance(proto.links(12).length());
+  testing::SetVec(f->mutable_force(), {0.002, 0, -1.5 * euler});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0, 0, 0});
+  testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+  testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+  return testing::Validated(proto);
+}
+
+TEST(ContactTest, ColumnBucklingTowardsThePlaneIsHeldStableByIt) {
+  // The Hessian of the Lagrangian has a negative eigenvalue (the column would buckle), but
+  // only along motions that the plane forbids: restricted to the tangent space it is
+  // positive definite, so the straight column pressed on the plane is a stable
+  // equilibrium. Every solver, and Newton on every KKT backend, must say OK and stable.
+  const Model model = PressedAnisotropicColumn();
+  const int N = model.num_dofs();
+  // The set-up is what it claims, by eigenvalues computed here: H_L has one negative
+  // eigenvalue, the reduced Hessian (on a basis of a's complement from an SVD) none.
+  {
+    Data data(model);
+    ForwardKinematics(model, VectorXd::Zero(N), data);
+    ComputeLoads(model, VectorXd(), 0.002 * model.plane->normal, data);
+    MatrixXd H(N, N);
+    Hessian(model, data, H);
+    VectorXd a(N);
+    ContactGradient(model, data, a);
+    const Eigen::VectorXd eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(H).eigenvalues();
+    EXPECT_LT(eig[0], 0.0);
+    EXPECT_GT(eig[1], 0.0);
+    const Eigen::JacobiSVD<MatrixXd> svd(a.transpose(), Eigen::ComputeFullV);
+    const MatrixXd Z = svd.matrixV().rightCols(N - 1);
+    EXPECT_GT(Eigen::SelfAdjointEigenSolver<MatrixXd>(Z.transpose() * H * Z).eigenvalues()[0], 0.0);
+  }
+  for (SolverKind s : {SolverKind::kDefault, SolverKind::kIpopt, SolverKind::kIpoptLbfgs, SolverKind::kNlopt}) {
+    const EquilibriumResult r = Solve(model, VectorXd(), s);
+    EXPECT_EQ(r.status, Status::kOk) << SolverName(s) << ": " << r.message;
+    EXPECT_TRUE(r.stable) << SolverName(s);
+    EXPECT_TRUE(r.in_contact) << SolverName(s);
+    EXPECT_NEAR(r.contact_force, 0.002, 1e-6) << SolverName(s);
+  }
+  for (KktBackend backend : {KktBackend::kDense, KktBackend::kStructured, KktBackend::kSparse}) {
+    NewtonWorkspace ws(model, backend);
+    const EquilibriumResult r = SolveWithNewton(model, VectorXd(), VectorXd::Zero(N), 0.0, {}, ws);
+    EXPECT_EQ(r.status, Status::kOk) << KktBackendName(backend) << ": " << r.message;
+    EXPECT_TRUE(r.stable) << KktBackendName(backend);
+    EXPECT_NEAR(r.contact_force, 0.002, 1e-9) << KktBackendName(backend);
   }
 }
 
