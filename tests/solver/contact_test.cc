@@ -240,6 +240,18 @@ TEST(ContactTest, ColumnBucklingTowardsThePlaneIsHeldStableByIt) {
     const Eigen::JacobiSVD<MatrixXd> svd(a.transpose(), Eigen::ComputeFullV);
     const MatrixXd Z = svd.matrixV().rightCols(N - 1);
     EXPECT_GT(Eigen::SelfAdjointEigenSolver<MatrixXd>(Z.transpose() * H * Z).eigenvalues()[0], 0.0);
+    // The proofs of stability from the factorisations (which spare the dense check): the
+    // dense one by Finsler's lemma, the structured one by In(KKT) = In(H) + In(-a^T H^-1 a)
+    // with H's one negative eigenvalue.
+    for (KktBackend backend : {KktBackend::kDense, KktBackend::kStructured}) {
+      KktSystem kkt(model, backend);
+      ASSERT_TRUE(kkt.Factorize(model, data, /*active=*/true)) << KktBackendName(backend);
+      EXPECT_TRUE(kkt.known_positive_definite()) << KktBackendName(backend);
+      KktSystem prover(model, backend);
+      EXPECT_TRUE(prover.ProveStable(model, data, /*active=*/true)) << KktBackendName(backend);
+      KktSystem free(model, backend);
+      EXPECT_FALSE(free.ProveStable(model, data, /*active=*/false)) << KktBackendName(backend);
+    }
   }
   for (SolverKind s : {SolverKind::kDefault, SolverKind::kIpopt, SolverKind::kIpoptLbfgs, SolverKind::kNlopt}) {
     const EquilibriumResult r = Solve(model, VectorXd(), s);
