@@ -324,6 +324,28 @@ TEST(PlannerTest, ReplayedStepsReproduceThePlannedTip) {
   }
 }
 
+TEST(PlannerTest, TheApproachReachesTheSurfaceWithoutWandering) {
+  // From the straight catheter above the plane the approach heads for the first via point
+  // a little past the plane: the tip meets the plane on its way, in no more steps of sigma
+  // than the straight line to that point takes (measured: after 6 to 7 of 22 to 29).
+  const Model model = testing::PaperCatheter();
+  for (const char* kind : {"circle", "rectangle", "rhomboid"}) {
+    SCOPED_TRACE(kind);
+    const auto via = Trajectory(kind, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+    PlanOptions options;
+    const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, options);
+    ASSERT_EQ(plan.status, Status::kOk) << plan.message;
+    ASSERT_FALSE(plan.steps[0].in_contact);
+    size_t landing = 0;
+    while (landing < plan.steps.size() && !plan.steps[landing].in_contact) ++landing;
+    ASSERT_LT(landing, plan.steps.size());
+    const Vec3 target = model.plane->point + model.plane->e1 * via[0][0] + model.plane->e2 * via[0][1];
+    const double straight = (target - plan.steps[0].tip).norm() / options.step;
+    std::printf("  %s: on the surface at step %zu (the straight line: %.1f steps)\n", kind, landing, straight);
+    EXPECT_LE(static_cast<double>(landing), std::ceil(straight));
+  }
+}
+
 TEST(PlannerTest, BadRequestsNameTheField) {
   const Model model = testing::PaperCatheter();
   PlanOptions options;
