@@ -186,8 +186,25 @@ run_spec() {
     echo "timeout ($prog, ${TIMEOUT} s)"
     return 1
   fi
+  # The failed tests in the order they ran, parametrised instances counted under their
+  # test's name: "Suite.Test (3 cases)".
   local failed
-  failed="$(sed -n 's/^\[  FAILED  \] \([A-Za-z_][A-Za-z0-9_/.]*\).*/\1/p' "$log" | sort -u | head -3 | paste -sd, -)"
+  failed="$(sed -n 's/^\[  FAILED  \] \([A-Za-z_][A-Za-z0-9_/.]*\).*/\1/p' "$log" | awk '
+    !seen[$0]++ {
+      dot = index($0, "."); if (!dot) next
+      n = split(substr($0, 1, dot - 1), left, "/"); split(substr($0, dot + 1), right, "/")
+      base = left[n] "." right[1]
+      if (!(base in count)) order[++k] = base
+      count[base]++
+    }
+    END {
+      for (i = 1; i <= k && i <= 3; i++) {
+        s = order[i]; if (count[s] > 1) s = s " (" count[s] " cases)"
+        out = out (i > 1 ? ", " : "") s
+      }
+      if (k > 3) out = out ", +" (k - 3) " more"
+      print out
+    }')"
   if [ -n "$failed" ]; then echo "$failed"; else echo "crash ($prog, exit $rc)"; fi
   return 1
 }
