@@ -212,7 +212,7 @@ TEST(KktSystemTest, EveryBackendSolvesTheSameSystemAtStableContacts) {
     ASSERT_TRUE(eq.is_success() && eq.in_contact) << eq.message;
     Data data(model);
     ForwardKinematics(model, eq.theta, data);
-    ComputeLoads(model, p.u, eq.contact_force * model.plane->normal, data);
+    ComputeLoads(model, p.u, eq.contact_force * model.chart->normal, data);
     MatrixXd K = MatrixXd::Zero(N + 1, N + 1);
     Hessian(model, data, K.topLeftCorner(N, N));
     VectorXd a(N);

@@ -650,9 +650,10 @@ TEST(ParseModelJson, RoundTripOfRichModelIsAccepted) {
   EXPECT_EQ(m.field, expected.field);
   EXPECT_EQ(m.gravity, expected.gravity);
   EXPECT_EQ(m.R_base, expected.R_base);
-  ASSERT_TRUE(m.plane && expected.plane);
-  EXPECT_EQ(m.plane->normal, expected.plane->normal);
-  EXPECT_EQ(m.plane->point, expected.plane->point);
+  ASSERT_TRUE(m.chart && expected.chart);
+  EXPECT_EQ(m.chart->normal, expected.chart->normal);
+  EXPECT_EQ(m.chart->origin, expected.chart->origin);
+  EXPECT_EQ(m.chart->e1, expected.chart->e1);
 }
 
 TEST(ParseModelJson, NaNStringLengthIsRejectedByValidation) {

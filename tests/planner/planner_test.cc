@@ -339,7 +339,7 @@ TEST(PlannerTest, TheApproachReachesTheSurfaceWithoutWandering) {
     size_t landing = 0;
     while (landing < plan.steps.size() && !plan.steps[landing].in_contact) ++landing;
     ASSERT_LT(landing, plan.steps.size());
-    const Vec3 target = model.plane->point + model.plane->e1 * via[0][0] + model.plane->e2 * via[0][1];
+    const Vec3 target = model.chart->origin + model.chart->e1 * via[0][0] + model.chart->e2 * via[0][1];
     const double straight = (target - plan.steps[0].tip).norm() / options.step;
     std::printf("  %s: on the surface at step %zu (the straight line: %.1f steps)\n", kind, landing, straight);
     EXPECT_LE(static_cast<double>(landing), std::ceil(straight));
@@ -439,11 +439,11 @@ TEST(PlannerTest, PredictedStepsAreFirstOrderAccurateOnCurvedPaths) {
     for (size_t s = plan.first_path_step; s + 1 < plan.steps.size(); ++s) {
       const PlanStep& from = plan.steps[s];
       const PlanStep& to = plan.steps[s + 1];
-      EquilibriumResult eq;
-      eq.status = Status::kOk;
-      eq.theta = from.theta;
-      eq.in_contact = from.in_contact;
-      eq.contact_force = from.contact_force;
+      // The step's equilibrium, whole (its contacts and multipliers), by a re-solve from it.
+      const EquilibriumResult eq =
+          SolveWithNewton(model, from.currents, from.theta, from.contact_force, tight, ws);
+      ASSERT_TRUE(eq.is_success() && eq.in_contact) << "step " << s << ": " << eq.message;
+      ASSERT_LT((eq.tip - from.tip).norm(), 1e-9) << "step " << s;
       Jacobians J;
       std::string why;
       ASSERT_TRUE(ComputeJacobians(model, from.currents, eq, data, kkt, &J, &why)) << why;

@@ -228,7 +228,7 @@ TEST(ContactTest, ColumnBucklingTowardsThePlaneIsHeldStableByIt) {
   {
     Data data(model);
     ForwardKinematics(model, VectorXd::Zero(N), data);
-    ComputeLoads(model, VectorXd(), 0.002 * model.plane->normal, data);
+    ComputeLoads(model, VectorXd(), 0.002 * model.chart->normal, data);
     MatrixXd H(N, N);
     Hessian(model, data, H);
     VectorXd a(N);
