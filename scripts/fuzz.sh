@@ -35,7 +35,7 @@ if ! echo 'extern "C" int LLVMFuzzerTestOneInput(const char*, unsigned long) { r
 fi
 
 BIN="$BUILD/model_fuzzer"
-SOURCES=(model/model_io.cc model/kinematics.cc proto/json.cc tests/fuzz/model_fuzzer.cc)
+SOURCES=(model/model_io.cc model/kinematics.cc model/surface.cc model/mesh_surface.cc proto/json.cc tests/fuzz/model_fuzzer.cc)
 stale=0
 [ -x "$BIN" ] || stale=1
 for f in "${SOURCES[@]}" proto/cathplan/v1/cathplan.proto model/*.h proto/json.h scripts/fuzz.sh; do
