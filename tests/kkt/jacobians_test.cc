@@ -2,6 +2,7 @@
 // re-solved equilibria, for both KKT backends, in free space and in contact.
 #include "kkt/jacobians.h"
 #include "kkt/newton.h"
+#include "kkt/solve.h"
 #include "tests/fixtures.h"
 
 namespace cathplan {
@@ -50,7 +51,19 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
 
   const int N = model_.num_dofs(), M = model_.num_currents();
   MatrixXd fd_theta(N, M), fd_tip(3, M), fd_surface(2, M);
-  VectorXd fd_lambda(M);
+  VectorXd fd_lambda(M), fd_lambda_fit(M);
+  // The multiplier that fits eq. (8) best at a re-solved equilibrium, -a^T grad U / |a|^2:
+  // measured from the gradient, not the multiplier the solver reports (0 in free space by
+  // construction).
+  auto lambda_fit = [&](const EquilibriumResult& r, const VectorXd& u) {
+    Data d(model_);
+    ForwardKinematics(model_, r.theta, d);
+    ComputeLoads(model_, u, Vec3::Zero(), d);
+    VectorXd g(N), a(N);
+    Gradient(model_, d, g);
+    ContactGradient(model_, d, a);
+    return -a.dot(g) / a.squaredNorm();
+  };
   const double du = 1e-5;  // A; truncation ~du^2, round-off ~1e-16 / du
   for (int k = 0; k < M; ++k) {
     VectorXd up = u_, um = u_;
@@ -64,6 +77,7 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
     fd_tip.col(k) = (p.tip - m.tip) / (2 * du);
     fd_surface.col(k) = (p.surface_coords - m.surface_coords) / (2 * du);
     fd_lambda[k] = (p.contact_force - m.contact_force) / (2 * du);
+    fd_lambda_fit[k] = (lambda_fit(p, up) - lambda_fit(m, um)) / (2 * du);
   }
   EXPECT_LT(RelativeError(J.dtheta_du, fd_theta), 1e-6);
   EXPECT_LT(RelativeError(J.J_tip_u, fd_tip), 1e-6);
@@ -73,8 +87,18 @@ TEST_P(JacobiansTest, MatchDifferencesOfReSolvedEquilibria) {
     // The tip stays on the plane: no normal motion, to round-off.
     const double normal = (model_.chart->normal.transpose() * J.J_tip_u).cwiseAbs().maxCoeff();
     EXPECT_LT(normal, 1e-12 * J.J_tip_u.cwiseAbs().maxCoeff());
+    EXPECT_LT(RelativeError(J.dlambda_du, fd_lambda_fit), 1e-6);
   } else {
-    EXPECT_EQ(J.dlambda_du.cwiseAbs().maxCoeff(), 0.0);
+    // Off the plane no force arises as the currents change: dlambda/du is zero, relative to
+    // the scale it would have in contact, |d(grad U)/du| / |a| (N/A).
+    ForwardKinematics(model_, eq_.theta, data);
+    MatrixXd df_du(N, M);
+    ActuationMatrix(model_, data, df_du);
+    VectorXd a(N);
+    ContactGradient(model_, data, a);
+    const double scale = df_du.cwiseAbs().maxCoeff() / a.norm();
+    EXPECT_LT(fd_lambda_fit.cwiseAbs().maxCoeff(), 1e-6 * scale);
+    EXPECT_LT((J.dlambda_du - fd_lambda_fit).cwiseAbs().maxCoeff(), 1e-6 * scale);
   }
 }
 
@@ -157,6 +181,64 @@ TEST(KktSystemTest, EveryBackendSolvesTheSameSystem) {
 
 namespace cathplan {
 namespace {
+
+TEST(KktSystemTest, EveryBackendSolvesTheSameSystemAtStableContacts) {
+  // At stable equilibria in contact the dense backend takes its Cholesky path (H_L, or
+  // H_L + rho a a^T), which the random points above, mostly indefinite, rarely reach: every
+  // backend, through both Solve()s, must give the solution of [H_L a; a^T 0] x = r, with a
+  // non-zero constraint row r_N, by the residual of that system itself.
+  const Model paper = testing::PaperCatheter();
+  // A rod of our own bent onto a plane by a lateral tip force.
+  v1::Model proto = testing::UniformRodProto(10);
+  auto* f = proto.add_forces();
+  f->set_link(10);
+  f->set_distance(proto.links(10).length());
+  testing::SetVec(f->mutable_force(), {0.004, 0.001, 0});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0.01, 0, 0});
+  testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+  testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+  const Model rod = testing::Validated(proto);
+  std::mt19937 rng(5);
+  struct Point { const Model* model; VectorXd u; };
+  VectorXd u1(6), u2(6);
+  u1 << 0.05, -0.05, 0, 0.05, -0.05, 0.02;
+  u2 << -0.036, 0.133, 0.017, 0.036, -0.149, -0.050;
+  int checked = 0;
+  for (const Point& p : {Point{&paper, u1}, Point{&paper, u2}, Point{&rod, VectorXd()}}) {
+    const Model& model = *p.model;
+    const int N = model.num_dofs();
+    const EquilibriumResult eq = SolveEquilibrium(model, p.u, VectorXd::Zero(N), {});
+    ASSERT_TRUE(eq.is_success() && eq.in_contact) << eq.message;
+    Data data(model);
+    ForwardKinematics(model, eq.theta, data);
+    ComputeLoads(model, p.u, eq.contact_force * model.chart->normal, data);
+    MatrixXd K = MatrixXd::Zero(N + 1, N + 1);
+    Hessian(model, data, K.topLeftCorner(N, N));
+    VectorXd a(N);
+    ContactGradient(model, data, a);
+    K.topRightCorner(N, 1) = a;
+    K.bottomLeftCorner(1, N) = a.transpose();
+    MatrixXd R(N + 1, 3);
+    for (int c = 0; c < 3; ++c) R.col(c) = testing::RandomVector(N + 1, 1.0, rng);
+    for (KktBackend backend : {KktBackend::kDense, KktBackend::kStructured, KktBackend::kSparse}) {
+      SCOPED_TRACE(KktBackendName(backend));
+      KktSystem kkt(model, backend);
+      ASSERT_TRUE(kkt.Factorize(model, data, /*active=*/true));
+      if (backend != KktBackend::kSparse) {
+        EXPECT_TRUE(kkt.known_positive_definite());
+      }
+      MatrixXd X;
+      kkt.Solve(R, &X);
+      EXPECT_LT((K * X - R).norm(), 1e-10 * K.norm() * X.norm());
+      VectorXd x;
+      kkt.Solve(VectorXd(R.col(1)), &x);
+      EXPECT_LT((K * x - R.col(1)).norm(), 1e-10 * K.norm() * x.norm());
+      ++checked;
+    }
+  }
+  EXPECT_EQ(checked, 9);
+}
 
 TEST(KktSystemTest, StructuredInertiaDecidesStabilityLikeTheEigenvalues) {
   // Random configurations and loads, many of them indefinite: the O(n) block LDL^T's
