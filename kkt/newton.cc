@@ -165,6 +165,12 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   }
 
   bool converged = false;
+  struct {
+    bool active = false;
+    VectorXd theta, lambda;
+    std::vector<int> W;
+    double residual = 0.0;
+  } polish;  // the last point that met the contract's tolerance, while polishing
   const int max_iter = std::min(options.max_iterations, newton.max_iterations);
   for (int iter = 0; iter <= max_iter; ++iter) {
     // The line search leaves the accepted point's kinematics in data.
@@ -194,13 +200,29 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     bool lambda_ok = true;
     for (int k : W) lambda_ok = lambda_ok && lambda[k] >= 0.0;
     const double balanced = grad_L.norm() / std::max(1e-300, BalanceScale(model, theta, grad));
+    const bool meets_contract = residual <= options.tolerance && feasible && lambda_ok;
     // (Relative to the balance, round-off sets a floor of ~1e-14: a tolerance below it is
     // held absolutely only.)
-    if (residual <= options.tolerance &&
-        (balanced <= std::max(options.tolerance, 1e-13) || grad_L.norm() == 0.0) &&
-        feasible && lambda_ok) {
+    if (meets_contract && (balanced <= std::max(options.tolerance, 1e-13) || grad_L.norm() == 0.0)) {
       converged = true;
       break;
+    }
+    // The relative target is a polish: where round-off (an ill-conditioned Hessian near a
+    // fold) keeps a step from improving on a point that meets the contract, that point is
+    // the answer.
+    if (polish.active && !(residual < polish.residual)) {
+      theta = polish.theta;
+      lambda = polish.lambda;
+      W = polish.W;
+      converged = true;
+      break;
+    }
+    polish.active = meets_contract;
+    if (meets_contract) {
+      polish.theta = theta;
+      polish.lambda = lambda;
+      polish.W = W;
+      polish.residual = residual;
     }
     if (iter == max_iter) break;
     const auto elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

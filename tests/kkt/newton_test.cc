@@ -200,9 +200,10 @@ TEST(NewtonTest, LeavesASaddleInContactForTheBuckledMinimum) {
   EXPECT_GT(std::abs(newton.tip.y()), 0.01);  // m: buckled along the plane
   EXPECT_NEAR(newton.contact_force, 0.002, 1e-9);
   EXPECT_LT((newton.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-7);
-  // Measured: 8 iterations with the tip-only contact of before, 38 with the primal active
-  // set of the contact layer; a shifted step with the wrong multiplier took twice as many.
-  EXPECT_LE(newton.iterations, 60);
+  // Measured: 8 iterations with the tip-only contact of before, 9 with the contact layer's
+  // (one polishing step that round-off rejects); a shifted step with the wrong multiplier
+  // took twice as many.
+  EXPECT_LE(newton.iterations, 12);
   std::printf("  %d Newton iterations; tip (%.4f, %.4f, %.4f) m\n", newton.iterations, newton.tip.x(),
               newton.tip.y(), newton.tip.z());
 }
