@@ -24,3 +24,12 @@ add_library(cathplan_model kinematics.cc model_io.cc surface.cc mesh_surface.cc 
 add_library(cathplan::model ALIAS cathplan_model)
 cathplan_target(cathplan_model)
 target_link_libraries(cathplan_model PUBLIC cathplan::proto Eigen3::Eigen)
+# Meshes (model/mesh_surface.cc only): assimp reads OBJ/STL, CGAL's AABB tree gives the
+# exact distance to the triangles. CGAL is header-only (in /usr/include with Boost's) and
+# found only to be sure it is there: its target would add -frounding-math to all of
+# cathplan_model, which only CGAL's exact kernels need, not the Simple_cartesian<double> one
+# used here.
+set(CGAL_DO_NOT_WARN_ABOUT_CMAKE_BUILD_TYPE TRUE)
+find_package(assimp CONFIG REQUIRED)
+find_package(CGAL CONFIG REQUIRED)
+target_link_libraries(cathplan_model PRIVATE assimp::assimp)

@@ -149,7 +149,10 @@ bool ShapeFromProto(const v1::Surface& s, const ModelSource& source, Model* m,
     }
     case v1::Surface::kMesh: {
       std::unique_ptr<Surface> mesh;
-      if (!MakeMeshSurface(s.mesh(), inside, source.allow_files, source.base_dir, &mesh, error)) {
+      MeshSurfaceOptions options;
+      options.max_triangles = source.max_mesh_triangles;
+      if (!MakeMeshSurface(s.mesh(), inside, source.allow_files, source.base_dir, options, &mesh,
+                           error)) {
         return false;
       }
       m->surface = std::move(mesh);

@@ -4,6 +4,7 @@
 #include <string>
 
 #include "cathplan/v1/cathplan.pb.h"
+#include "model/mesh_surface.h"
 #include "model/model.h"
 
 namespace cathplan {
@@ -15,6 +16,8 @@ struct ModelSource {
   /// the server carries its mesh inline (contact.md).
   bool allow_files = false;
   std::string base_dir;
+  /// The most triangles a mesh may have (a server passes its --max-mesh-triangles).
+  int max_mesh_triangles = kMaxMeshTriangles;
 };
 
 /// Validates every rule of model.md and contact.md and fills *model. On a broken rule

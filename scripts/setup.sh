@@ -8,6 +8,7 @@ PACKAGES=(
   libeigen3-dev coinor-libipopt-dev libnlopt-cxx-dev libsuitesparse-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libcli11-dev libgtest-dev libgmock-dev libbenchmark-dev
+  libassimp-dev libcgal-dev
   gnuplot-nox
   python3-numpy python3-scipy python3-grpcio python3-protobuf grpc-proto protobuf-compiler-grpc
   clang libclang-rt-14-dev
