@@ -18,7 +18,9 @@
 #include <cstring>
 #include <deque>
 #include <limits>
+#include <list>
 #include <map>
+#include <mutex>
 #include <vector>
 
 #include <CGAL/AABB_traits.h>
@@ -183,6 +185,10 @@ bool ReadMeshFile(const v1::Mesh& mesh, const std::string& base_dir, const Origi
     for (unsigned f = 0; f < am->mNumFaces; ++f) {
       if (am->mFaces[f].mNumIndices == 3) ++triangles; else ++others;
     }
+  }
+  if (triangles == 0 && others == 0) {
+    return Fail(error, origin.what + " is not a readable " + (ext == "obj" ? "OBJ" : "STL") +
+                           " file (there are no triangles in it)");
   }
   if (others > 0) {
     return Fail(error, origin.what + " has " + std::to_string(others) +
@@ -581,9 +587,12 @@ struct Jet {
 // from outside, so that the nodes beyond take their sign from their neighbours.
 constexpr double kExactBand = 3.0;
 // The grid reaches this far beyond the mesh's box: the larger of so many spacings and so
-// much of its diagonal.
-constexpr double kPadSpacings = 8.0;
+// much of its diagonal. The spline is defined to within 4 spacings of the grid's edge, and
+// blended into the far field over the kShell spacings inside that: the band where h is the
+// normalised spline reaches at least kPadSpacings - 4 - kShell spacings beyond the mesh's box.
+constexpr double kPadSpacings = 10.0;
 constexpr double kPadFraction = 0.1;
+constexpr double kShell = 4.0;
 // The dense grid is bounded (memory: 4 bytes a node, and the build's 16).
 constexpr long kMaxGridNodes = 1L << 22;
 // phi(s) = sqrt(s) for |grad g|^2 = s >= kPhiKnee; below, the quadratic continuation that
@@ -598,7 +607,8 @@ class Grid {
   // nearest triangles: exact where one of them is the nearest, an upper bound elsewhere;
   // only the far field, which the spline needs but the zero set does not). False when the
   // grid would have more than kMaxGridNodes nodes (*nodes says how many).
-  bool Build(const Triangles& tri, double spacing, long* nodes, long* exact) {
+  bool Build(const Triangles& tri, double spacing, long* nodes, long* exact,
+             std::vector<std::pair<Vec3, int>>* near) {
     spacing_ = spacing;
     inv_ = 1.0 / spacing;
     const double pad = std::max(kPadSpacings * spacing, kPadFraction * tri.box().diagonal().norm());
@@ -653,7 +663,7 @@ class Grid {
     }
     for (long node : queue) {
       d[node] = tri.SignedTo(Position(node), face[node]);
-      if (std::abs(d[node]) <= 0.5 * spacing) near_.emplace_back(Position(node), face[node]);
+      if (std::abs(d[node]) <= 0.5 * spacing) near->emplace_back(Position(node), face[node]);
     }
     *exact = static_cast<long>(queue.size());
     for (size_t head = 0; head < queue.size(); ++head) {
@@ -694,8 +704,9 @@ class Grid {
     return true;
   }
 
-  // The point of the spline's valid box nearest x.
-  Vec3 Clamp(const Vec3& x) const { return x.cwiseMax(lo_).cwiseMin(hi_); }
+  // The box where the spline is defined (every coefficient it needs is an interior node's).
+  const Vec3& lo() const { return lo_; }
+  const Vec3& hi() const { return hi_; }
 
   // g and its derivatives up to `order` (1 or 3) at x, which must lie in the valid box.
   void Evaluate(const Vec3& x, int order, Jet* jet) const {
@@ -762,9 +773,6 @@ class Grid {
   }
 
   double spacing() const { return spacing_; }
-  // The nodes within half a spacing of the mesh and their nearest triangles (for the error
-  // measurement; cleared by it).
-  std::vector<std::pair<Vec3, int>>& near() { return near_; }
 
  private:
   long Index(int i, int j, int k) const {
@@ -779,7 +787,6 @@ class Grid {
   Vec3 origin_ = Vec3::Zero(), lo_ = Vec3::Zero(), hi_ = Vec3::Zero();
   int n_[3] = {0, 0, 0};
   std::vector<float> coef_;
-  std::vector<std::pair<Vec3, int>> near_;
 };
 
 // ---------------------------------------------------------------------------------------
@@ -787,8 +794,15 @@ class Grid {
 
 class MeshSurface final : public Surface {
  public:
-  MeshSurface(std::shared_ptr<const Triangles> tri, Grid grid, bool inside)
-      : tri_(std::move(tri)), grid_(std::move(grid)), sign_(inside ? 1.0 : -1.0) {}
+  MeshSurface(std::shared_ptr<const Triangles> tri, std::shared_ptr<const Grid> grid, bool inside,
+              double error = 0.0)
+      : tri_(std::move(tri)), grid_(std::move(grid)), sign_(inside ? 1.0 : -1.0), error_(error) {
+    shell_width_ = kShell * grid_->spacing();
+    shell_lo_ = grid_->lo() + Vec3::Constant(shell_width_);
+    shell_hi_ = grid_->hi() - Vec3::Constant(shell_width_);
+    center_ = tri_->box().center();
+    far_radius_ = 0.5 * tri_->box().sizes().minCoeff();
+  }
 
   SurfaceValue Evaluate(const Vec3& x) const override { return Eval(x, true); }
   double Value(const Vec3& x) const override { return Eval(x, false).h; }
@@ -800,11 +814,12 @@ class MeshSurface final : public Surface {
   /// projection, an upper bound) and zero-set points (those projections, and the
   /// projections of the grid nodes within one spacing of the triangles) to the triangles
   /// (exact). False when a projection does not converge.
-  bool MeasureError() {
+  /// `near`: grid nodes near the triangles with their nearest triangles (Grid::Build).
+  bool MeasureError(const std::vector<std::pair<Vec3, int>>& near) {
     const TriangleMesh& m = tri_->mesh();
     // (point, a triangle it lies on or near): the CGAL query's hint.
     std::vector<std::pair<Vec3, int>> samples;
-    samples.reserve(m.vertices.size() + 2 * m.faces.size() + tri_->edges().size() + grid_.near().size());
+    samples.reserve(m.vertices.size() + 2 * m.faces.size() + tri_->edges().size() + near.size());
     std::vector<int> vertex_face(m.vertices.size(), -1), edge_face(tri_->edges().size(), -1);
     for (size_t f = 0; f < m.faces.size(); ++f) {
       const Vec3i& t = m.faces[f];
@@ -822,9 +837,7 @@ class MeshSurface final : public Surface {
       samples.emplace_back(0.5 * (m.vertices[ends[0]] + m.vertices[ends[1]]), edge_face[e]);
     }
     const size_t on_mesh = samples.size();
-    samples.insert(samples.end(), grid_.near().begin(), grid_.near().end());
-    grid_.near().clear();
-    grid_.near().shrink_to_fit();
+    samples.insert(samples.end(), near.begin(), near.end());
     double error = 0.0;
     for (size_t k = 0; k < samples.size(); ++k) {
       Vec3 q;
@@ -853,8 +866,10 @@ class MeshSurface final : public Surface {
     return false;
   }
 
-  // h, grad h and (when `second`) Hess h. Beyond the spline's box (far from the mesh),
-  // h(x) = h(p) + sign |x - p| with p the box's point nearest x.
+  // h, grad h and (when `second`) Hess h: h_n inside the spline's box, blended over the
+  // box's outer kShell spacings into F = sign (|x - c| - r0) (c the mesh's box centre, r0 half
+  // its smallest extent), which is all there is beyond. In the shell (at least 2 s outside
+  // the mesh's box) both have the sign of the outside, so the blend has it too.
   SurfaceValue Eval(const Vec3& x, bool second) const {
     if (!x.allFinite()) {
       SurfaceValue nan;
@@ -862,17 +877,58 @@ class MeshSurface final : public Surface {
       nan.grad.setConstant(nan.h);
       return nan;
     }
-    const Vec3 p = grid_.Clamp(x);
-    SurfaceValue v = Core(p, second);
-    const Vec3 r = x - p;
-    const double dist = r.norm();
-    if (dist == 0.0) return v;
-    const Vec3 u = r / dist;
-    Mat3 P = Mat3::Zero();  // the axes along which x is inside the box
-    for (int a = 0; a < 3; ++a) P(a, a) = r[a] == 0.0 ? 1.0 : 0.0;
-    v.h += sign_ * dist;
-    v.grad = P * v.grad + sign_ * u;
-    if (second) v.hess = P * v.hess * P + sign_ * (Mat3::Identity() - P - u * u.transpose()) / dist;
+    // w = 1 - prod_a (1 - W(t_a)), t_a the depth into the shell along axis a (0..1).
+    double keep = 1.0;  // prod (1 - W)
+    double W[3], dW[3], ddW[3];
+    for (int a = 0; a < 3; ++a) {
+      const double lo = (shell_lo_[a] - x[a]) / shell_width_, hi = (x[a] - shell_hi_[a]) / shell_width_;
+      const double t = std::min(1.0, std::max({0.0, lo, hi}));
+      const double dt = t <= 0.0 || t >= 1.0 ? 0.0 : (hi > lo ? 1.0 : -1.0) / shell_width_;
+      W[a] = t * t * t * (10.0 + t * (-15.0 + 6.0 * t));
+      dW[a] = 30.0 * t * t * (1.0 - t) * (1.0 - t) * dt;
+      ddW[a] = 60.0 * t * (1.0 - t) * (1.0 - 2.0 * t) * dt * dt;
+      keep *= 1.0 - W[a];
+    }
+    const SurfaceValue far = keep < 1.0 ? Far(x, second) : SurfaceValue();
+    if (keep <= 0.0) return far;
+    const SurfaceValue near = Core(x, second);
+    if (keep >= 1.0) return near;
+    const double w = 1.0 - keep;
+    Vec3 Dw;
+    Mat3 DDw;
+    for (int a = 0; a < 3; ++a) {
+      double others = 1.0;
+      for (int b = 0; b < 3; ++b) others *= b == a ? 1.0 : 1.0 - W[b];
+      Dw[a] = dW[a] * others;
+      DDw(a, a) = ddW[a] * others;
+      for (int b = 0; b < 3; ++b) {
+        if (b == a) continue;
+        const int c = 3 - a - b;
+        DDw(a, b) = -dW[a] * dW[b] * (1.0 - W[c]);
+      }
+    }
+    SurfaceValue v;
+    const double diff = far.h - near.h;
+    v.h = near.h + w * diff;
+    const Vec3 dgrad = far.grad - near.grad;
+    v.grad = near.grad + w * dgrad + diff * Dw;
+    if (second) {
+      v.hess = near.hess + w * (far.hess - near.hess) + Dw * dgrad.transpose() +
+               dgrad * Dw.transpose() + diff * DDw;
+    }
+    return v;
+  }
+
+  SurfaceValue Far(const Vec3& x, bool second) const {
+    SurfaceValue v;
+    const Vec3 r = x - center_;
+    const double rho = r.norm();
+    v.h = sign_ * (rho - far_radius_);
+    if (rho > 0.0) {
+      const Vec3 u = r / rho;
+      v.grad = sign_ * u;
+      if (second) v.hess = sign_ * (Mat3::Identity() - u * u.transpose()) / rho;
+    }
     return v;
   }
 
@@ -880,7 +936,7 @@ class MeshSurface final : public Surface {
   // G / phi only (exact where g = 0, enough for the Newton projection).
   SurfaceValue Core(const Vec3& x, bool second) const {
     Jet jet;
-    grid_.Evaluate(x, second ? 3 : 1, &jet);
+    grid_->Evaluate(x, second ? 3 : 1, &jet);
     const double s = jet.G.squaredNorm();
     double phi, dphi, ddphi;
     if (s >= kPhiKnee) {
@@ -912,8 +968,12 @@ class MeshSurface final : public Surface {
   }
 
   std::shared_ptr<const Triangles> tri_;
-  Grid grid_;
+  std::shared_ptr<const Grid> grid_;
   double sign_;
+  double shell_width_ = 0.0;
+  Vec3 shell_lo_ = Vec3::Zero(), shell_hi_ = Vec3::Zero();  // the shell lies outside these
+  Vec3 center_ = Vec3::Zero();
+  double far_radius_ = 0.0;
   double error_ = 0.0;
 };
 
@@ -929,6 +989,56 @@ double AutomaticSpacing(const Triangles& tri, double smoothing) {
   const double turn = std::max(tri.MaxDihedralTurn(), kMinTurn);
   return std::min(smoothing / (kErrorPerTurn * turn), tri.box().sizes().minCoeff() / 12.0);
 }
+
+// What a build made, shared by every surface built from the same mesh.
+struct Built {
+  std::shared_ptr<const Triangles> tri;
+  std::shared_ptr<const Grid> grid;
+  MeshSurfaceInfo info;
+};
+
+// The bytes a build depends on: the checked triangles, smoothing and the requested spacing
+// (not `inside`, which only signs h).
+std::string CacheKey(const TriangleMesh& m, double smoothing, double spacing) {
+  std::string key;
+  key.reserve(16 + 24 * m.vertices.size() + 12 * m.faces.size());
+  key.append(reinterpret_cast<const char*>(&smoothing), sizeof smoothing);
+  key.append(reinterpret_cast<const char*>(&spacing), sizeof spacing);
+  for (const Vec3& v : m.vertices) key.append(reinterpret_cast<const char*>(v.data()), 3 * sizeof(double));
+  for (const Vec3i& f : m.faces) key.append(reinterpret_cast<const char*>(f.data()), 3 * sizeof(int));
+  return key;
+}
+
+// The last few builds, so that loading the same model again (a server's bundled chamber at
+// every start, the same inline mesh in many requests) does not build it again. A build is
+// deterministic, so a cached one is the one a new build would make.
+class BuildCache {
+ public:
+  static BuildCache& Get() {
+    static BuildCache cache;
+    return cache;
+  }
+  std::shared_ptr<const Built> Find(const std::string& key) {
+    std::lock_guard<std::mutex> lock(mu_);
+    for (auto it = entries_.begin(); it != entries_.end(); ++it) {
+      if (it->first == key) {
+        entries_.splice(entries_.begin(), entries_, it);  // most recent first
+        return entries_.front().second;
+      }
+    }
+    return nullptr;
+  }
+  void Add(const std::string& key, std::shared_ptr<const Built> built) {
+    std::lock_guard<std::mutex> lock(mu_);
+    entries_.emplace_front(key, std::move(built));
+    if (entries_.size() > kEntries) entries_.pop_back();
+  }
+
+ private:
+  static constexpr size_t kEntries = 4;
+  std::mutex mu_;
+  std::list<std::pair<std::string, std::shared_ptr<const Built>>> entries_;
+};
 
 }  // namespace
 
@@ -973,6 +1083,19 @@ bool MakeMeshSurface(const v1::Mesh& mesh, bool inside, bool allow_files,
   }
   Topology topo;
   if (!CheckMesh(tm, origin, &topo, error)) return false;
+
+  // A mesh built before (the same triangles, smoothing and spacing) is taken from the cache.
+  const std::string key = CacheKey(tm, mesh.smoothing(), options.grid_spacing);
+  if (std::shared_ptr<const Built> built = options.use_cache ? BuildCache::Get().Find(key) : nullptr) {
+    if (info) {
+      *info = built->info;
+      info->read_seconds = Seconds(t0);
+      info->build_seconds = 0.0;
+      info->cached = true;
+    }
+    *out = std::make_unique<MeshSurface>(built->tri, built->grid, inside, built->info.approximation_error);
+    return true;
+  }
   auto tri = std::make_shared<const Triangles>(std::move(tm), topo);
   const double read_seconds = Seconds(t0);
 
@@ -982,17 +1105,18 @@ bool MakeMeshSurface(const v1::Mesh& mesh, bool inside, bool allow_files,
                                               : AutomaticSpacing(*tri, smoothing);
   const int attempts = options.grid_spacing > 0.0 ? 1 : kRefinements + 1;
   for (int attempt = 0; attempt < attempts; ++attempt, spacing *= 0.5) {
-    Grid grid;
+    auto grid = std::make_shared<Grid>();
     long nodes = 0, exact = 0;
-    if (!grid.Build(*tri, spacing, &nodes, &exact)) {
+    std::vector<std::pair<Vec3, int>> near;
+    if (!grid->Build(*tri, spacing, &nodes, &exact, &near)) {
       return Fail(error, origin.what + ": smoothing = " + Number(smoothing) +
                              " m is too fine for a mesh " + Number(tri->box().sizes().maxCoeff()) +
                              " m across (a grid of spacing " + Number(spacing) + " m would need " +
                              std::to_string(nodes) + " nodes, more than " +
                              std::to_string(kMaxGridNodes) + "); use a larger surface.mesh.smoothing");
     }
-    auto surface = std::make_unique<MeshSurface>(tri, std::move(grid), inside);
-    if (!surface->MeasureError()) {
+    auto surface = std::make_unique<MeshSurface>(tri, grid, inside);
+    if (!surface->MeasureError(near)) {
       return Fail(error, origin.what + ": the smooth surface could not be built (a point of the "
                                        "mesh does not project onto it: is the mesh "
                                        "self-intersecting, or thinner than " +
@@ -1000,17 +1124,21 @@ bool MakeMeshSurface(const v1::Mesh& mesh, bool inside, bool allow_files,
     }
     const double measured = surface->approximation_error();
     if (measured <= smoothing) {
-      if (info) {
-        info->vertices = static_cast<int>(tri->mesh().vertices.size());
-        info->triangles = static_cast<int>(tri->mesh().faces.size());
-        info->max_dihedral_turn = tri->MaxDihedralTurn();
-        info->grid_spacing = spacing;
-        info->grid_nodes = nodes;
-        info->exact_nodes = exact;
-        info->approximation_error = measured;
-        info->read_seconds = read_seconds;
-        info->build_seconds = Seconds(t0) - read_seconds;
-      }
+      auto built = std::make_shared<Built>();
+      built->tri = tri;
+      built->grid = grid;
+      MeshSurfaceInfo& done = built->info;
+      done.vertices = static_cast<int>(tri->mesh().vertices.size());
+      done.triangles = static_cast<int>(tri->mesh().faces.size());
+      done.max_dihedral_turn = tri->MaxDihedralTurn();
+      done.grid_spacing = spacing;
+      done.grid_nodes = nodes;
+      done.exact_nodes = exact;
+      done.approximation_error = measured;
+      done.read_seconds = read_seconds;
+      done.build_seconds = Seconds(t0) - read_seconds;
+      if (info) *info = done;
+      BuildCache::Get().Add(key, std::move(built));
       *out = std::move(surface);
       return true;
     }

@@ -46,6 +46,8 @@ struct MeshSurfaceOptions {
   double grid_spacing = 0.0;
   /// The most triangles accepted (a server passes its own limit).
   int max_triangles = kMaxMeshTriangles;
+  /// Take a build of the same mesh from the last few (off: always build; benchmarks).
+  bool use_cache = true;
 };
 
 /// What one build did (for benchmarks and the README's numbers).
@@ -59,6 +61,7 @@ struct MeshSurfaceInfo {
   double approximation_error = 0.0;  // (m), as approximation_error()
   double read_seconds = 0.0;         // reading, checking, the AABB tree
   double build_seconds = 0.0;        // the grid, the spline and the error measurement
+  bool cached = false;               // taken from the last few builds (build_seconds 0)
 };
 
 /// Validates `mesh` (field names "surface.mesh.*" in *error, or the file's name) and builds

@@ -19,6 +19,7 @@
 
 #include "model/bundled_models.h"
 #include "model/model_io.h"
+#include "proto/json.h"
 #include "server/service.h"
 
 namespace cathplan::server {
@@ -54,12 +55,16 @@ bool LoadModels(const ServerOptions& options, ModelStore* store, std::string* er
     v1::Model proto;
     Model model;
     std::string why;
-    if (!ParseModelJson(bundled.json, &proto, &model, &why)) {
+    if (!proto::ParseJson(bundled.json, &proto, &why)) {
       *error = std::string("bundled model ") + bundled.name + ": " + why;
       return false;
     }
     // A bundled model over this server's limits is not offered (its id would bypass them).
     if (!ModelLimitError(options, proto, "model").empty()) continue;
+    if (!ModelFromProto(proto, &model, &why)) {
+      *error = std::string("bundled model ") + bundled.name + ": " + why;
+      return false;
+    }
     if (!AddModel(store, proto, std::move(model), bundled.name, std::string("bundled model ") + bundled.name, error)) {
       return false;
     }
@@ -88,13 +93,22 @@ bool LoadModels(const ServerOptions& options, ModelStore* store, std::string* er
     v1::Model proto;
     Model model;
     std::string why;
-    if (!ParseModelJson(text.str(), &proto, &model, &why)) {
+    // A model file of DIR may name a mesh file: read relative to DIR and confined to it.
+    ModelSource source;
+    source.allow_files = true;
+    source.base_dir = options.models_dir;
+    source.max_mesh_triangles = options.max_mesh_triangles;
+    if (!proto::ParseJson(text.str(), &proto, &why)) {
       *error = file.string() + ": " + why;
       return false;
     }
     const std::string over = ModelLimitError(options, proto, "model");
     if (!over.empty()) {
       *error = file.string() + ": " + over;
+      return false;
+    }
+    if (!ModelFromProto(proto, &model, &why, source)) {
+      *error = file.string() + ": " + why;
       return false;
     }
     if (!AddModel(store, proto, std::move(model), file.stem().string(), file.string(), error)) return false;

@@ -15,7 +15,8 @@ bool ServerOptions::IsValid(std::string* why) const {
   if (!positive(max_joints, "--max-joints") || !positive(max_actuators, "--max-actuators") ||
       !positive(max_forces, "--max-forces") || !positive(max_via_points, "--max-via-points") ||
       !positive(max_steps, "--max-steps") || !positive(max_batch, "--max-batch") ||
-      !positive(max_models, "--max-models") || !positive(plan_progress_every, "--plan-progress-every")) {
+      !positive(max_models, "--max-models") || !positive(plan_progress_every, "--plan-progress-every") ||
+      !positive(max_mesh_triangles, "--max-mesh-triangles")) {
     return false;
   }
   if (max_message_bytes < 1024) {
@@ -60,6 +61,21 @@ std::string ModelLimitError(const ServerOptions& o, const v1::Model& model, cons
     return over("actuators", model.actuators_size(), o.max_actuators, "--max-actuators");
   }
   if (model.forces_size() > o.max_forces) return over("forces", model.forces_size(), o.max_forces, "--max-forces");
+  if (model.surface().has_mesh()) {
+    const v1::Mesh& mesh = model.surface().mesh();
+    const std::string at = field + ".surface.mesh.";
+    if (mesh.faces_size() / 3 > o.max_mesh_triangles) {
+      return at + "faces has " + std::to_string(mesh.faces_size() / 3) +
+             " triangles, more than this server's limit of " + std::to_string(o.max_mesh_triangles) +
+             " (--max-mesh-triangles)";
+    }
+    // A closed mesh has about half as many vertices as triangles; three times is generous.
+    if (mesh.vertices_size() / 3 > 3 * o.max_mesh_triangles) {
+      return at + "vertices has " + std::to_string(mesh.vertices_size() / 3) +
+             " vertices, more than this server's limit of 3 x " + std::to_string(o.max_mesh_triangles) +
+             " (--max-mesh-triangles)";
+    }
+  }
   return {};
 }
 

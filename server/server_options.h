@@ -29,6 +29,9 @@ struct ServerOptions {
   int max_via_points = 10000;
   int max_steps = 20000;           // PlanRequest.max_steps; 0 there reads as min(5000, this)
   int max_batch = 10000;           // EquilibriumBatchRequest.currents
+  /// Triangles of a surface mesh (inline in a request, or a preloaded model's file): a mesh
+  /// is rebuilt as a smooth surface every time a model is validated (README § Meshes).
+  int max_mesh_triangles = 20000;
   int max_message_bytes = 16 << 20;  // received and sent, each message
 
   // Server-wide.
@@ -57,7 +60,8 @@ struct ServerOptions {
 bool IsLoopback(const std::string& listen);
 
 /// Empty when `model` is within the per-request limits; otherwise which count is over
-/// which limit, the count named `field`.joints (.links, .actuators, .forces).
+/// which limit, the count named `field`.joints (.links, .actuators, .forces,
+/// .surface.mesh.faces, .surface.mesh.vertices).
 std::string ModelLimitError(const ServerOptions& options, const v1::Model& model,
                             const std::string& field);
 

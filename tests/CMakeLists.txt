@@ -4,6 +4,8 @@ include(GoogleTest)
 
 add_library(cathplan_test_fixtures INTERFACE)
 target_include_directories(cathplan_test_fixtures INTERFACE ${PROJECT_SOURCE_DIR})
+# Tests that read the repository's own files (models/chamber.obj) find them here.
+target_compile_definitions(cathplan_test_fixtures INTERFACE CATHPLAN_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 function(cathplan_test name)
   cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})

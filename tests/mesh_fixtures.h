@@ -67,12 +67,13 @@ inline TriMesh Icosphere(int level) {
   return m;
 }
 
-/// An icosphere mapped onto the ellipsoid with semi-axes `radii` (m) along x, y, z about
-/// `center`: every vertex lies on the ellipsoid.
+/// An icosphere mapped onto the ellipsoid |diag(radii)^-1 R^T (x - center)| = 1 (radii in m,
+/// R maps the ellipsoid's axes to space): every vertex lies on the ellipsoid.
 inline TriMesh EllipsoidMesh(int level, const Eigen::Vector3d& radii,
-                             const Eigen::Vector3d& center = Eigen::Vector3d::Zero()) {
+                             const Eigen::Vector3d& center = Eigen::Vector3d::Zero(),
+                             const Eigen::Matrix3d& R = Eigen::Matrix3d::Identity()) {
   TriMesh m = Icosphere(level);
-  for (auto& v : m.vertices) v = center + radii.cwiseProduct(v);
+  for (auto& v : m.vertices) v = center + R * radii.cwiseProduct(v);
   return m;
 }
 
