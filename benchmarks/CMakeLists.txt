@@ -1,4 +1,5 @@
-# Google Benchmark programs. Run with --benchmark_repetitions=5 for medians, e.g.
+# Google Benchmark programs (cathplan_bench_equilibrium, cathplan_bench_planner,
+# cathplan_bench_mesh). Run with --benchmark_repetitions=5 for medians, e.g.
 #   build/benchmarks/cathplan_bench_equilibrium --benchmark_repetitions=5 \
 #       --benchmark_report_aggregates_only=true
 # (The harness of `cathplan bench` is benchmarks/harness/, built with the command line.)
@@ -9,3 +10,8 @@ target_link_libraries(cathplan_bench_equilibrium PRIVATE cathplan::kkt benchmark
 add_executable(cathplan_bench_planner planner_bench.cc)
 cathplan_target(cathplan_bench_planner)
 target_link_libraries(cathplan_bench_planner PRIVATE cathplan::planner benchmark::benchmark)
+
+# The mesh surface: construction, evaluation, an equilibrium on the bundled chamber.
+add_executable(cathplan_bench_mesh mesh_bench.cc)
+cathplan_target(cathplan_bench_mesh)
+target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::benchmark)

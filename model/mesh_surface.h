@@ -15,9 +15,12 @@
 //         where d is smooth, a smoothing of it over about s where the mesh bends at an edge;
 //   h(x)  = sigma_free g / phi(|grad g|^2), phi = sqrt where |grad g| >= 1/2 (everywhere
 //         near the surface: there |grad h| = 1 exactly on g = 0) and a positive C^2
-//         continuation of it below (near the medial axis, far from the surface). h is C^3 in
-//         the grid's box, which reaches max(8 s, a tenth of the mesh's diagonal) beyond the
-//         mesh; beyond the box h(x) = h(p) + sigma_free |x - p|, p the box's nearest point.
+//         continuation of it below (near the medial axis, far from the surface): C^3 (C^2
+//         at that knee). The grid's box reaches max(10 s, a tenth of the mesh's diagonal)
+//         beyond the mesh's box; over its outer 4 s (at least 2 s away from the mesh's box) h
+//         is blended (C^2, smootherstep) into sigma_free (|x - c| - r0), c the mesh box's
+//         centre and r0 half its smallest extent, which is h beyond: finite, of the right
+//         sign, growing away from the mesh, so that Project() and the solvers come back.
 // sigma_free = +1 when the free side is inside the solid (`inside`), -1 outside.
 // approximation_error() is measured after the build: the largest distance found between
 // the zero set and the triangles (MeshSurfaceInfo; README § Meshes).

@@ -35,7 +35,8 @@ if ! echo 'extern "C" int LLVMFuzzerTestOneInput(const char*, unsigned long) { r
 fi
 
 BIN="$BUILD/model_fuzzer"
-SOURCES=(model/model_io.cc model/kinematics.cc proto/json.cc tests/fuzz/model_fuzzer.cc)
+SOURCES=(model/model_io.cc model/kinematics.cc model/surface.cc model/mesh_surface.cc proto/json.cc
+         tests/fuzz/model_fuzzer.cc)
 stale=0
 [ -x "$BIN" ] || stale=1
 for f in "${SOURCES[@]}" proto/cathplan/v1/cathplan.proto model/*.h proto/json.h scripts/fuzz.sh; do
@@ -57,7 +58,7 @@ CC
   FLAGS=(-std=c++17 -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined
          -I"$ROOT" -I"$BUILD/gen" -isystem /usr/include/eigen3 -DNDEBUG)
   "$CXX" "${FLAGS[@]}" "${SOURCES[@]/#/$ROOT/}" "$BUILD/gen/cathplan/v1/cathplan.pb.cc" \
-    "$BUILD/gen/bundled_models.cc" -lprotobuf -lpthread -o "$BIN.tmp"
+    "$BUILD/gen/bundled_models.cc" -lprotobuf -lassimp -lpthread -o "$BIN.tmp"
   mv "$BIN.tmp" "$BIN"
 fi
 

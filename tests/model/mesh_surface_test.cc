@@ -11,6 +11,7 @@
 #include <map>
 #include <random>
 
+#include "kkt/solve.h"
 #include "model/mesh_surface.h"
 #include "proto/json.h"
 #include "tests/fixtures.h"
@@ -643,11 +644,14 @@ TEST(Chamber, TheCatheterHangsInsideAboveItsChartOrigin) {
   EXPECT_LE(std::abs(model.surface->Value(model.chart->origin)), 1e-12);
   EXPECT_GT(model.chart->normal.z(), 0.9);
   // With no current the tip hangs inside, a few millimetres above the floor.
-  Data data(model);
-  VectorXd theta = VectorXd::Zero(model.num_dofs());
-  ForwardKinematics(model, theta, data);
-  const double h_tip = model.surface->Value(data.tip);
-  EXPECT_LT(h_tip, -1e-3);
+  const EquilibriumResult rest =
+      SolveEquilibrium(model, VectorXd::Zero(6), VectorXd::Zero(model.num_dofs()), EquilibriumOptions());
+  ASSERT_EQ(rest.status, Status::kOk) << rest.message;
+  EXPECT_FALSE(rest.in_contact);
+  EXPECT_LT(rest.contact_gap, -1e-3);
+  EXPECT_GT(rest.contact_gap, -6e-3);
+  std::printf("[ measured ] chamber-catheter at rest: tip %.1f mm from the wall, %.1f mm above the "
+              "chart's origin\n", -1e3 * rest.contact_gap, 1e3 * model.chart->normal.dot(rest.tip - model.chart->origin));
 }
 
 }  // namespace

@@ -6,6 +6,7 @@
 #include <limits>
 #include <thread>
 
+#include "tests/mesh_fixtures.h"
 #include "tests/server/server_fixture.h"
 
 namespace cathplan::testing {
@@ -71,7 +72,7 @@ class BadRequests : public ::testing::Test {
   }
   static server::ServerOptions SmallOptions() {
     server::ServerOptions o = TestOptions();
-    o.max_models = 2;  // paper-catheter and one more
+    o.max_models = 3;  // paper-catheter, chamber-catheter and one more
     o.max_message_bytes = 8 << 10;
     return o;
   }
@@ -165,6 +166,38 @@ TEST_F(BadRequests, EachGetsItsStatusAndTheServerStillServes) {
       {"over-limit actuators: 17 > 16", "PutModel", StatusCode::INVALID_ARGUMENT,
        "model.actuators has 17 entries, more than this server's limit of 16",
        [&] { return c.PutModel(Rod(4, 17), &id); }},
+      {"a mesh file in a request (no request reads a file)", "Equilibrium", StatusCode::INVALID_ARGUMENT,
+       "model.surface.mesh.file cannot be read here: a model sent to the server must carry its mesh inline "
+       "(send surface.mesh.vertices and surface.mesh.faces instead of a file)",
+       [&] {
+         return c.Equilibrium(Inline(WithModel([](v1::Model* m) {
+                                auto* mesh = m->mutable_surface()->mutable_mesh();
+                                mesh->set_file("/etc/passwd.obj");
+                                mesh->set_smoothing(1e-4);
+                              })),
+                              &eq);
+       }},
+      {"over-limit mesh: 20001 > 20000 triangles", "PutModel", StatusCode::INVALID_ARGUMENT,
+       "model.surface.mesh.faces has 20001 triangles, more than this server's limit of 20000 (--max-mesh-triangles)",
+       [&] {
+         return c.PutModel(WithModel([](v1::Model* m) {
+                             auto* mesh = m->mutable_surface()->mutable_mesh();
+                             for (int k = 0; k < 12; ++k) mesh->add_vertices(0.01 * (k % 3));
+                             for (int k = 0; k < 3 * 20001; ++k) mesh->add_faces(k % 4);
+                             mesh->set_smoothing(1e-4);
+                           }),
+                           &id);
+       }},
+      {"an open mesh (a box less a face)", "PutModel", StatusCode::INVALID_ARGUMENT,
+       "model.surface.mesh: 3 open edges (the mesh is not closed), e.g. between vertices 3 and 5",
+       [&] {
+         return c.PutModel(WithModel([](v1::Model* m) {
+                             TriMesh box = BoxMesh(Eigen::Vector3d(-0.05, -0.05, -0.12), Eigen::Vector3d(0.05, 0.1, -0.1));
+                             box.faces.pop_back();
+                             *m->mutable_surface()->mutable_mesh() = box.ToProto(1e-3);
+                           }),
+                           &id);
+       }},
       {"empty via points", "Plan", StatusCode::INVALID_ARGUMENT, "via_points must not be empty",
        [&] {
          v1::PlanRequest r = CirclePlanRequest();
@@ -229,8 +262,8 @@ TEST_F(BadRequests, EachGetsItsStatusAndTheServerStillServes) {
       {"an answer over the message limit (server with 8 KiB)", "Plan", StatusCode::RESOURCE_EXHAUSTED,
        "more than this server's limit of 8192 (--max-message-bytes)",
        [&] { return small_.client->Plan(CirclePlanRequest(), &plan); }},
-      {"more models than --max-models (server with 2)", "PutModel", StatusCode::RESOURCE_EXHAUSTED,
-       "holds its limit of 2 models",
+      {"more models than --max-models (server with 3)", "PutModel", StatusCode::RESOURCE_EXHAUSTED,
+       "holds its limit of 3 models",
        [&] {
          grpc::Status s = small_.client->PutModel(RichProto(3), &id);
          if (!s.ok()) return s;

@@ -311,7 +311,7 @@ TEST(ServerEndToEnd, ModelsDirIsPreloadedUnderFileNames) {
     v1::Model got;
     ASSERT_TRUE(t.client->GetModel("rich", &got).ok());
     EXPECT_EQ(got.SerializeAsString(), RichProto(4).SerializeAsString());
-    EXPECT_EQ(t.server->models().size(), 2);  // paper-catheter and rich
+    EXPECT_EQ(t.server->models().size(), 3);  // paper-catheter, chamber-catheter and rich
   }
   // A bad file is a start-up error that names it.
   std::ofstream(dir / "broken.json") << R"({"name": "x", "links": [{"length": -1}]})";
@@ -319,6 +319,41 @@ TEST(ServerEndToEnd, ModelsDirIsPreloadedUnderFileNames) {
   EXPECT_EQ(server::Server::Start(options, &error), nullptr);
   EXPECT_NE(error.find("broken.json"), std::string::npos) << error;
   EXPECT_NE(error.find("base is required"), std::string::npos) << error;
+  fs::remove_all(dir);
+}
+
+TEST(ServerEndToEnd, ModelsDirReadsMeshFilesThereAndOnlyThere) {
+  // A model file of --models DIR may name a mesh file, read relative to DIR; one that
+  // reaches out of DIR is a start-up error that names it.
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / ("cathplan-mesh-models-" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  std::ofstream(dir / "box.obj") << "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0.1 0.1 0\nv 0 0 0.02\nv 0.1 0 0.02\n"
+                                    "v 0 0.1 0.02\nv 0.1 0.1 0.02\nf 1 3 4 2\nf 5 6 8 7\nf 1 2 6 5\nf 3 7 8 4\n"
+                                    "f 1 5 7 3\nf 2 4 8 6\n";
+  v1::Model rod = RichProto(4);
+  rod.mutable_surface()->Clear();
+  rod.mutable_surface()->mutable_mesh()->set_file("box.obj");  // a slab 4 cm below the rod's base
+  rod.mutable_surface()->mutable_mesh()->set_smoothing(2e-3);
+  SetVec(rod.mutable_base()->mutable_position(), {0.05, 0.05, 0.06});
+  std::ofstream(dir / "on-box.json") << proto::PrintJson(rod);
+  server::ServerOptions options = TestOptions();
+  options.models_dir = dir.string();
+  {
+    TestServer t(options);
+    v1::Model got;
+    ASSERT_TRUE(t.client->GetModel("on-box", &got).ok());
+    EXPECT_EQ(got.surface().mesh().file(), "box.obj");
+    v1::Equilibrium eq;
+    v1::EquilibriumRequest request = EquilibriumRequestFor("on-box", {0, 0, 0, 0, 0, 0});
+    ASSERT_TRUE(t.client->Equilibrium(request, &eq).ok());
+  }
+  rod.mutable_surface()->mutable_mesh()->set_file("../box.obj");
+  std::ofstream(dir / "outside.json") << proto::PrintJson(rod);
+  std::string error;
+  EXPECT_EQ(server::Server::Start(options, &error), nullptr);
+  EXPECT_NE(error.find("outside.json"), std::string::npos) << error;
+  EXPECT_NE(error.find("must stay inside the model file's folder"), std::string::npos) << error;
   fs::remove_all(dir);
 }
 
