@@ -16,7 +16,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <deque>
 #include <limits>
 #include <list>
 #include <map>
@@ -96,6 +95,9 @@ std::string Lower(std::string s) {
 // its folder) and reads it whole, with the size cap.
 bool ReadConfined(const std::string& file, const std::string& base_dir, const Origin& origin,
                   std::string* bytes, std::string* error) {
+  if (file.find('\0') != std::string::npos) {
+    return Fail(error, origin.what + " must not contain a NUL character");
+  }
   if (file[0] == '/') {
     return Fail(error, origin.what + " must be a path relative to the model file's folder "
                                      "(not an absolute path)");
@@ -587,9 +589,10 @@ struct Jet {
 // from outside, so that the nodes beyond take their sign from their neighbours.
 constexpr double kExactBand = 3.0;
 // The grid reaches this far beyond the mesh's box: the larger of so many spacings and so
-// much of its diagonal. The spline is defined to within 4 spacings of the grid's edge, and
-// blended into the far field over the kShell spacings inside that: the band where h is the
-// normalised spline reaches at least kPadSpacings - 4 - kShell spacings beyond the mesh's box.
+// much of its diagonal. The spline is defined up to 3 (low side) or 4 to 5 (high side)
+// spacings from the grid's edge, and blended into the far field over the kShell spacings
+// inside that: h is the normalised spline alone to at least kPadSpacings - 4 - kShell = 2
+// spacings beyond the mesh's box.
 constexpr double kPadSpacings = 10.0;
 constexpr double kPadFraction = 0.1;
 constexpr double kShell = 4.0;
