@@ -11,6 +11,7 @@ PACKAGES=(
   gnuplot-nox
   python3-numpy python3-scipy python3-grpcio python3-protobuf grpc-proto protobuf-compiler-grpc
   clang libclang-rt-14-dev
+  libssl-dev openssl
 )
 
 missing=()

@@ -1,9 +1,12 @@
 # `cathplan serve`: the gRPC service cathplan.v1.CatheterPlanner with health checking and
 # reflection (server.h), its limits, the model store, and the programs built on it.
-add_library(cathplan_server server.cc service.cc model_store.cc server_options.cc)
+# OpenSSL (libcrypto): SHA-256 and CRYPTO_memcmp for the tokens, X.509 checks of the TLS files.
+find_package(OpenSSL REQUIRED)
+add_library(cathplan_server server.cc service.cc model_store.cc server_options.cc access.cc tls.cc)
 add_library(cathplan::server ALIAS cathplan_server)
 cathplan_target(cathplan_server)
-target_link_libraries(cathplan_server PUBLIC cathplan::planner gRPC::grpc++ PRIVATE gRPC::grpc++_reflection)
+target_link_libraries(cathplan_server PUBLIC cathplan::planner gRPC::grpc++
+                      PRIVATE gRPC::grpc++_reflection OpenSSL::Crypto)
 
 # The server as a program of its own (the same as `cathplan serve`), for tests and benchmarks.
 add_executable(cathplan_test_server test_server_main.cc)
@@ -14,6 +17,7 @@ target_link_libraries(cathplan_test_server PRIVATE cathplan::server CLI11::CLI11
 add_executable(cathplan_load load_main.cc)
 cathplan_target(cathplan_load)
 target_link_libraries(cathplan_load PRIVATE cathplan::server cathplan::client CLI11::CLI11)
+target_compile_definitions(cathplan_load PRIVATE CATHPLAN_MAKE_CERTS="${PROJECT_SOURCE_DIR}/scripts/make-certs.sh")
 
 # End-to-end tests (tests/server/): they need the server and the clients, so they are
 # built here rather than by tests/CMakeLists.txt's *_test.cc glob (hence their names).
@@ -22,13 +26,15 @@ if(CATHPLAN_BUILD_TESTS)
   find_package(GTest REQUIRED)
   include(GoogleTest)
   set(_tests ${PROJECT_SOURCE_DIR}/tests/server)
-  foreach(name server_e2e server_bad_requests server_concurrency)
+  foreach(name server_e2e server_bad_requests server_concurrency server_security)
     add_executable(${name}_tests ${_tests}/${name}.cc)
     cathplan_target(${name}_tests)
     target_link_libraries(${name}_tests PRIVATE cathplan::server cathplan::client cathplan_grpc_health
                           GTest::gtest_main)
-    target_compile_definitions(${name}_tests PRIVATE CATHPLAN_CLI="$<TARGET_FILE:cathplan>")
-    add_dependencies(${name}_tests cathplan)
+    target_compile_definitions(${name}_tests PRIVATE CATHPLAN_CLI="$<TARGET_FILE:cathplan>"
+      CATHPLAN_TEST_SERVER="$<TARGET_FILE:cathplan_test_server>"
+      CATHPLAN_MAKE_CERTS="${PROJECT_SOURCE_DIR}/scripts/make-certs.sh")
+    add_dependencies(${name}_tests cathplan cathplan_test_server)
     gtest_discover_tests(${name}_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
   endforeach()
 endif()

@@ -1,12 +1,16 @@
 // cathplan_load: the server's load benchmark on loopback. Equilibrium queries a second and
 // p50 / p99 latency with 1, 2 and 8 client threads, single (warm and cold) and batched.
 //
-//   cathplan_load [--server HOST:PORT] [--seconds 2] [--threads 1,2,8] [--batch 1000]
-//                 [--workloads warm,cold,batch] [--repeat 3]
+//   cathplan_load [--server HOST:PORT [--tls-ca ... --token-file ...]] [--seconds 2]
+//                 [--threads 1,2,8] [--batch 1000] [--workloads warm,cold,batch] [--repeat 3]
+//                 [--security plain,tls,mtls]
 //
 // Without --server it starts a server in this process on an ephemeral loopback port
 // (request logging off), so that client and server share the machine's cores, as they
-// would on one host. Each client thread has its own connection and walks the bundled
+// would on one host; --security starts one such server for each of: plain (no TLS, no
+// tokens), tls (TLS and tokens), mtls (mutual TLS and tokens), with certificates and
+// tokens from scripts/make-certs.sh, and measures each row on each in turn (interleaved
+// within every repeat), with the ratio of each to plain's requests/s. Each client thread has its own connection and walks the bundled
 // catheter, pressed onto its plane, along a smooth path of currents:
 //   warm:  one Equilibrium a request, started from the previous answer's theta;
 //   cold:  one Equilibrium a request from the straight catheter;
@@ -19,6 +23,8 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <filesystem>
 #include <iostream>
 #include <thread>
 
@@ -26,6 +32,7 @@
 #include <grpcpp/grpcpp.h>
 
 #include "clients/cpp/client.h"
+#include "clients/cpp/connect_flags.h"
 #include "server/server.h"
 
 namespace cathplan {
@@ -46,11 +53,49 @@ std::vector<double> Currents(long k, double phase) {
   return {0.3 + 0.03 * std::sin(t), 0.03 * std::cos(t), 0.0, 0.3 + 0.02 * std::sin(1.3 * t), 0.0, 0.0};
 }
 
-std::unique_ptr<client::Client> Connect(const std::string& target) {
+// A server to load, and how to reach it.
+struct Target {
+  std::string name;  // plain, tls, mtls, or "server"
+  std::string address;
+  client::ConnectOptions options;
+  std::unique_ptr<server::Server> in_process;
+};
+
+std::unique_ptr<client::Client> Connect(const Target& target) {
+  std::shared_ptr<grpc::ChannelCredentials> credentials;
   grpc::ChannelArguments args;
-  args.SetMaxReceiveMessageSize(client::kDefaultMaxMessageBytes);
+  std::string error;
+  if (!client::Client::ChannelSetup(target.options, &credentials, &args, &error)) {
+    std::fprintf(stderr, "cathplan_load: %s\n", error.c_str());
+    std::exit(2);
+  }
   args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);  // a connection of its own
-  return std::make_unique<client::Client>(grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args));
+  return std::make_unique<client::Client>(grpc::CreateCustomChannel(target.address, credentials, args),
+                                          target.options.token);
+}
+
+// One in-process server of a --security mode; the certificates and tokens in `pki`.
+bool StartTarget(const std::string& mode, const std::string& pki, Target* t, std::string* error) {
+  server::ServerOptions options;
+  options.listen = "127.0.0.1:0";
+  options.log_requests = false;
+  t->name = mode;
+  if (mode != "plain") {
+    options.tls_cert = pki + "/server.pem";
+    options.tls_key = pki + "/server.key";
+    options.token_file = pki + "/tokens";
+    t->options.tls_ca = pki + "/ca.pem";
+    if (!client::ReadTokenFile(pki + "/query.token", &t->options.token, error)) return false;
+  }
+  if (mode == "mtls") {
+    options.tls_client_ca = pki + "/ca.pem";
+    t->options.tls_cert = pki + "/client.pem";
+    t->options.tls_key = pki + "/client.key";
+  }
+  t->in_process = server::Server::Start(options, error);
+  if (!t->in_process) return false;
+  t->address = t->in_process->address();
+  return true;
 }
 
 double Percentile(std::vector<double>& v, double q) {
@@ -60,7 +105,7 @@ double Percentile(std::vector<double>& v, double q) {
   return v[i];
 }
 
-Result Run(const std::string& target, const std::string& workload, int threads, double seconds, int batch) {
+Result Run(const Target& target, const std::string& workload, int threads, double seconds, int batch) {
   std::vector<std::vector<double>> latencies(threads);
   std::vector<long> errors(threads, 0), equilibria(threads, 0);
   std::atomic<bool> go{false}, stop{false};
@@ -69,7 +114,7 @@ Result Run(const std::string& target, const std::string& workload, int threads, 
   for (int k = 0; k < threads; ++k) {
     pool.emplace_back([&, k] {
       auto c = Connect(target);
-      c->WaitForConnected(std::chrono::seconds(5));
+      if (!c->WaitForConnected(std::chrono::seconds(5))) ++errors[k];
       const double phase = 0.7 * k;
       long step = 0;
       v1::EquilibriumRequest request;
@@ -144,55 +189,108 @@ double Median(std::vector<double> v) {
 int main(int argc, char** argv) {
   using namespace cathplan;
   CLI::App app{"cathplan_load: equilibrium queries/s and latency against a cathplan server on loopback"};
-  std::string target;
+  std::string server_address;
   double seconds = 2.0;
   std::vector<int> thread_counts = {1, 2, 8};
   std::vector<std::string> workloads = {"warm", "cold", "batch"};
+  std::vector<std::string> security = {"plain"};
   int batch = 1000, repeat = 1;
-  app.add_option("--server", target, "host:port of a running server; none: start one in this process");
+  client::ConnectFlags connect;
+  app.add_option("--server", server_address, "host:port of a running server; none: start one in this process");
+  client::AddConnectFlags(&app, &connect);
   app.add_option("--seconds", seconds, "measuring time of each run (s)")->capture_default_str()->check(CLI::PositiveNumber);
   app.add_option("--threads", thread_counts, "client thread counts")->delimiter(',')->check(CLI::Range(1, 256));
   app.add_option("--workloads", workloads, "warm, cold, batch")->delimiter(',')->check(CLI::IsMember({"warm", "cold", "batch"}));
   app.add_option("--batch", batch, "current vectors per EquilibriumBatch")->capture_default_str()->check(CLI::Range(1, 10000));
   app.add_option("--repeat", repeat, "runs of each row; the table shows medians")->capture_default_str()->check(CLI::Range(1, 99));
+  app.add_option("--security", security, "in-process servers to compare: plain, tls (TLS + tokens), mtls (mutual TLS + tokens)")
+      ->delimiter(',')->check(CLI::IsMember({"plain", "tls", "mtls"}))->excludes("--server");
   CLI11_PARSE(app, argc, argv);
 
-  std::unique_ptr<server::Server> in_process;
-  if (target.empty()) {
-    server::ServerOptions options;
-    options.listen = "127.0.0.1:0";
-    options.log_requests = false;
-    std::string error;
-    in_process = server::Server::Start(options, &error);
-    if (!in_process) {
+  std::vector<Target> targets;
+  std::string error, pki_dir;
+  if (!server_address.empty()) {
+    Target t;
+    t.name = "server";
+    t.address = server_address;
+    if (!connect.Resolve(&error)) {
       std::cerr << "cathplan_load: " << error << "\n";
       return 2;
     }
-    target = in_process->address();
+    t.options = connect.options;
+    targets.push_back(std::move(t));
+  } else {
+    std::string pki;
+    if (std::find(security.begin(), security.end(), "plain") == security.end() || security.size() > 1) {
+      char dir[] = "/tmp/cathplan-load-XXXXXX";
+      if (::mkdtemp(dir) == nullptr) {
+        std::cerr << "cathplan_load: cannot make a temporary directory\n";
+        return 2;
+      }
+      pki = dir;
+      const std::string command = "bash '" CATHPLAN_MAKE_CERTS "' '" + pki + "' 2>/dev/null";
+      if (std::system(command.c_str()) != 0) {
+        std::cerr << "cathplan_load: " << command << " failed (is openssl installed?)\n";
+        return 2;
+      }
+    }
+    for (const std::string& mode : security) {
+      Target t;
+      if (!StartTarget(mode, pki, &t, &error)) {
+        std::cerr << "cathplan_load: " << mode << ": " << error << "\n";
+        return 2;
+      }
+      targets.push_back(std::move(t));
+    }
+    pki_dir = pki;
   }
-  std::fprintf(stderr, "cathplan_load: %s, %.1f s a run, %d run(s) a row, %u hardware threads\n",
-               target.c_str(), seconds, repeat, std::thread::hardware_concurrency());
-  std::printf("| workload | client threads | requests/s | equilibria/s | p50 (ms) | p99 (ms) | errors |\n");
-  std::printf("|---|---|---|---|---|---|---|\n");
+  for (const Target& t : targets) {
+    std::fprintf(stderr, "cathplan_load: %s: %s, %.1f s a run, %d run(s) a row, %u hardware threads\n", t.name.c_str(),
+                 t.address.c_str(), seconds, repeat, std::thread::hardware_concurrency());
+  }
+  const bool compare = targets.size() > 1;
+  std::printf("| workload | client threads |%s requests/s | equilibria/s | p50 (ms) | p99 (ms) | errors |%s\n",
+              compare ? " security |" : "", compare ? " vs plain |" : "");
+  std::printf("|---|---|%s---|---|---|---|---|%s\n", compare ? "---|" : "", compare ? "---|" : "");
   long total_errors = 0;
   for (const std::string& workload : workloads) {
     for (int threads : thread_counts) {
-      std::vector<double> qps, eqps, p50, p99;
-      long errors = 0;
+      const size_t n = targets.size();
+      std::vector<std::vector<double>> qps(n), eqps(n), p50(n), p99(n);
+      std::vector<long> errors(n, 0);
       for (int i = 0; i < repeat; ++i) {
-        const Result r = Run(target, workload, threads, seconds, batch);
-        qps.push_back(r.queries_per_second);
-        eqps.push_back(r.equilibria_per_second);
-        p50.push_back(r.p50_ms);
-        p99.push_back(r.p99_ms);
-        errors += r.errors;
+        for (size_t k = 0; k < n; ++k) {  // interleaved: each mode sees the same machine load
+          const Result r = Run(targets[k], workload, threads, seconds, batch);
+          qps[k].push_back(r.queries_per_second);
+          eqps[k].push_back(r.equilibria_per_second);
+          p50[k].push_back(r.p50_ms);
+          p99[k].push_back(r.p99_ms);
+          errors[k] += r.errors;
+        }
       }
-      total_errors += errors;
-      const std::string name = workload == "batch" ? "batch of " + std::to_string(batch) : workload + " single";
-      std::printf("| %s | %d | %.0f | %.0f | %.3f | %.3f | %ld |\n", name.c_str(), threads, Median(qps),
-                  Median(eqps), Median(p50), Median(p99), errors);
+      double plain_qps = 0.0;
+      for (size_t k = 0; k < n; ++k) {
+        if (targets[k].name == "plain") plain_qps = Median(qps[k]);
+      }
+      for (size_t k = 0; k < n; ++k) {
+        total_errors += errors[k];
+        const std::string name = workload == "batch" ? "batch of " + std::to_string(batch) : workload + " single";
+        std::string security_column, ratio_column;
+        if (compare) {
+          security_column = " " + targets[k].name + " |";
+          char ratio[32] = " - |";
+          if (plain_qps > 0.0) std::snprintf(ratio, sizeof ratio, " %.2f |", Median(qps[k]) / plain_qps);
+          ratio_column = ratio;
+        }
+        std::printf("| %s | %d |%s %.0f | %.0f | %.3f | %.3f | %ld |%s\n", name.c_str(), threads, security_column.c_str(),
+                    Median(qps[k]), Median(eqps[k]), Median(p50[k]), Median(p99[k]), errors[k], ratio_column.c_str());
+      }
       std::fflush(stdout);
     }
+  }
+  if (!pki_dir.empty()) {
+    std::error_code ec;
+    std::filesystem::remove_all(pki_dir, ec);
   }
   return total_errors == 0 ? 0 : 1;
 }

@@ -25,7 +25,20 @@ inline void AddServeFlags(CLI::App* cmd, ServerOptions* o) {
   cmd->add_option("--deadline", o->default_deadline_seconds, "longest a request may run (s), unless its client set an earlier deadline")->capture_default_str();
   cmd->add_option("--shutdown-grace", o->shutdown_grace_seconds, "on SIGINT/SIGTERM, how long in-flight requests may still run (s)")->capture_default_str();
   cmd->add_option("--plan-progress-every", o->plan_progress_every, "a PlanProgress update every this many plan steps")->capture_default_str();
-  cmd->add_flag("!--quiet", o->log_requests, "no log line per request");
+  cmd->add_flag("!--quiet", o->log_requests, "no log line per request (refused calls are logged still)");
+  cmd->add_option("--tls-cert", o->tls_cert, "PEM certificate (chain) of the server: TLS only (SIGHUP re-reads it)")
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--tls-key", o->tls_key, "PEM private key of --tls-cert (unencrypted)")->check(CLI::ExistingFile);
+  cmd->add_option("--tls-client-ca", o->tls_client_ca, "PEM CA certificate(s): mutual TLS, clients must show a certificate it signed")
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--token-file", o->token_file, "NAME ROLE TOKEN a line (ROLE: query or admin): every call needs "
+                                                 "'authorization: Bearer TOKEN' (SIGHUP re-reads it)")
+      ->check(CLI::ExistingFile);
+  cmd->add_flag("--insecure", o->insecure, "serve a non-loopback address without TLS or tokens (warns at every start)");
+  cmd->add_option("--token-max-in-flight", o->token_max_in_flight, "most requests (streams) one token may have in flight")
+      ->capture_default_str();
+  cmd->add_option("--token-max-models", o->token_max_models, "most models one token may put in the store")
+      ->capture_default_str();
 }
 
 }  // namespace cathplan::server

@@ -2,6 +2,7 @@
 
 #include <fcntl.h>
 #include <signal.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -45,6 +46,28 @@ bool AddModel(ModelStore* store, const v1::Model& proto, Model model, const std:
     return false;
   }
   return true;
+}
+
+MethodRoles TableOf(const ServerOptions& options) {
+  MethodRoles roles = DefaultMethodRoles();
+  for (const std::string& m : options.unlisted_methods) roles.erase(m);
+  return roles;
+}
+
+std::string TokensSummary(const std::vector<TokenEntry>& tokens) {
+  int admins = 0;
+  for (const TokenEntry& t : tokens) admins += t.role == Role::kAdmin;
+  return std::to_string(tokens.size()) + " (" + std::to_string(tokens.size() - admins) + " query, " +
+         std::to_string(admins) + " admin)";
+}
+
+// A token file that others may read holds tokens that others may use.
+std::string TokenFileWarning(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0 || (st.st_mode & 077) == 0) return {};
+  char mode[8];
+  std::snprintf(mode, sizeof mode, "%04o", static_cast<unsigned>(st.st_mode & 07777));
+  return "warning: --token-file " + path + " can be read by other users (mode " + mode + "; chmod 600 it)";
 }
 
 }  // namespace
@@ -104,11 +127,29 @@ bool LoadModels(const ServerOptions& options, ModelStore* store, std::string* er
 
 std::unique_ptr<Server> Server::Start(const ServerOptions& options, std::string* error) {
   if (!options.IsValid(error)) return nullptr;
+  const std::string missing = MissingSecurity(options);
+  if (!missing.empty() && !options.insecure) {
+    *error = "--listen " + options.listen + " is not a loopback address: serving it needs " + missing +
+             " (--insecure serves it without)";
+    return nullptr;
+  }
   std::unique_ptr<Server> s(new Server);
   s->options_ = options;
+  std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+  if (!options.tls_cert.empty()) {
+    s->tls_ = TlsFiles::Create(options.tls_cert, options.tls_key, options.tls_client_ca, error);
+    if (!s->tls_) return nullptr;
+    credentials = s->tls_->Credentials();
+  }
+  if (!options.token_file.empty()) {
+    std::vector<TokenEntry> tokens;
+    if (!LoadTokenFile(options.token_file, &tokens, error)) return nullptr;
+    s->access_ = std::make_shared<AccessControl>(std::move(tokens), TableOf(options),
+                                                 TokenLimits{options.token_max_in_flight, options.token_max_models});
+  }
   s->models_ = std::make_shared<ModelStore>(options.max_models);
   if (!LoadModels(options, s->models_.get(), error)) return nullptr;
-  s->service_ = std::make_unique<CatheterPlannerService>(options, s->models_);
+  s->service_ = std::make_unique<CatheterPlannerService>(options, s->models_, s->access_);
 
   // Process-wide switches of gRPC: the default health service and reflection, for every
   // server built from here on.
@@ -119,7 +160,12 @@ std::unique_ptr<Server> Server::Start(const ServerOptions& options, std::string*
   });
 
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &s->port_);
+  builder.AddListeningPort(options.listen, credentials, &s->port_);
+  if (s->access_) {
+    std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
+    interceptors.push_back(AccessInterceptorFactory(s->access_, /*log=*/true));
+    builder.experimental().SetInterceptorCreators(std::move(interceptors));
+  }
   builder.RegisterService(s->service_.get());
   builder.SetMaxReceiveMessageSize(options.max_message_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
@@ -143,6 +189,34 @@ Server::~Server() { Shutdown(); }
 
 int Server::in_flight() const { return service_ ? service_->in_flight() : 0; }
 
+bool Server::Reload(std::string* report) {
+  bool ok = true;
+  report->clear();
+  std::string error;
+  if (tls_) {
+    if (tls_->Reload(&error)) {
+      const CertificateSummary c = tls_->summary();
+      *report += "TLS: reloaded " + c.subject + " (expires " + c.not_after + ")";
+    } else {
+      *report += "TLS: not reloaded, the certificate in use stays: " + error;
+      ok = false;
+    }
+  }
+  if (access_) {
+    std::vector<TokenEntry> tokens;
+    if (!report->empty()) *report += "\n";
+    if (LoadTokenFile(options_.token_file, &tokens, &error)) {
+      *report += "tokens: reloaded " + TokensSummary(tokens) + " from " + options_.token_file;
+      access_->SetTokens(std::move(tokens));
+    } else {
+      *report += "tokens: not reloaded, the tokens in use stay: " + error;
+      ok = false;
+    }
+  }
+  if (report->empty()) *report = "nothing to reload (no TLS, no token file)";
+  return ok;
+}
+
 void Server::Shutdown() {
   if (shut_down_ || !server_) return;
   shut_down_ = true;
@@ -155,8 +229,9 @@ void Server::Shutdown() {
 
 namespace {
 
-// SIGINT / SIGTERM: the handler only writes a byte to a pipe (async-signal-safe); the
-// main thread, blocked on the pipe, shuts down. A second signal has the default effect.
+// SIGINT / SIGTERM / SIGHUP: the handler only writes a byte to a pipe (async-signal-safe);
+// the main thread, blocked on the pipe, reloads (SIGHUP) or shuts down. A second SIGINT or
+// SIGTERM has the default effect.
 int g_signal_pipe[2] = {-1, -1};
 
 void OnSignal(int signo) {
@@ -179,6 +254,9 @@ int RunServer(const ServerOptions& options) {
   sigemptyset(&action.sa_mask);
   sigaction(SIGINT, &action, nullptr);
   sigaction(SIGTERM, &action, nullptr);
+  struct sigaction hup = action;
+  hup.sa_flags = SA_RESTART;  // every SIGHUP reloads
+  sigaction(SIGHUP, &hup, nullptr);
 
   std::string error;
   std::unique_ptr<Server> server = Server::Start(options, &error);
@@ -190,9 +268,27 @@ int RunServer(const ServerOptions& options) {
   for (const std::string& name : server->models().Aliases()) names += (names.empty() ? "" : ", ") + name;
   std::fprintf(stderr, "cathplan serve: listening on %s; models held: %d (named: %s)\n", server->address().c_str(),
                server->models().size(), names.c_str());
-  if (!IsLoopback(options.listen)) {
-    std::fprintf(stderr, "cathplan serve: warning: %s is not a loopback address; the service has no "
-                         "authentication\n", options.listen.c_str());
+  if (TlsFiles* tls = server->tls()) {
+    const CertificateSummary c = tls->summary();
+    std::fprintf(stderr, "cathplan serve: TLS: %s (expires %s)%s\n", c.subject.c_str(), c.not_after.c_str(),
+                 tls->mutual() ? ("; mutual: client certificates signed by " + options.tls_client_ca).c_str() : "");
+  }
+  if (AccessControl* access = server->access()) {
+    std::fprintf(stderr, "cathplan serve: tokens: %d from %s; each may have %d requests in flight and put %d models\n",
+                 access->token_count(), options.token_file.c_str(), options.token_max_in_flight,
+                 options.token_max_models);
+    const std::string warning = TokenFileWarning(options.token_file);
+    if (!warning.empty()) std::fprintf(stderr, "cathplan serve: %s\n", warning.c_str());
+  }
+  if (options.insecure) {
+    const std::string missing = MissingSecurity(options);
+    if (!missing.empty()) {
+      std::fprintf(stderr, "cathplan serve: warning: --insecure: serving %s without %s: anyone who can reach the "
+                           "port can read the traffic or use the service\n", options.listen.c_str(), missing.c_str());
+    } else {
+      std::fprintf(stderr, "cathplan serve: warning: --insecure given, and not needed (%s)\n",
+                   IsLoopback(options.listen) ? "a loopback address" : "TLS and tokens are on");
+    }
   }
   if (!options.port_file.empty()) {
     // Written whole under a temporary name, then renamed: a reader never sees half of it.
@@ -208,7 +304,18 @@ int RunServer(const ServerOptions& options) {
   }
 
   unsigned char signo = 0;
-  while (::read(g_signal_pipe[0], &signo, 1) < 0 && errno == EINTR) {
+  for (;;) {
+    while (::read(g_signal_pipe[0], &signo, 1) < 0 && errno == EINTR) {
+    }
+    if (signo != SIGHUP) break;
+    std::string report;
+    server->Reload(&report);
+    std::istringstream lines(report);
+    for (std::string line; std::getline(lines, line);) std::fprintf(stderr, "cathplan serve: SIGHUP: %s\n", line.c_str());
+    if (AccessControl* access = server->access()) {
+      const std::string warning = TokenFileWarning(options.token_file);
+      if (!warning.empty() && access) std::fprintf(stderr, "cathplan serve: %s\n", warning.c_str());
+    }
   }
   std::fprintf(stderr, "cathplan serve: signal %d: NOT_SERVING, finishing %d requests in flight\n", signo,
                server->in_flight());

@@ -5,6 +5,12 @@
 // ServerOptions::max_threads threads (gRPC's thread quota; when every thread is busy a new
 // request is answered RESOURCE_EXHAUSTED rather than queued without bound).
 //
+// Security (interfaces.md § Security): TLS from ServerOptions::tls_cert / tls_key /
+// tls_client_ca (tls.h), tokens and roles from token_file (access.h), checked on every call
+// by a server interceptor. A non-loopback address without both is refused at start-up
+// unless ServerOptions::insecure. Reload() (SIGHUP) re-reads the certificates and the
+// tokens without touching the calls in progress.
+//
 // Models held at start: every bundled model under its name (model_id "paper-catheter"
 // always exists) and every *.json of ServerOptions::models_dir under its file name. A bad
 // file is a start-up error that names it.
@@ -13,8 +19,10 @@
 #include <memory>
 #include <string>
 
+#include "server/access.h"
 #include "server/model_store.h"
 #include "server/server_options.h"
+#include "server/tls.h"
 
 namespace grpc {
 class Server;
@@ -40,6 +48,15 @@ class Server {
   ModelStore& models() { return *models_; }
   /// Requests running now.
   int in_flight() const;
+  /// The tokens and the roles; null without a token file.
+  AccessControl* access() { return access_.get(); }
+  /// The TLS files; null without TLS.
+  TlsFiles* tls() { return tls_.get(); }
+
+  /// Re-reads the TLS files and the token file (SIGHUP). Each that passes its checks is
+  /// used from now on (by new handshakes, by new calls); each that does not leaves the one
+  /// in use. *report: a line for each, what was loaded or why not. False when one failed.
+  bool Reload(std::string* report);
 
   /// Graceful: health turns NOT_SERVING, new requests are refused, requests in flight
   /// finish (those still running after shutdown_grace_seconds are cancelled). Returns when
@@ -51,6 +68,9 @@ class Server {
 
   ServerOptions options_;
   std::shared_ptr<ModelStore> models_;
+  // Before server_: they outlive it.
+  std::unique_ptr<TlsFiles> tls_;
+  std::shared_ptr<AccessControl> access_;
   std::unique_ptr<CatheterPlannerService> service_;
   std::unique_ptr<grpc::Server> server_;
   int port_ = 0;
@@ -62,9 +82,10 @@ class Server {
 /// the file and the reason in *error.
 bool LoadModels(const ServerOptions& options, ModelStore* store, std::string* error);
 
-/// `cathplan serve`: serves until SIGINT or SIGTERM, then shuts down gracefully. Returns
-/// the exit status: 0 after a graceful shutdown, 2 when it cannot start (bad options, a
-/// bad model file, an address it cannot listen on), with the reason on stderr.
+/// `cathplan serve`: serves until SIGINT or SIGTERM, then shuts down gracefully; SIGHUP
+/// calls Reload(). Returns the exit status: 0 after a graceful shutdown, 2 when it cannot
+/// start (bad options, a bad model, TLS or token file, an address it cannot listen on, a
+/// non-loopback address without TLS and tokens), with the reason on stderr.
 int RunServer(const ServerOptions& options);
 
 }  // namespace cathplan::server

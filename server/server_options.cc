@@ -37,12 +37,38 @@ bool ServerOptions::IsValid(std::string* why) const {
     *why = "--shutdown-grace must be a number of seconds in [0, 1e7]";
     return false;
   }
+  if (tls_cert.empty() != tls_key.empty()) {
+    *why = tls_cert.empty() ? "--tls-key needs --tls-cert" : "--tls-cert needs --tls-key";
+    return false;
+  }
+  if (!tls_client_ca.empty() && tls_cert.empty()) {
+    *why = "--tls-client-ca (mutual TLS) needs --tls-cert and --tls-key";
+    return false;
+  }
+  if (!positive(token_max_in_flight, "--token-max-in-flight") || !positive(token_max_models, "--token-max-models")) {
+    return false;
+  }
+  // One token must leave a thread for the others (one of the threads polls).
+  if (!token_file.empty() && token_max_in_flight > max_threads - 2) {
+    *why = "--token-max-in-flight (" + std::to_string(token_max_in_flight) + ") must be at most --max-threads - 2 (" +
+           std::to_string(max_threads - 2) + "), so that one token cannot hold every thread";
+    return false;
+  }
   return true;
+}
+
+std::string MissingSecurity(const ServerOptions& o) {
+  if (IsLoopback(o.listen)) return {};
+  std::string missing;
+  if (o.tls_cert.empty() || o.tls_key.empty()) missing = "TLS (--tls-cert, --tls-key)";
+  if (o.token_file.empty()) missing += (missing.empty() ? "" : " and ") + std::string("tokens (--token-file)");
+  return missing;
 }
 
 bool IsLoopback(const std::string& listen) {
   const size_t colon = listen.rfind(':');
   const std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  if (listen.rfind("unix:", 0) == 0 || listen.rfind("unix-abstract:", 0) == 0) return true;
   return host == "localhost" || host == "[::1]" || host.rfind("127.", 0) == 0 ||
          host.rfind("ipv4:127.", 0) == 0 || host == "ipv6:[::1]";
 }

@@ -8,6 +8,7 @@
 
 #include <functional>
 #include <string>
+#include <vector>
 
 #include "cathplan/v1/cathplan.pb.h"
 
@@ -42,8 +43,29 @@ struct ServerOptions {
   double shutdown_grace_seconds = 30.0;
   /// A PlanProgress update every this many plan steps (the final Plan always follows).
   int plan_progress_every = 10;
-  /// One line per request on stderr: method, request bytes, status, milliseconds.
+  /// One line per request on stderr: method, request bytes, status, milliseconds (and
+  /// the token's name). Refused calls are logged either way.
   bool log_requests = true;
+
+  // Security (interfaces.md § Security; access.h, tls.h).
+  /// PEM files: the server's certificate (chain) and key; both or neither. With them the
+  /// server speaks TLS only. SIGHUP re-reads them.
+  std::string tls_cert, tls_key;
+  /// PEM file of the CA(s) whose client certificates are accepted: mutual TLS (a client
+  /// without one is refused in the handshake). Needs tls_cert.
+  std::string tls_client_ca;
+  /// `NAME ROLE TOKEN` a line (access.h). With it every call needs a token
+  /// (`authorization: Bearer TOKEN`), except health Check. SIGHUP re-reads it.
+  std::string token_file;
+  /// Serve a non-loopback address without TLS or without tokens (with a warning at every
+  /// start). Without it such a start is refused.
+  bool insecure = false;
+  /// Per token: requests in flight (streams open) and models put in the store.
+  int token_max_in_flight = 8;
+  int token_max_models = 100;
+  /// Tests only: full method names left out of the method table (access.h), to show that
+  /// what is not in the table is refused.
+  std::vector<std::string> unlisted_methods;
 
   /// Tests only: called on the handler's thread at every step of a plan, before the
   /// cancellation check (to make a plan long on purpose). Empty in production.
@@ -53,8 +75,13 @@ struct ServerOptions {
   bool IsValid(std::string* why) const;
 };
 
-/// Whether `listen` names a loopback host (127.x.x.x, localhost, [::1]).
+/// Whether `listen` names a loopback host (127.x.x.x, localhost, [::1]) or a Unix socket.
 bool IsLoopback(const std::string& listen);
+
+/// What a non-loopback address lacks to be served: "" when it is loopback or has both TLS
+/// (tls_cert and tls_key) and tokens (token_file); otherwise "TLS (--tls-cert, --tls-key)",
+/// "tokens (--token-file)" or both, joined by " and ".
+std::string MissingSecurity(const ServerOptions& options);
 
 /// Empty when `model` is within the per-request limits; otherwise which count is over
 /// which limit, the count named `field`.joints (.links, .actuators, .forces).

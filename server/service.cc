@@ -87,6 +87,18 @@ EquilibriumOptions RequestOptions(v1::Solver solver, double seconds_left) {
   return options;
 }
 
+// The server never crashes on a request: whatever escapes a handler is a status.
+template <typename F>
+grpc::Status Guarded(F&& body) {
+  try {
+    return body();
+  } catch (const std::bad_alloc&) {
+    return {grpc::StatusCode::RESOURCE_EXHAUSTED, "out of memory"};
+  } catch (const std::exception& e) {
+    return {grpc::StatusCode::INTERNAL, std::string("internal error: ") + e.what()};
+  }
+}
+
 }  // namespace
 
 // Every request in flight, with its deadline: the client's, or the server's default when
@@ -178,6 +190,23 @@ class CatheterPlannerService::Call {
   Call& operator=(const Call&) = delete;
 
   const ServerOptions& options() const { return service_->options_; }
+  /// The token of the call (null state without a token file, or for a public method).
+  const AccessControl::Principal& principal() const { return principal_; }
+
+  /// The handler's whole run: the access gate, the body (whatever escapes it a status),
+  /// the log line. `result(status)`: the answer's numerical status for the log, or "". A
+  /// refused call's body does not run (the interceptor logged the refusal).
+  template <typename Body, typename Result>
+  grpc::Status Run(Body&& body, Result&& result) {
+    grpc::Status refused;
+    if (!Admitted(&refused)) return refused;
+    const grpc::Status status = Guarded(std::forward<Body>(body));
+    return Finish(status, result(status));
+  }
+  template <typename Body>
+  grpc::Status Run(Body&& body) {
+    return Run(std::forward<Body>(body), [](const grpc::Status&) { return std::string(); });
+  }
   const std::atomic<bool>* cancel_flag() const { return &entry_.expired; }
   double SecondsLeft() const {
     return std::chrono::duration<double>(entry_.deadline - Clock::now()).count();
@@ -251,11 +280,12 @@ class CatheterPlannerService::Call {
 
   /// Logs the request's line and returns its status. `result`: the numerical status of the
   /// answer, when there is one.
-  grpc::Status Finish(const grpc::Status& status, const char* result = nullptr) const {
+  grpc::Status Finish(const grpc::Status& status, const std::string& result) const {
     if (options().log_requests) {
       const double ms = 1e3 * std::chrono::duration<double>(Clock::now() - t0_).count();
       std::string detail;
-      if (result) detail = std::string(" ") + result;
+      if (principal_.state) detail = " token=" + principal_.name();
+      if (!result.empty()) detail += " " + result;
       if (!status.ok()) detail += ": " + status.error_message();
       std::fprintf(stderr, "cathplan serve: %s %zu B %s %.3f ms%s\n", method_, request_bytes_,
                    CodeName(status.error_code()), ms, detail.c_str());
@@ -264,33 +294,37 @@ class CatheterPlannerService::Call {
   }
 
  private:
+  /// Whether the access interceptor admitted this call (always, without a token file).
+  bool Admitted(grpc::Status* refused) {
+    const std::shared_ptr<AccessControl>& access = service_->access_;
+    if (!access) return true;
+    AccessControl::Decision decision;
+    if (!access->Find(context_, &decision)) {
+      *refused = {grpc::StatusCode::PERMISSION_DENIED, "no access decision was made for this call: refused by default"};
+      return false;
+    }
+    if (!decision.status.ok()) {
+      *refused = decision.status;
+      return false;
+    }
+    principal_ = decision.principal;
+    return true;
+  }
+
   CatheterPlannerService* service_;
   grpc::ServerContext* context_;
   const char* method_;
   Clock::time_point t0_;
   size_t request_bytes_;
   Watchdog::Entry entry_;
+  AccessControl::Principal principal_;
 };
 
-namespace {
-
-// The server never crashes on a request: whatever escapes a handler is a status.
-template <typename F>
-grpc::Status Guarded(F&& body) {
-  try {
-    return body();
-  } catch (const std::bad_alloc&) {
-    return {grpc::StatusCode::RESOURCE_EXHAUSTED, "out of memory"};
-  } catch (const std::exception& e) {
-    return {grpc::StatusCode::INTERNAL, std::string("internal error: ") + e.what()};
-  }
-}
-
-}  // namespace
-
 CatheterPlannerService::CatheterPlannerService(const ServerOptions& options,
-                                               std::shared_ptr<ModelStore> models)
-    : options_(options), models_(std::move(models)), watchdog_(std::make_unique<Watchdog>()) {}
+                                               std::shared_ptr<ModelStore> models,
+                                               std::shared_ptr<AccessControl> access)
+    : options_(options), models_(std::move(models)), access_(std::move(access)),
+      watchdog_(std::make_unique<Watchdog>()) {}
 
 CatheterPlannerService::~CatheterPlannerService() = default;
 
@@ -300,22 +334,21 @@ grpc::Status CatheterPlannerService::Equilibrium(grpc::ServerContext* context,
                                                  const v1::EquilibriumRequest* request,
                                                  v1::Equilibrium* response) {
   Call call(this, context, "Equilibrium", *request);
-  const grpc::Status status = Guarded([&]() -> grpc::Status {
+  return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
     VectorXd u;
     EquilibriumResult r;
     const grpc::Status s = call.SolveRequested(*request, &model, &u, &r);
     if (s.ok()) ToProto(*model, r, response);
     return s;
-  });
-  return call.Finish(status, status.ok() ? v1::Status_Name(response->status()).c_str() : nullptr);
+  }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
 }
 
 grpc::Status CatheterPlannerService::Jacobian(grpc::ServerContext* context,
                                               const v1::JacobianRequest* request,
                                               v1::Jacobians* response) {
   Call call(this, context, "Jacobian", *request);
-  const grpc::Status status = Guarded([&]() -> grpc::Status {
+  return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
     VectorXd u;
     EquilibriumResult r;
@@ -323,15 +356,16 @@ grpc::Status CatheterPlannerService::Jacobian(grpc::ServerContext* context,
     // As `cathplan jacobian`: the Jacobians at a successful equilibrium only.
     if (s.ok()) ToProto(*model, u, r, response);
     return s;
+  }, [&](const grpc::Status& status) {
+    return status.ok() ? v1::Status_Name(response->equilibrium().status()) : std::string();
   });
-  return call.Finish(status, status.ok() ? v1::Status_Name(response->equilibrium().status()).c_str() : nullptr);
 }
 
 grpc::Status CatheterPlannerService::Plan(grpc::ServerContext* context, const v1::PlanRequest* request,
                                           grpc::ServerWriter<v1::PlanUpdate>* writer) {
   Call call(this, context, "Plan", *request);
   v1::Status result = v1::STATUS_UNSPECIFIED;
-  const grpc::Status status = Guarded([&]() -> grpc::Status {
+  return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
     grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
     if (!s.ok()) return s;
@@ -404,34 +438,38 @@ grpc::Status CatheterPlannerService::Plan(grpc::ServerContext* context, const v1
     if (!s.ok()) return s;
     if (!writer->Write(update)) return call.StoppedStatus("sending the plan");
     return grpc::Status::OK;
-  });
-  return call.Finish(status, result != v1::STATUS_UNSPECIFIED ? v1::Status_Name(result).c_str() : nullptr);
+  }, [&](const grpc::Status&) { return result != v1::STATUS_UNSPECIFIED ? v1::Status_Name(result) : std::string(); });
 }
 
 grpc::Status CatheterPlannerService::PutModel(grpc::ServerContext* context,
                                               const v1::PutModelRequest* request,
                                               v1::PutModelResponse* response) {
   Call call(this, context, "PutModel", *request);
-  const grpc::Status status = Guarded([&]() -> grpc::Status {
+  return call.Run([&]() -> grpc::Status {
     if (!request->has_model()) return Invalid("model is required");
     Model model;
     grpc::Status s = call.ValidateModel(request->model(), "model", &model);
     if (!s.ok()) return s;
-    std::string id;
-    if (models_->Put(request->model(), std::move(model), &id) == ModelStore::PutResult::kFull) {
+    std::string id = ModelId(request->model());
+    // A model held already costs nothing; a new one counts against the token's share.
+    const bool counted = access_ && call.principal().state && !models_->Find(id);
+    std::string why;
+    if (counted && !access_->ReserveModel(call.principal(), &why)) return {grpc::StatusCode::RESOURCE_EXHAUSTED, why};
+    const ModelStore::PutResult put = models_->Put(request->model(), std::move(model), &id);
+    if (counted && put != ModelStore::PutResult::kAdded) access_->UndoReserveModel(call.principal());
+    if (put == ModelStore::PutResult::kFull) {
       return {grpc::StatusCode::RESOURCE_EXHAUSTED,
               "this server holds its limit of " + std::to_string(options_.max_models) + " models (--max-models)"};
     }
     response->set_model_id(id);
     return grpc::Status::OK;
   });
-  return call.Finish(status);
 }
 
 grpc::Status CatheterPlannerService::GetModel(grpc::ServerContext* context,
                                               const v1::GetModelRequest* request, v1::Model* response) {
   Call call(this, context, "GetModel", *request);
-  const grpc::Status status = Guarded([&]() -> grpc::Status {
+  return call.Run([&]() -> grpc::Status {
     if (request->model_id().empty()) return Invalid("model_id is required");
     std::shared_ptr<const StoredModel> stored = models_->Find(request->model_id());
     if (!stored) {
@@ -441,14 +479,13 @@ grpc::Status CatheterPlannerService::GetModel(grpc::ServerContext* context,
     *response = stored->proto;
     return grpc::Status::OK;
   });
-  return call.Finish(status);
 }
 
 grpc::Status CatheterPlannerService::EquilibriumBatch(grpc::ServerContext* context,
                                                       const v1::EquilibriumBatchRequest* request,
                                                       v1::EquilibriumBatch* response) {
   Call call(this, context, "EquilibriumBatch", *request);
-  const grpc::Status status = Guarded([&]() -> grpc::Status {
+  return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
     grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
     if (!s.ok()) return s;
@@ -497,7 +534,6 @@ grpc::Status CatheterPlannerService::EquilibriumBatch(grpc::ServerContext* conte
     return CheckAnswerSize(response->ByteSizeLong(), options_.max_message_bytes,
                            "send fewer current vectors per batch");
   });
-  return call.Finish(status);
 }
 
 }  // namespace cathplan::server

@@ -10,6 +10,9 @@
 //   deadline passed / client cancelled    -> DEADLINE_EXCEEDED / CANCELLED
 //   a numerical outcome (not converged, unstable, unreachable): an OK RPC whose message
 //   carries the status.
+// Access (access.h): with a token file, each handler's body runs through Call::Run, which
+// runs it only for a call that the access interceptor admitted (and answers its refusal
+// otherwise); PutModel counts the models each token put. A new handler must do the same.
 // The Ipopt fallback is serialised by the solver library's own mutex; the Newton path and
 // everything else run in parallel.
 #pragma once
@@ -17,6 +20,7 @@
 #include <memory>
 
 #include "cathplan/v1/cathplan.grpc.pb.h"
+#include "server/access.h"
 #include "server/model_store.h"
 #include "server/server_options.h"
 
@@ -24,7 +28,9 @@ namespace cathplan::server {
 
 class CatheterPlannerService final : public v1::CatheterPlanner::Service {
  public:
-  CatheterPlannerService(const ServerOptions& options, std::shared_ptr<ModelStore> models);
+  /// `access`: null without a token file (every call admitted).
+  CatheterPlannerService(const ServerOptions& options, std::shared_ptr<ModelStore> models,
+                         std::shared_ptr<AccessControl> access = nullptr);
   ~CatheterPlannerService() override;
 
   grpc::Status Equilibrium(grpc::ServerContext* context, const v1::EquilibriumRequest* request,
@@ -50,6 +56,7 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
 
   const ServerOptions options_;
   const std::shared_ptr<ModelStore> models_;
+  const std::shared_ptr<AccessControl> access_;
   std::unique_ptr<Watchdog> watchdog_;
 };
 

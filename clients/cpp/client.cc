@@ -1,12 +1,24 @@
 #include "clients/cpp/client.h"
 
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+
 #include "grpc/health/v1/health.grpc.pb.h"
 
 namespace cathplan::client {
 namespace {
 
-void Configure(grpc::ClientContext* context, const CallOptions& options) {
-  if (options.timeout.count() > 0) context->set_deadline(std::chrono::system_clock::now() + options.timeout);
+bool ReadFile(const std::string& flag, const std::string& path, std::string* text, std::string* error) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  if (!in) {
+    *error = flag + " " + path + ": cannot read the file";
+    return false;
+  }
+  *text = s.str();
+  return true;
 }
 
 template <typename Request>
@@ -32,14 +44,92 @@ ModelRef ModelRef::Id(std::string model_id) {
   return ref;
 }
 
-Client::Client(std::shared_ptr<grpc::Channel> channel)
-    : channel_(std::move(channel)), stub_(v1::CatheterPlanner::NewStub(channel_)) {}
+bool ReadTokenFile(const std::string& path, std::string* token, std::string* error) {
+  std::string text;
+  if (!ReadFile("--token-file", path, &text, error)) return false;
+  std::istringstream in(text);
+  std::string line;
+  token->clear();
+  int line_no = 0, found_at = 0;
+  while (std::getline(in, line)) {
+    ++line_no;
+    const size_t hash = line.find('#');
+    if (hash != std::string::npos) line.erase(hash);
+    const size_t b = line.find_first_not_of(" \t\r");
+    if (b == std::string::npos) continue;
+    const size_t e = line.find_last_not_of(" \t\r");
+    const std::string value = line.substr(b, e - b + 1);
+    const std::string where = "--token-file " + path + " line " + std::to_string(line_no);
+    if (value.find_first_of(" \t") != std::string::npos) {
+      *error = where + ": a client's token file holds the token alone (not the server's NAME ROLE TOKEN)";
+      return false;
+    }
+    if (found_at) {
+      *error = where + ": a second token (the first is on line " + std::to_string(found_at) + ")";
+      return false;
+    }
+    *token = value;
+    found_at = line_no;
+  }
+  if (!found_at) {
+    *error = "--token-file " + path + ": no token in the file";
+    return false;
+  }
+  return true;
+}
+
+bool ResolveToken(const std::string& token_file, std::string* token, std::string* error) {
+  if (!token_file.empty()) return ReadTokenFile(token_file, token, error);
+  const char* env = std::getenv(kTokenEnvironment);
+  *token = env ? env : "";
+  return true;
+}
+
+Client::Client(std::shared_ptr<grpc::Channel> channel, std::string token)
+    : channel_(std::move(channel)), authorization_(token.empty() ? std::string() : "Bearer " + token),
+      stub_(v1::CatheterPlanner::NewStub(channel_)) {}
 
 std::unique_ptr<Client> Client::Connect(const std::string& target, int max_message_bytes) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(max_message_bytes);
   args.SetMaxSendMessageSize(max_message_bytes);
   return std::make_unique<Client>(grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args));
+}
+
+bool Client::ChannelSetup(const ConnectOptions& options, std::shared_ptr<grpc::ChannelCredentials>* credentials,
+                          grpc::ChannelArguments* args, std::string* error) {
+  args->SetMaxReceiveMessageSize(options.max_message_bytes);
+  args->SetMaxSendMessageSize(options.max_message_bytes);
+  if (!options.uses_tls()) {
+    *credentials = grpc::InsecureChannelCredentials();
+    return true;
+  }
+  if (options.tls_cert.empty() != options.tls_key.empty()) {
+    *error = options.tls_cert.empty() ? "--tls-key needs --tls-cert" : "--tls-cert needs --tls-key";
+    return false;
+  }
+  grpc::SslCredentialsOptions ssl;
+  if (!options.tls_ca.empty() && !ReadFile("--tls-ca", options.tls_ca, &ssl.pem_root_certs, error)) return false;
+  if (!options.tls_cert.empty() && (!ReadFile("--tls-cert", options.tls_cert, &ssl.pem_cert_chain, error) ||
+                                    !ReadFile("--tls-key", options.tls_key, &ssl.pem_private_key, error))) {
+    return false;
+  }
+  if (!options.tls_server_name.empty()) args->SetSslTargetNameOverride(options.tls_server_name);
+  *credentials = grpc::SslCredentials(ssl);
+  return true;
+}
+
+std::unique_ptr<Client> Client::Connect(const std::string& target, const ConnectOptions& options,
+                                        std::string* error) {
+  std::shared_ptr<grpc::ChannelCredentials> credentials;
+  grpc::ChannelArguments args;
+  if (!ChannelSetup(options, &credentials, &args, error)) return nullptr;
+  return std::make_unique<Client>(grpc::CreateCustomChannel(target, credentials, args), options.token);
+}
+
+void Client::Configure(grpc::ClientContext* context, const CallOptions& options) const {
+  if (options.timeout.count() > 0) context->set_deadline(std::chrono::system_clock::now() + options.timeout);
+  if (!authorization_.empty()) context->AddMetadata("authorization", authorization_);
 }
 
 bool Client::WaitForConnected(std::chrono::milliseconds timeout) {

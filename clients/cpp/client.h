@@ -8,6 +8,16 @@
 //   cathplan::v1::Equilibrium eq;
 //   grpc::Status s = client->Equilibrium(cathplan::client::ModelRef::Id(id), {0.3, 0, 0, 0.3, 0, 0}, &eq);
 //
+// Beyond loopback (interfaces.md § Security): Connect(target, ConnectOptions) with TLS (the
+// server's CA, and a client certificate for mutual TLS) and a token, sent as
+// `authorization: Bearer TOKEN` on every call:
+//
+//   cathplan::client::ConnectOptions o;
+//   o.tls_ca = "ca.pem"; o.tls_cert = "me.pem"; o.tls_key = "me.key";
+//   std::string error;
+//   if (!cathplan::client::ReadTokenFile("planner.token", &o.token, &error)) ...
+//   auto client = cathplan::client::Client::Connect("planner.lab:50051", o, &error);
+//
 // A grpc::Status that is not OK is an RPC error (bad input, unknown model id, a limit, the
 // deadline); a numerical outcome is the answer's own status field. Thread-safe: one Client
 // may serve many threads.
@@ -51,6 +61,34 @@ class ModelRef {
   std::string id_;
 };
 
+/// How to reach a server: plaintext without tls_*, TLS with them.
+struct ConnectOptions {
+  /// TLS: PEM file of the CA(s) that signed the server's certificate. Empty with `tls`
+  /// set: the system's roots.
+  std::string tls_ca;
+  /// Mutual TLS: this client's PEM certificate and key.
+  std::string tls_cert, tls_key;
+  /// TLS with tls_ca empty: verify against the system's roots.
+  bool tls = false;
+  /// The name the server's certificate must carry, when not the target's host.
+  std::string tls_server_name;
+  /// Sent as `authorization: Bearer TOKEN` on every call; empty: none.
+  std::string token;
+  int max_message_bytes = kDefaultMaxMessageBytes;
+
+  bool uses_tls() const { return tls || !tls_ca.empty() || !tls_cert.empty() || !tls_key.empty(); }
+};
+
+/// The environment variable that holds a token when no token file is given.
+inline constexpr const char* kTokenEnvironment = "CATHPLAN_TOKEN";
+
+/// A client's token file: the token alone on one line (blank lines and `#` comments
+/// skipped). False with the file and the reason in *error.
+bool ReadTokenFile(const std::string& path, std::string* token, std::string* error);
+
+/// The token of the flags: `token_file` when not empty, else $CATHPLAN_TOKEN (may be empty).
+bool ResolveToken(const std::string& token_file, std::string* token, std::string* error);
+
 struct CallOptions {
   /// The call's deadline from now; zero: none (the server applies its own).
   std::chrono::milliseconds timeout{0};
@@ -58,12 +96,23 @@ struct CallOptions {
 
 class Client {
  public:
-  explicit Client(std::shared_ptr<grpc::Channel> channel);
+  /// `token`: sent as `authorization: Bearer TOKEN` on every call; empty: none.
+  explicit Client(std::shared_ptr<grpc::Channel> channel, std::string token = {});
 
   /// An insecure channel to `target` ("host:port") that accepts answers up to
   /// max_message_bytes.
   static std::unique_ptr<Client> Connect(const std::string& target,
                                          int max_message_bytes = kDefaultMaxMessageBytes);
+
+  /// A channel as `options` say; null with the file and the reason in *error when a TLS
+  /// file cannot be read or only one of tls_cert and tls_key is given.
+  static std::unique_ptr<Client> Connect(const std::string& target, const ConnectOptions& options,
+                                         std::string* error);
+
+  /// The channel credentials and arguments of `options` (for callers that make their own
+  /// channels). False with the reason in *error.
+  static bool ChannelSetup(const ConnectOptions& options, std::shared_ptr<grpc::ChannelCredentials>* credentials,
+                           grpc::ChannelArguments* args, std::string* error);
 
   /// Waits until the channel is connected; false when the timeout passes first.
   bool WaitForConnected(std::chrono::milliseconds timeout);
@@ -99,9 +148,14 @@ class Client {
   grpc::Status Health(const std::string& service, bool* serving, const CallOptions& options = {});
 
   v1::CatheterPlanner::Stub& stub() { return *stub_; }
+  const std::shared_ptr<grpc::Channel>& channel() const { return channel_; }
+
+  /// Sets the deadline of `options` and the token's metadata on a context of one's own.
+  void Configure(grpc::ClientContext* context, const CallOptions& options = {}) const;
 
  private:
   std::shared_ptr<grpc::Channel> channel_;
+  std::string authorization_;  // "Bearer TOKEN", or empty
   std::unique_ptr<v1::CatheterPlanner::Stub> stub_;
 };
 

@@ -1,7 +1,9 @@
 // cathplan_client_example: puts a model on a running server and asks for an equilibrium.
 //
 //   cathplan_client_example [--server 127.0.0.1:50051] MODEL.json|paper-catheter [--currents=u1,...]
+//       [--tls-ca CA.pem [--tls-cert ME.pem --tls-key ME.key]] [--token-file TOKEN]
 //
+// PutModel needs an admin token on a server with a token file.
 // Prints the model's id on stderr and the Equilibrium as JSON on stdout, as
 // `cathplan equilibrium` does.
 #include <iostream>
@@ -9,6 +11,7 @@
 #include <CLI/CLI.hpp>
 
 #include "clients/cpp/client.h"
+#include "clients/cpp/connect_flags.h"
 #include "model/model_io.h"
 #include "proto/json.h"
 
@@ -19,6 +22,8 @@ int main(int argc, char** argv) {
   app.add_option("--server", server, "host:port of the server")->capture_default_str();
   app.add_option("model", model_arg, "model file (JSON) or bundled model name (paper-catheter)")->required();
   app.add_option("--currents", currents, "coil currents u (A), comma-separated")->delimiter(',');
+  cathplan::client::ConnectFlags connect;
+  cathplan::client::AddConnectFlags(&app, &connect);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -34,7 +39,12 @@ int main(int argc, char** argv) {
     std::cerr << "cathplan_client_example: " << error << "\n";
     return 2;
   }
-  auto client = cathplan::client::Client::Connect(server);
+  std::unique_ptr<cathplan::client::Client> client;
+  if (connect.Resolve(&error)) client = cathplan::client::Client::Connect(server, connect.options, &error);
+  if (!client) {
+    std::cerr << "cathplan_client_example: " << error << "\n";
+    return 2;
+  }
   const cathplan::client::CallOptions options{std::chrono::seconds(10)};
   std::string id;
   grpc::Status status = client->PutModel(proto, &id, options);

@@ -1,6 +1,8 @@
 """`python3 -m cathplan_client`: the `cathplan` command line, answered by a server.
 
-    python3 -m cathplan_client [--server 127.0.0.1:50051] [--timeout S] COMMAND ...
+    python3 -m cathplan_client [--server 127.0.0.1:50051] [--timeout S]
+        [--tls-ca CA.pem] [--tls-cert ME.pem --tls-key ME.key] [--tls] [--tls-server-name NAME]
+        [--token-file FILE (default: $CATHPLAN_TOKEN)] COMMAND ...
       equilibrium MODEL.json|NAME [--currents=u1,...] [--start THETA.json] [--solver ...]
       jacobian    MODEL.json|NAME [--currents=...] [--start ...] [--solver ...]
       plan        MODEL.json|NAME (--trajectory circle|rectangle|rhomboid | --via VIA.csv)
@@ -30,7 +32,7 @@ from google.protobuf import json_format
 
 from cathplan.v1 import cathplan_pb2 as pb
 
-from .client import Client, PlanCancelled
+from .client import TOKEN_ENVIRONMENT, Client, PlanCancelled, read_token_file
 from .trajectory import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_GAMMA, DEFAULT_MAX_STEPS, DEFAULT_SIZE,
                          DEFAULT_STEP, read_via_csv, trajectory)
 
@@ -225,6 +227,12 @@ def parser():
                                 description="cathplan's command line, answered by a cathplan server")
     p.add_argument("--server", default="127.0.0.1:50051", help="host:port of the server")
     p.add_argument("--timeout", type=float, default=None, help="deadline of the call (s)")
+    p.add_argument("--tls-ca", help="TLS: PEM CA certificate(s) that signed the server's certificate")
+    p.add_argument("--tls-cert", help="mutual TLS: this client's PEM certificate")
+    p.add_argument("--tls-key", help="mutual TLS: this client's PEM private key")
+    p.add_argument("--tls", action="store_true", help="TLS, the server's certificate checked against the system's CAs")
+    p.add_argument("--tls-server-name", help="the name the server's certificate must carry, when not the host of --server")
+    p.add_argument("--token-file", help="a file holding this client's token alone (default: $%s)" % TOKEN_ENVIRONMENT)
     sub = p.add_subparsers(dest="command", required=True)
     for name, what in (("equilibrium", "quasistatic equilibrium of eq. (3)"),
                        ("jacobian", "the Jacobians at the equilibrium")):
@@ -258,7 +266,20 @@ def parser():
 def main(argv=None):
     args = parser().parse_args(argv)
     try:
-        with Client(args.server, timeout=args.timeout) as client:
+        try:
+            token = read_token_file(args.token_file) if args.token_file else os.environ.get(TOKEN_ENVIRONMENT)
+        except OSError:
+            raise BadInput("--token-file %s: cannot read the file" % args.token_file)
+        except ValueError as e:
+            raise BadInput("--token-file " + str(e))
+        for flag, path in (("--tls-ca", args.tls_ca), ("--tls-cert", args.tls_cert), ("--tls-key", args.tls_key)):
+            if path and not os.path.isfile(path):
+                raise BadInput("%s %s: cannot read the file" % (flag, path))
+        if bool(args.tls_cert) != bool(args.tls_key):
+            raise BadInput("--tls-cert and --tls-key go together (mutual TLS)")
+        with Client(args.server, timeout=args.timeout, tls_ca=args.tls_ca, tls_cert=args.tls_cert,
+                    tls_key=args.tls_key, tls=args.tls, tls_server_name=args.tls_server_name,
+                    token=token or None) as client:
             if args.command in ("equilibrium", "jacobian"):
                 return run_equilibrium(client, args, args.command == "jacobian")
             if args.command == "plan":

@@ -5,11 +5,21 @@
         eq = c.equilibrium("paper-catheter", currents=[0.3, 0, 0, 0.3, 0, 0])
         print(eq.status, list(eq.theta))
 
+Beyond loopback (interfaces.md § Security): TLS with the server's CA (tls_ca), a client
+certificate for mutual TLS (tls_cert, tls_key), and a token sent as
+`authorization: Bearer TOKEN` on every call:
+
+    with Client("planner.lab:50051", tls_ca="ca.pem", tls_cert="me.pem", tls_key="me.key",
+                token=read_token_file("planner.token")) as c:
+        ...
+
 A model is a cathplan_pb2.Model (sent inline) or a str (the id of a model the server holds:
 PutModel's answer, or a bundled name such as "paper-catheter"). An RPC error raises
 grpc.RpcError (code() and details() say what); a numerical outcome is the answer's own
 status field.
 """
+
+import os
 
 import grpc
 
@@ -19,6 +29,36 @@ from grpc_std import health_pb2, health_pb2_grpc
 
 # The server's default message limit (ServerOptions::max_message_bytes).
 DEFAULT_MAX_MESSAGE_BYTES = 16 << 20
+
+
+# The environment variable that holds a token when no token file is given.
+TOKEN_ENVIRONMENT = "CATHPLAN_TOKEN"
+
+
+def read_token_file(path):
+    """A client's token file: the token alone on one line (blank lines and # comments
+    skipped). Raises ValueError naming the file and line when it holds anything else."""
+    token, found_at = None, 0
+    with open(path) as f:
+        for line_no, line in enumerate(f, 1):
+            value = line.split("#", 1)[0].strip(" \t\r\n")
+            if not value:
+                continue
+            where = "%s line %d" % (path, line_no)
+            if " " in value or "\t" in value:
+                raise ValueError(where + ": a client's token file holds the token alone "
+                                 "(not the server's NAME ROLE TOKEN)")
+            if found_at:
+                raise ValueError("%s: a second token (the first is on line %d)" % (where, found_at))
+            token, found_at = value, line_no
+    if token is None:
+        raise ValueError("%s: no token in the file" % path)
+    return token
+
+
+def _read(path):
+    with open(path, "rb") as f:
+        return f.read()
 
 
 class PlanCancelled(Exception):
@@ -35,12 +75,33 @@ def _set_model(request, model):
 
 
 class Client:
-    def __init__(self, target, timeout=None, max_message_bytes=DEFAULT_MAX_MESSAGE_BYTES):
-        """target: "host:port". timeout: the default deadline of every call (s); None: none."""
-        self.channel = grpc.insecure_channel(
-            target,
-            options=[("grpc.max_receive_message_length", max_message_bytes),
-                     ("grpc.max_send_message_length", max_message_bytes)])
+    def __init__(self, target, timeout=None, max_message_bytes=DEFAULT_MAX_MESSAGE_BYTES, tls_ca=None,
+                 tls_cert=None, tls_key=None, tls=False, tls_server_name=None, token=None):
+        """target: "host:port". timeout: the default deadline of every call (s); None: none.
+        TLS when any of tls_ca (PEM file of the server's CA), tls_cert and tls_key (PEM files:
+        this client's certificate and key, mutual TLS) is given, or tls is True (the
+        system's CAs). tls_server_name: the name the server's certificate must carry when
+        not the target's host. token: sent as `authorization: Bearer TOKEN` on every call
+        (None: $CATHPLAN_TOKEN, when set)."""
+        options = [("grpc.max_receive_message_length", max_message_bytes),
+                   ("grpc.max_send_message_length", max_message_bytes)]
+        if bool(tls_cert) != bool(tls_key):
+            raise ValueError("tls_cert and tls_key go together (mutual TLS)")
+        if tls or tls_ca or tls_cert:
+            credentials = grpc.ssl_channel_credentials(
+                root_certificates=_read(tls_ca) if tls_ca else None,
+                private_key=_read(tls_key) if tls_key else None,
+                certificate_chain=_read(tls_cert) if tls_cert else None)
+            if tls_server_name:
+                options.append(("grpc.ssl_target_name_override", tls_server_name))
+            self.channel = grpc.secure_channel(target, credentials, options=options)
+        else:
+            self.channel = grpc.insecure_channel(target, options=options)
+        if token is None:
+            token = os.environ.get(TOKEN_ENVIRONMENT) or None
+        # As metadata rather than call credentials: gRPC sends those over TLS only, and a
+        # token works on plaintext loopback too.
+        self.metadata = (("authorization", "Bearer " + token),) if token else ()
         self.stub = pb_grpc.CatheterPlannerStub(self.channel)
         self.timeout = timeout
 
@@ -64,17 +125,17 @@ class Client:
         """The Equilibrium for currents u (A); empty currents read as zeros."""
         request = pb.EquilibriumRequest(currents=list(currents), start_theta=list(start_theta), solver=solver)
         _set_model(request, model)
-        return self.stub.Equilibrium(request, timeout=self._timeout(timeout))
+        return self.stub.Equilibrium(request, timeout=self._timeout(timeout), metadata=self.metadata)
 
     def jacobian(self, model, currents=(), start_theta=(), solver=pb.SOLVER_UNSPECIFIED, timeout=None):
         request = pb.JacobianRequest(currents=list(currents), start_theta=list(start_theta), solver=solver)
         _set_model(request, model)
-        return self.stub.Jacobian(request, timeout=self._timeout(timeout))
+        return self.stub.Jacobian(request, timeout=self._timeout(timeout), metadata=self.metadata)
 
     def plan(self, request, on_progress=None, timeout=None):
         """The streaming Plan: on_progress(PlanProgress) for every update (return False to
         cancel: raises PlanCancelled), then returns the final Plan."""
-        call = self.stub.Plan(request, timeout=self._timeout(timeout))
+        call = self.stub.Plan(request, timeout=self._timeout(timeout), metadata=self.metadata)
         result = None
         for update in call:
             which = update.WhichOneof("update")
@@ -90,10 +151,12 @@ class Client:
 
     def put_model(self, model, timeout=None):
         """Stores a Model on the server; returns its model_id."""
-        return self.stub.PutModel(pb.PutModelRequest(model=model), timeout=self._timeout(timeout)).model_id
+        return self.stub.PutModel(pb.PutModelRequest(model=model), timeout=self._timeout(timeout),
+                                  metadata=self.metadata).model_id
 
     def get_model(self, model_id, timeout=None):
-        return self.stub.GetModel(pb.GetModelRequest(model_id=model_id), timeout=self._timeout(timeout))
+        return self.stub.GetModel(pb.GetModelRequest(model_id=model_id), timeout=self._timeout(timeout),
+                                  metadata=self.metadata)
 
     def equilibrium_batch(self, model, currents_list, solver=pb.SOLVER_UNSPECIFIED, warm_start=False, timeout=None):
         """One Equilibrium per current vector, in order; warm_start: each from the previous."""
@@ -101,10 +164,11 @@ class Client:
             currents=[pb.CurrentVector(values=list(u)) for u in currents_list],
             solver=solver, warm_start=warm_start)
         _set_model(request, model)
-        return list(self.stub.EquilibriumBatch(request, timeout=self._timeout(timeout)).results)
+        return list(self.stub.EquilibriumBatch(request, timeout=self._timeout(timeout), metadata=self.metadata).results)
 
     def health(self, service="", timeout=None):
         """grpc.health.v1 status name of `service` ("" for the whole server): "SERVING", ..."""
         stub = health_pb2_grpc.HealthStub(self.channel)
-        response = stub.Check(health_pb2.HealthCheckRequest(service=service), timeout=self._timeout(timeout))
+        response = stub.Check(health_pb2.HealthCheckRequest(service=service), timeout=self._timeout(timeout),
+                              metadata=self.metadata)
         return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
