@@ -8,7 +8,7 @@
 // Without --server it starts a server in this process on an ephemeral loopback port
 // (request logging off), so that client and server share the machine's cores, as they
 // would on one host; --security starts one such server for each of: plain (no TLS, no
-// tokens), tls (TLS and tokens), mtls (mutual TLS and tokens), with certificates and
+// tokens), tokens (tokens on plaintext), tls (TLS and tokens), mtls (mutual TLS and tokens), with certificates and
 // tokens from scripts/make-certs.sh, and measures each row on each in turn (interleaved
 // within every repeat), with the ratio of each to plain's requests/s. Each client thread has its own connection and walks the bundled
 // catheter, pressed onto its plane, along a smooth path of currents:
@@ -81,11 +81,13 @@ bool StartTarget(const std::string& mode, const std::string& pki, Target* t, std
   options.log_requests = false;
   t->name = mode;
   if (mode != "plain") {
+    options.token_file = pki + "/tokens";
+    if (!client::ReadTokenFile(pki + "/query.token", &t->options.token, error)) return false;
+  }
+  if (mode == "tls" || mode == "mtls") {
     options.tls_cert = pki + "/server.pem";
     options.tls_key = pki + "/server.key";
-    options.token_file = pki + "/tokens";
     t->options.tls_ca = pki + "/ca.pem";
-    if (!client::ReadTokenFile(pki + "/query.token", &t->options.token, error)) return false;
   }
   if (mode == "mtls") {
     options.tls_client_ca = pki + "/ca.pem";
@@ -203,8 +205,9 @@ int main(int argc, char** argv) {
   app.add_option("--workloads", workloads, "warm, cold, batch")->delimiter(',')->check(CLI::IsMember({"warm", "cold", "batch"}));
   app.add_option("--batch", batch, "current vectors per EquilibriumBatch")->capture_default_str()->check(CLI::Range(1, 10000));
   app.add_option("--repeat", repeat, "runs of each row; the table shows medians")->capture_default_str()->check(CLI::Range(1, 99));
-  app.add_option("--security", security, "in-process servers to compare: plain, tls (TLS + tokens), mtls (mutual TLS + tokens)")
-      ->delimiter(',')->check(CLI::IsMember({"plain", "tls", "mtls"}))->excludes("--server");
+  app.add_option("--security", security, "in-process servers to compare: plain, tokens (plaintext + tokens), tls (TLS + tokens), "
+                 "mtls (mutual TLS + tokens)")
+      ->delimiter(',')->check(CLI::IsMember({"plain", "tokens", "tls", "mtls"}))->excludes("--server");
   CLI11_PARSE(app, argc, argv);
 
   std::vector<Target> targets;

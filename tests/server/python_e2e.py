@@ -1,7 +1,8 @@
 """The server end to end from the Python client (Debian's /usr/bin/python3), against the
 server program started on an ephemeral loopback port: every RPC, health and reflection,
-the Python command line's output equal to `cathplan`'s, bad requests, and a graceful
-shutdown on SIGTERM with a request in flight.
+the Python command line's output equal to `cathplan`'s, bad requests, a graceful
+shutdown on SIGTERM with a request in flight, and mutual TLS with tokens (certificates
+from scripts/make-certs.sh).
 
     PYTHONPATH=build/clients/python /usr/bin/python3 tests/server/python_e2e.py \\
         --server build/server/cathplan_test_server --cli build/cli/cathplan
@@ -22,7 +23,7 @@ import unittest
 import grpc
 
 from cathplan.v1 import cathplan_pb2 as pb
-from cathplan_client import Client, PlanCancelled
+from cathplan_client import Client, PlanCancelled, read_token_file
 from grpc_std import reflection_pb2, reflection_pb2_grpc
 
 ARGS = None
@@ -181,6 +182,93 @@ class PythonEndToEnd(unittest.TestCase):
                    on_progress=lambda p: False)
         self.assertEqual(c.health(), "SERVING")
         self.assertEqual(c.equilibrium("paper-catheter", PRESSED).status, pb.STATUS_OK)
+
+
+class MutualTlsAndTokens(unittest.TestCase):
+    """The server with --tls-cert/--tls-key/--tls-client-ca and --token-file, from the
+    Python package and its command line."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.mkdtemp(prefix="cathplan-py-tls-")
+        cls.pki = os.path.join(cls.tmp, "pki")
+        subprocess.run(["bash", os.path.join(SOURCE, "scripts", "make-certs.sh"), cls.pki, "--test"],
+                       check=True, capture_output=True)
+        p = lambda name: os.path.join(cls.pki, name)  # noqa: E731
+        cls.p = staticmethod(p)
+        cls.proc, cls.target, cls.log = start_server(
+            cls.tmp, "--tls-cert", p("server.pem"), "--tls-key", p("server.key"), "--tls-client-ca", p("ca.pem"),
+            "--token-file", p("tokens"))
+        cls.tls = ["--tls-ca", p("ca.pem"), "--tls-cert", p("client.pem"), "--tls-key", p("client.key")]
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.proc.send_signal(signal.SIGTERM)
+        cls.proc.wait(timeout=30)
+        cls.log.close()
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+    def client(self, token, ca="ca.pem", cert="client.pem", key="client.key"):
+        return Client(self.target, timeout=10, tls_ca=self.p(ca), tls_cert=self.p(cert), tls_key=self.p(key),
+                      token=token)
+
+    def py_cli(self, *args, env=None):
+        return subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target] + list(args),
+                              capture_output=True, text=True, timeout=60, env=env)
+
+    def test_the_right_ca_certificate_and_token_are_answered(self):
+        with self.client(read_token_file(self.p("query.token"))) as c:
+            self.assertEqual(c.health(), "SERVING")
+            self.assertEqual(c.equilibrium("paper-catheter", PRESSED).status, pb.STATUS_OK)
+            with self.assertRaises(grpc.RpcError) as caught:
+                c.put_model(c.get_model("paper-catheter"))
+            self.assertEqual(caught.exception.code(), grpc.StatusCode.PERMISSION_DENIED)
+            self.assertIn("token 'query' has the role query; PutModel needs admin", caught.exception.details())
+        with self.client(read_token_file(self.p("admin.token"))) as c:
+            model = c.get_model("paper-catheter")
+            model.name = "from-python"
+            self.assertEqual(len(c.put_model(model)), 16)
+
+    def test_refusals(self):
+        cases = ((dict(token=None), grpc.StatusCode.UNAUTHENTICATED, "this server needs a token"),
+                 (dict(token="no-such-token-0123456789"), grpc.StatusCode.UNAUTHENTICATED, "not one of this server's"),
+                 (dict(token=read_token_file(self.p("query.token")), ca="other-ca.pem"), grpc.StatusCode.UNAVAILABLE, ""),
+                 (dict(token=read_token_file(self.p("query.token")), cert="expired-client.pem", key="expired-client.key"),
+                  grpc.StatusCode.UNAVAILABLE, ""))
+        os.environ.pop("CATHPLAN_TOKEN", None)  # token=None would read it
+        for kwargs, code, words in cases:
+            with self.subTest(**{k: v for k, v in kwargs.items() if k != "token"}):
+                with self.client(**kwargs) as c:
+                    with self.assertRaises(grpc.RpcError) as caught:
+                        c.equilibrium("paper-catheter", PRESSED)
+                    self.assertEqual(caught.exception.code(), code)
+                    self.assertIn(words, caught.exception.details())
+        with self.client(read_token_file(self.p("query.token"))) as c:
+            self.assertEqual(c.equilibrium("paper-catheter", PRESSED).status, pb.STATUS_OK)
+
+    def test_command_line_takes_tls_flags_and_a_token_file_or_the_environment(self):
+        env = dict(os.environ)
+        env.pop("CATHPLAN_TOKEN", None)
+        args = ["equilibrium", "paper-catheter", "--currents=0.05,-0.05,0,0.05,-0.05,0.02"]
+        with_file = self.py_cli(*self.tls, "--token-file", self.p("query.token"), *args, env=env)
+        self.assertEqual(with_file.returncode, 0, with_file.stderr)
+        self.assertEqual(json.loads(with_file.stdout)["status"], "STATUS_OK")
+        env_token = dict(env, CATHPLAN_TOKEN=read_token_file(self.p("query.token")))
+        with_env = self.py_cli(*self.tls, *args, env=env_token)
+        self.assertEqual(with_env.returncode, 0, with_env.stderr)
+        self.assertEqual(without_times(with_env.stdout), without_times(with_file.stdout))
+        none = self.py_cli(*self.tls, *args, env=env)
+        self.assertEqual(none.returncode, 3)
+        self.assertIn("UNAUTHENTICATED: this server needs a token", none.stderr)
+        put = self.py_cli(*self.tls, "--token-file", self.p("query.token"), "put-model",
+                          os.path.join(SOURCE, "models", "paper-catheter.json"), env=env)
+        self.assertEqual(put.returncode, 3)
+        self.assertIn("PERMISSION_DENIED", put.stderr)
+        # The server's token file is not a client's: refused before any call, naming the line.
+        bad = self.py_cli(*self.tls, "--token-file", self.p("tokens"), "health", env=env)
+        self.assertEqual(bad.returncode, 2)
+        self.assertIn("line 2: a client's token file holds the token alone", bad.stderr)
+        self.assertEqual(self.py_cli(*self.tls, "health", env=env).stdout.strip(), "SERVING")  # health is public
 
 
 class GracefulShutdown(unittest.TestCase):
