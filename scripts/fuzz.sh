@@ -1,21 +1,28 @@
 #!/usr/bin/env bash
-# Fuzzes the model parser and validator (tests/fuzz/model_fuzzer.cc) with libFuzzer, for a
-# bounded time, under AddressSanitizer and UndefinedBehaviorSanitizer. Needs Debian's clang
-# and libclang-rt-14-dev (scripts/setup.sh installs both); builds apart from the CMake
-# build (which uses g++), from the sources and the system protoc:
+# Fuzzes with libFuzzer, for a bounded time, under AddressSanitizer and
+# UndefinedBehaviorSanitizer. Needs Debian's clang and libclang-rt-14-dev (scripts/setup.sh
+# installs both). Two targets:
+#   model    the model parser and validator (tests/fuzz/model_fuzzer.cc), built apart from
+#            the CMake build (which uses g++) from a few sources and the system protoc;
+#   request  every request message of the service, sent to a server in the same process
+#            (tests/fuzz/request_fuzzer.cc), built by a clang CMake build of the whole
+#            library in DIR/cmake (CATHPLAN_FUZZERS=ON): minutes the first time.
 #
-#   bash scripts/fuzz.sh [--build-dir DIR] [--time SECONDS] [more libFuzzer flags ...]
+#   bash scripts/fuzz.sh [--target model|request] [--build-dir DIR] [--time SECONDS] [libFuzzer flags ...]
 #
-# Defaults: build/fuzz, 20 s. New inputs go to DIR/corpus (the seeds in tests/fuzz/corpus
-# stay as they are); a crash leaves its input in DIR/artifacts and exits non-zero.
-# Exit 77 (a skip for CTest) when clang or libFuzzer is missing.
+# Defaults: model, build/fuzz, 20 s. New inputs go to DIR/corpus (DIR/request-corpus);
+# the seeds in tests/fuzz/corpus (request_corpus) stay as they are; a crash leaves its input
+# in DIR/artifacts and exits non-zero. Exit 77 (a skip for CTest) when clang or libFuzzer
+# is missing.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 BUILD="$ROOT/build/fuzz"
 TIME=20
+TARGET=model
 EXTRA=()
 while [ $# -gt 0 ]; do
   case "$1" in
+    --target) TARGET="$2"; shift 2 ;;
     --build-dir) BUILD="$2"; shift 2 ;;
     --time) TIME="$2"; shift 2 ;;
     *) EXTRA+=("$1"); shift ;;
@@ -32,6 +39,25 @@ if ! echo 'extern "C" int LLVMFuzzerTestOneInput(const char*, unsigned long) { r
      "$CXX" -fsanitize=fuzzer -x c++ - -o "$BUILD/probe" 2>/dev/null; then
   echo "fuzz: $CXX cannot link -fsanitize=fuzzer (Debian: libclang-rt-14-dev)" >&2
   exit 77
+fi
+
+if [ "$TARGET" = request ]; then
+  FLAGS="-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined -O1 -g"
+  echo "fuzz: building the request fuzzer in $BUILD/cmake (clang, ASan, UBSan)" >&2
+  cmake -S "$ROOT" -B "$BUILD/cmake" -DCMAKE_CXX_COMPILER="$CXX" -DCMAKE_BUILD_TYPE=None \
+    -DCMAKE_CXX_FLAGS="$FLAGS" -DCMAKE_EXE_LINKER_FLAGS="-fsanitize=address,undefined" \
+    -DCATHPLAN_FUZZERS=ON -DCATHPLAN_BUILD_TESTS=OFF -DCATHPLAN_BUILD_BENCHMARKS=OFF >/dev/null
+  cmake --build "$BUILD/cmake" -j"$(nproc)" --target request_fuzzer >&2
+  mkdir -p "$BUILD/request-corpus"
+  echo "fuzz: running the request fuzzer for ${TIME} s" >&2
+  # Leaks: gRPC keeps process-wide state that LeakSanitizer reports at exit.
+  export ASAN_OPTIONS="detect_leaks=0${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
+  exec "$BUILD/cmake/server/request_fuzzer" -max_total_time="$TIME" -max_len=4096 -rss_limit_mb=4096 -timeout=20 \
+    -artifact_prefix="$BUILD/artifacts/" -print_final_stats=1 "${EXTRA[@]}" "$BUILD/request-corpus" \
+    "$ROOT/tests/fuzz/request_corpus"
+elif [ "$TARGET" != model ]; then
+  echo "fuzz: unknown --target $TARGET (model, request)" >&2
+  exit 2
 fi
 
 BIN="$BUILD/model_fuzzer"

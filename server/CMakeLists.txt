@@ -39,6 +39,25 @@ if(CATHPLAN_BUILD_TESTS)
   endforeach()
 endif()
 
+# The request fuzzer (tests/fuzz/request_fuzzer.cc): every request message of the service,
+# sent to a server in the same process. With libFuzzer in a clang build of its own
+# (scripts/fuzz.sh --target request, CATHPLAN_FUZZERS=ON); here, its seeds replayed once.
+option(CATHPLAN_FUZZERS "Build the libFuzzer targets (clang; scripts/fuzz.sh)" OFF)
+if(CATHPLAN_FUZZERS)
+  add_executable(request_fuzzer ${PROJECT_SOURCE_DIR}/tests/fuzz/request_fuzzer.cc)
+  target_link_libraries(request_fuzzer PRIVATE cathplan::server)
+  target_include_directories(request_fuzzer PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_options(request_fuzzer PRIVATE -fsanitize=fuzzer)
+endif()
+if(CATHPLAN_BUILD_TESTS)
+  add_executable(request_fuzzer_replay ${PROJECT_SOURCE_DIR}/tests/fuzz/request_fuzzer.cc
+                 ${PROJECT_SOURCE_DIR}/tests/fuzz/replay_main.cc)
+  cathplan_target(request_fuzzer_replay)
+  target_link_libraries(request_fuzzer_replay PRIVATE cathplan::server)
+  add_test(NAME request_fuzz_replay COMMAND request_fuzzer_replay ${PROJECT_SOURCE_DIR}/tests/fuzz/request_corpus)
+  set_tests_properties(request_fuzz_replay PROPERTIES TIMEOUT 120)
+endif()
+
 # The model parser's fuzz target (tests/fuzz/, scripts/fuzz.sh) builds with clang and
 # libFuzzer apart from this g++ build; registered only where clang can link it.
 if(CATHPLAN_BUILD_TESTS)

@@ -25,7 +25,7 @@ inline void AddServeFlags(CLI::App* cmd, ServerOptions* o) {
   cmd->add_option("--deadline", o->default_deadline_seconds, "longest a request may run (s), unless its client set an earlier deadline")->capture_default_str();
   cmd->add_option("--shutdown-grace", o->shutdown_grace_seconds, "on SIGINT/SIGTERM, how long in-flight requests may still run (s)")->capture_default_str();
   cmd->add_option("--plan-progress-every", o->plan_progress_every, "a PlanProgress update every this many plan steps")->capture_default_str();
-  cmd->add_flag("!--quiet", o->log_requests, "no log line per request (refused calls are logged still)");
+  cmd->add_flag("!--quiet", o->log_requests, "no log line per request (refused ones included)");
   cmd->add_option("--tls-cert", o->tls_cert, "PEM certificate (chain) of the server: TLS only (SIGHUP re-reads it)")
       ->check(CLI::ExistingFile);
   cmd->add_option("--tls-key", o->tls_key, "PEM private key of --tls-cert (unencrypted)")->check(CLI::ExistingFile);

@@ -163,7 +163,7 @@ std::unique_ptr<Server> Server::Start(const ServerOptions& options, std::string*
   builder.AddListeningPort(options.listen, credentials, &s->port_);
   if (s->access_) {
     std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
-    interceptors.push_back(AccessInterceptorFactory(s->access_, /*log=*/true));
+    interceptors.push_back(AccessInterceptorFactory(s->access_, options.log_requests));
     builder.experimental().SetInterceptorCreators(std::move(interceptors));
   }
   builder.RegisterService(s->service_.get());

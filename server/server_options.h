@@ -44,7 +44,7 @@ struct ServerOptions {
   /// A PlanProgress update every this many plan steps (the final Plan always follows).
   int plan_progress_every = 10;
   /// One line per request on stderr: method, request bytes, status, milliseconds (and
-  /// the token's name). Refused calls are logged either way.
+  /// the token's name); a call the access check refused: method, status, peer, token name.
   bool log_requests = true;
 
   // Security (interfaces.md § Security; access.h, tls.h).
