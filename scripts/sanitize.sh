@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 ROOT="$(pwd)"
 KINDS=("$@")
 [ ${#KINDS[@]} -gt 0 ] || KINDS=(tsan asan)
-TARGETS=(server_concurrency_tests server_e2e_tests server_bad_requests_tests)
+TARGETS=(server_concurrency_tests server_e2e_tests server_bad_requests_tests server_security_tests)
 JOBS="$(nproc)"
 
 for kind in "${KINDS[@]}"; do

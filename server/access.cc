@@ -3,9 +3,9 @@
 #include <openssl/crypto.h>
 #include <openssl/sha.h>
 
+#include <cctype>
 #include <cstdio>
 #include <fstream>
-#include <set>
 #include <sstream>
 
 namespace cathplan::server {

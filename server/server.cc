@@ -312,9 +312,9 @@ int RunServer(const ServerOptions& options) {
     server->Reload(&report);
     std::istringstream lines(report);
     for (std::string line; std::getline(lines, line);) std::fprintf(stderr, "cathplan serve: SIGHUP: %s\n", line.c_str());
-    if (AccessControl* access = server->access()) {
+    if (server->access()) {
       const std::string warning = TokenFileWarning(options.token_file);
-      if (!warning.empty() && access) std::fprintf(stderr, "cathplan serve: %s\n", warning.c_str());
+      if (!warning.empty()) std::fprintf(stderr, "cathplan serve: %s\n", warning.c_str());
     }
   }
   std::fprintf(stderr, "cathplan serve: signal %d: NOT_SERVING, finishing %d requests in flight\n", signo,

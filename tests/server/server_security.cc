@@ -540,6 +540,33 @@ TEST(Security, AReloadKeepsLiveStreamsAndNewHandshakesSeeTheNewCertificate) {
   EXPECT_TRUE(Equilibrium(*streaming).ok());  // its connection is still the old handshake's
 }
 
+// A reload of the token file revokes a token at once; a broken file leaves the tokens in use.
+TEST(Security, AReloadOfTheTokenFileRevokesATokenAndABrokenOneChangesNothing) {
+  const Pki& pki = Pki::Get();
+  const std::string dir = pki.dir + "/token-reload";
+  fs::create_directories(dir);
+  const std::string file = dir + "/tokens";
+  WriteText(file, ReadText(pki("tokens")));
+  server::ServerOptions o = TestOptions();
+  o.token_file = file;
+  TestServer ts(o);
+  ASSERT_TRUE(ts.server);
+  auto query = ConnectWith(ts.server->address(), {"", "", "", pki.query_token});
+  auto admin = ConnectWith(ts.server->address(), {"", "", "", pki.admin_token});
+  ASSERT_TRUE(Equilibrium(*query).ok());
+  WriteText(file, "admin admin " + pki.admin_token + "\nbroken\n");
+  std::string report;
+  EXPECT_FALSE(ts.server->Reload(&report));
+  EXPECT_EQ(report, "tokens: not reloaded, the tokens in use stay: " + file +
+                        " line 2: expected NAME ROLE TOKEN separated by spaces, found 1 field");
+  EXPECT_TRUE(Equilibrium(*query).ok());
+  WriteText(file, "admin admin " + pki.admin_token + "\n");
+  EXPECT_TRUE(ts.server->Reload(&report)) << report;
+  EXPECT_EQ(report, "tokens: reloaded 1 (0 query, 1 admin) from " + file);
+  EXPECT_EQ(Equilibrium(*query).error_code(), grpc::StatusCode::UNAUTHENTICATED);
+  EXPECT_TRUE(Equilibrium(*admin).ok());
+}
+
 TEST(Security, BadTlsFilesStopTheStartNamingTheFile) {
   const Pki& pki = Pki::Get();
   const struct {
