@@ -28,6 +28,8 @@
 #include <iostream>
 #include <thread>
 
+#include <sys/resource.h>
+
 #include <CLI/CLI.hpp>
 #include <grpcpp/grpcpp.h>
 
@@ -45,7 +47,17 @@ struct Result {
   double equilibria_per_second = 0;
   double p50_ms = 0, p99_ms = 0;
   long requests = 0, errors = 0;
+  // CPU time of the whole process (client and server threads) per request (µs): what a
+  // request costs, less sensitive than the rate to other work on the machine.
+  double cpu_us_per_request = 0;
 };
+
+double ProcessCpuSeconds() {
+  struct rusage u {};
+  ::getrusage(RUSAGE_SELF, &u);
+  return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
+         1e-6 * static_cast<double>(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+}
 
 // The path of currents: the catheter pressed by 0.3 A, circling slowly (A).
 std::vector<double> Currents(long k, double phase) {
@@ -158,11 +170,13 @@ Result Run(const Target& target, const std::string& workload, int threads, doubl
   }
   while (ready < threads) std::this_thread::sleep_for(std::chrono::milliseconds(1));
   const auto t0 = Clock::now();
+  const double cpu0 = ProcessCpuSeconds();
   go = true;
   std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
   stop = true;
   for (std::thread& t : pool) t.join();
   const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
+  const double cpu = ProcessCpuSeconds() - cpu0;
 
   Result r;
   std::vector<double> all;
@@ -177,6 +191,7 @@ Result Run(const Target& target, const std::string& workload, int threads, doubl
   r.equilibria_per_second = static_cast<double>(eq) / elapsed;
   r.p50_ms = Percentile(all, 0.50);
   r.p99_ms = Percentile(all, 0.99);
+  r.cpu_us_per_request = all.empty() ? 0.0 : 1e6 * cpu / static_cast<double>(all.size());
   return r;
 }
 
@@ -252,14 +267,14 @@ int main(int argc, char** argv) {
                  t.address.c_str(), seconds, repeat, std::thread::hardware_concurrency());
   }
   const bool compare = targets.size() > 1;
-  std::printf("| workload | client threads |%s requests/s | equilibria/s | p50 (ms) | p99 (ms) | errors |%s\n",
-              compare ? " security |" : "", compare ? " vs plain |" : "");
-  std::printf("|---|---|%s---|---|---|---|---|%s\n", compare ? "---|" : "", compare ? "---|" : "");
+  std::printf("| workload | client threads |%s requests/s | equilibria/s | p50 (ms) | p99 (ms) | CPU µs/request | errors |%s\n",
+              compare ? " security |" : "", compare ? " requests/s vs plain | CPU vs plain |" : "");
+  std::printf("|---|---|%s---|---|---|---|---|---|%s\n", compare ? "---|" : "", compare ? "---|---|" : "");
   long total_errors = 0;
   for (const std::string& workload : workloads) {
     for (int threads : thread_counts) {
       const size_t n = targets.size();
-      std::vector<std::vector<double>> qps(n), eqps(n), p50(n), p99(n);
+      std::vector<std::vector<double>> qps(n), eqps(n), p50(n), p99(n), cpu(n);
       std::vector<long> errors(n, 0);
       for (int i = 0; i < repeat; ++i) {
         for (size_t k = 0; k < n; ++k) {  // interleaved: each mode sees the same machine load
@@ -268,12 +283,16 @@ int main(int argc, char** argv) {
           eqps[k].push_back(r.equilibria_per_second);
           p50[k].push_back(r.p50_ms);
           p99[k].push_back(r.p99_ms);
+          cpu[k].push_back(r.cpu_us_per_request);
           errors[k] += r.errors;
         }
       }
-      double plain_qps = 0.0;
+      double plain_qps = 0.0, plain_cpu = 0.0;
       for (size_t k = 0; k < n; ++k) {
-        if (targets[k].name == "plain") plain_qps = Median(qps[k]);
+        if (targets[k].name == "plain") {
+          plain_qps = Median(qps[k]);
+          plain_cpu = Median(cpu[k]);
+        }
       }
       for (size_t k = 0; k < n; ++k) {
         total_errors += errors[k];
@@ -281,12 +300,15 @@ int main(int argc, char** argv) {
         std::string security_column, ratio_column;
         if (compare) {
           security_column = " " + targets[k].name + " |";
-          char ratio[32] = " - |";
-          if (plain_qps > 0.0) std::snprintf(ratio, sizeof ratio, " %.2f |", Median(qps[k]) / plain_qps);
+          char ratio[64] = " - | - |";
+          if (plain_qps > 0.0 && plain_cpu > 0.0) {
+            std::snprintf(ratio, sizeof ratio, " %.2f | %.2f |", Median(qps[k]) / plain_qps, Median(cpu[k]) / plain_cpu);
+          }
           ratio_column = ratio;
         }
-        std::printf("| %s | %d |%s %.0f | %.0f | %.3f | %.3f | %ld |%s\n", name.c_str(), threads, security_column.c_str(),
-                    Median(qps[k]), Median(eqps[k]), Median(p50[k]), Median(p99[k]), errors[k], ratio_column.c_str());
+        std::printf("| %s | %d |%s %.0f | %.0f | %.3f | %.3f | %.1f | %ld |%s\n", name.c_str(), threads,
+                    security_column.c_str(), Median(qps[k]), Median(eqps[k]), Median(p50[k]), Median(p99[k]),
+                    Median(cpu[k]), errors[k], ratio_column.c_str());
       }
       std::fflush(stdout);
     }
