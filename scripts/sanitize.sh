@@ -35,7 +35,7 @@ for kind in "${KINDS[@]}"; do
     SUPP="$DIR/tsan.supp"
     cp tests/server/tsan.supp "$SUPP"
     ldd "$DIR/server/${TARGETS[0]}" | awk '{print $1}' |
-      grep -E '^lib(grpc|gpr|upb|address_sorting|re2|cares|absl_)' | sed 's/^/called_from_lib:/' >>"$SUPP"
+      grep -E '^lib(grpc|gpr|upb|address_sorting|re2|cares|absl_|ssl|crypto)' | sed 's/^/called_from_lib:/' >>"$SUPP"
     export TSAN_OPTIONS="suppressions=$ROOT/$SUPP halt_on_error=1 second_deadlock_stack=1"
   fi
   for t in "${TARGETS[@]}"; do

@@ -2,7 +2,8 @@
 # reflection (server.h), its limits, the model store, and the programs built on it.
 # OpenSSL (libcrypto): SHA-256 and CRYPTO_memcmp for the tokens, X.509 checks of the TLS files.
 find_package(OpenSSL REQUIRED)
-add_library(cathplan_server server.cc service.cc model_store.cc server_options.cc access.cc tls.cc)
+add_library(cathplan_server server.cc service.cc model_store.cc server_options.cc access.cc access_interceptor.cc
+            tls.cc)
 add_library(cathplan::server ALIAS cathplan_server)
 cathplan_target(cathplan_server)
 target_link_libraries(cathplan_server PUBLIC cathplan::planner gRPC::grpc++

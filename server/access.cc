@@ -259,9 +259,24 @@ void AccessControl::Record(const grpc::ServerContextBase* context, const Decisio
   decisions_[context] = decision;
 }
 
-void AccessControl::Forget(const grpc::ServerContextBase* context) {
+void AccessControl::Finish(const grpc::ServerContextBase* context) {
+  Principal admitted;
+  {
+    std::lock_guard<std::mutex> lock(decisions_mu_);
+    const auto it = decisions_.find(context);
+    if (it == decisions_.end()) return;
+    if (it->second.status.ok()) admitted = std::move(it->second.principal);
+    decisions_.erase(it);
+  }
+  Release(admitted);
+}
+
+bool AccessControl::Refused(const grpc::ServerContextBase* context, grpc::Status* refusal) const {
   std::lock_guard<std::mutex> lock(decisions_mu_);
-  decisions_.erase(context);
+  const auto it = decisions_.find(context);
+  if (it == decisions_.end() || it->second.status.ok()) return false;
+  *refusal = it->second.status;
+  return true;
 }
 
 bool AccessControl::Find(const grpc::ServerContextBase* context, Decision* out) const {
@@ -288,86 +303,6 @@ bool AccessControl::ReserveModel(const Principal& principal, std::string* why) {
 
 void AccessControl::UndoReserveModel(const Principal& principal) {
   if (principal.state) principal.state->models.fetch_sub(1, std::memory_order_relaxed);
-}
-
-namespace {
-
-class AccessInterceptor final : public grpc::experimental::Interceptor {
- public:
-  AccessInterceptor(std::shared_ptr<AccessControl> access, grpc::experimental::ServerRpcInfo* info, bool log)
-      : access_(std::move(access)), context_(info->server_context()), method_(info->method()), log_(log) {}
-
-  ~AccessInterceptor() override {
-    if (!recorded_) return;
-    access_->Forget(context_);
-    if (decision_.status.ok()) access_->Release(decision_.principal);
-  }
-
-  void Intercept(grpc::experimental::InterceptorBatchMethods* methods) override {
-    using grpc::experimental::InterceptionHookPoints;
-    if (methods->QueryInterceptionHookPoint(InterceptionHookPoints::POST_RECV_INITIAL_METADATA)) {
-      Decide(*methods->GetRecvInitialMetadata());
-    }
-    if (methods->QueryInterceptionHookPoint(InterceptionHookPoints::PRE_SEND_STATUS) && recorded_ &&
-        !decision_.status.ok()) {
-      methods->ModifySendStatus(decision_.status);
-    }
-    methods->Proceed();
-  }
-
- private:
-  void Decide(const std::multimap<grpc::string_ref, grpc::string_ref>& metadata) {
-    const auto range = metadata.equal_range("authorization");
-    std::string value;
-    const std::string* authorization = nullptr;
-    int count = 0;
-    for (auto it = range.first; it != range.second; ++it, ++count) {
-      value.assign(it->second.data(), it->second.size());
-      authorization = &value;
-    }
-    if (count > 1) {
-      decision_.status = {grpc::StatusCode::UNAUTHENTICATED, "more than one authorization metadata entry"};
-    } else {
-      decision_ = access_->Admit(method_, authorization);
-    }
-    access_->Record(context_, decision_);
-    recorded_ = true;
-    if (log_ && !decision_.status.ok()) {
-      const std::string who = decision_.principal.state ? " token " + decision_.principal.name() : "";
-      std::fprintf(stderr, "cathplan serve: %s refused %s from %s%s: %s\n", method_.c_str(),
-                   decision_.status.error_code() == grpc::StatusCode::UNAUTHENTICATED     ? "UNAUTHENTICATED"
-                   : decision_.status.error_code() == grpc::StatusCode::PERMISSION_DENIED ? "PERMISSION_DENIED"
-                                                                                          : "RESOURCE_EXHAUSTED",
-                   context_->peer().c_str(), who.c_str(), decision_.status.error_message().c_str());
-    }
-  }
-
-  std::shared_ptr<AccessControl> access_;
-  grpc::ServerContextBase* context_;
-  const std::string method_;
-  const bool log_;
-  bool recorded_ = false;
-  AccessControl::Decision decision_;
-};
-
-class AccessInterceptorFactoryImpl final : public grpc::experimental::ServerInterceptorFactoryInterface {
- public:
-  AccessInterceptorFactoryImpl(std::shared_ptr<AccessControl> access, bool log)
-      : access_(std::move(access)), log_(log) {}
-  grpc::experimental::Interceptor* CreateServerInterceptor(grpc::experimental::ServerRpcInfo* info) override {
-    return new AccessInterceptor(access_, info, log_);
-  }
-
- private:
-  std::shared_ptr<AccessControl> access_;
-  const bool log_;
-};
-
-}  // namespace
-
-std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface> AccessInterceptorFactory(
-    std::shared_ptr<AccessControl> access, bool log) {
-  return std::make_unique<AccessInterceptorFactoryImpl>(std::move(access), log);
 }
 
 }  // namespace cathplan::server

@@ -123,9 +123,12 @@ class AccessControl {
 
   /// The decisions of calls in progress, by their ServerContext.
   void Record(const grpc::ServerContextBase* context, const Decision& decision);
-  void Forget(const grpc::ServerContextBase* context);
   /// False when no decision was recorded for `context` (a refusal, by default).
   bool Find(const grpc::ServerContextBase* context, Decision* out) const;
+  /// True, with the refusal, when the call's recorded decision refused it.
+  bool Refused(const grpc::ServerContextBase* context, grpc::Status* refusal) const;
+  /// The call ended: its decision is dropped, an admitted call's slot given back.
+  void Finish(const grpc::ServerContextBase* context);
 
   /// PutModel's share of the store: false (a message naming the limit in *why) when the
   /// token holds its limit of models. Undo gives back a reservation that stored nothing.

@@ -1,13 +1,12 @@
 #include "server/server.h"
 
-#include <fcntl.h>
+#include <pthread.h>
 #include <signal.h>
 #include <sys/stat.h>
-#include <unistd.h>
 
 #include <algorithm>
-#include <cerrno>
 #include <chrono>
+#include <csignal>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -227,36 +226,18 @@ void Server::Shutdown() {
   server_->Wait();
 }
 
-namespace {
-
-// SIGINT / SIGTERM / SIGHUP: the handler only writes a byte to a pipe (async-signal-safe);
-// the main thread, blocked on the pipe, reloads (SIGHUP) or shuts down. A second SIGINT or
-// SIGTERM has the default effect.
-int g_signal_pipe[2] = {-1, -1};
-
-void OnSignal(int signo) {
-  const unsigned char byte = static_cast<unsigned char>(signo);
-  const int saved = errno;
-  (void)!::write(g_signal_pipe[1], &byte, 1);
-  errno = saved;
-}
-
-}  // namespace
-
 int RunServer(const ServerOptions& options) {
-  if (::pipe(g_signal_pipe) != 0) {
-    std::perror("cathplan serve: pipe");
-    return 2;
+  // SIGINT, SIGTERM and SIGHUP are blocked in every thread (gRPC's threads, made by
+  // Start(), inherit the mask) and taken by the main thread with sigwait: no handler runs,
+  // no call is interrupted. (A handler would not do under ThreadSanitizer either: it defers
+  // a signal that arrives in a blocking call it does not know until that call returns.)
+  sigset_t handled;
+  sigemptyset(&handled);
+  for (int signo : {SIGINT, SIGTERM, SIGHUP}) {
+    std::signal(signo, SIG_DFL);  // not ignored: a background job's SIGINT, nohup's SIGHUP
+    sigaddset(&handled, signo);
   }
-  struct sigaction action {};
-  action.sa_handler = OnSignal;
-  action.sa_flags = SA_RESETHAND | SA_RESTART;
-  sigemptyset(&action.sa_mask);
-  sigaction(SIGINT, &action, nullptr);
-  sigaction(SIGTERM, &action, nullptr);
-  struct sigaction hup = action;
-  hup.sa_flags = SA_RESTART;  // every SIGHUP reloads
-  sigaction(SIGHUP, &hup, nullptr);
+  pthread_sigmask(SIG_BLOCK, &handled, nullptr);
 
   std::string error;
   std::unique_ptr<Server> server = Server::Start(options, &error);
@@ -303,10 +284,9 @@ int RunServer(const ServerOptions& options) {
     }
   }
 
-  unsigned char signo = 0;
+  int signo = 0;
   for (;;) {
-    while (::read(g_signal_pipe[0], &signo, 1) < 0 && errno == EINTR) {
-    }
+    if (sigwait(&handled, &signo) != 0) continue;
     if (signo != SIGHUP) break;
     std::string report;
     server->Reload(&report);
@@ -317,6 +297,12 @@ int RunServer(const ServerOptions& options) {
       if (!warning.empty()) std::fprintf(stderr, "cathplan serve: %s\n", warning.c_str());
     }
   }
+  // A second SIGINT or SIGTERM has its default effect: it ends the process at once.
+  sigset_t stop;
+  sigemptyset(&stop);
+  sigaddset(&stop, SIGINT);
+  sigaddset(&stop, SIGTERM);
+  pthread_sigmask(SIG_UNBLOCK, &stop, nullptr);
   std::fprintf(stderr, "cathplan serve: signal %d: NOT_SERVING, finishing %d requests in flight\n", signo,
                server->in_flight());
   server->Shutdown();
