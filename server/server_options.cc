@@ -15,7 +15,8 @@ bool ServerOptions::IsValid(std::string* why) const {
   if (!positive(max_joints, "--max-joints") || !positive(max_actuators, "--max-actuators") ||
       !positive(max_forces, "--max-forces") || !positive(max_via_points, "--max-via-points") ||
       !positive(max_steps, "--max-steps") || !positive(max_batch, "--max-batch") ||
-      !positive(max_models, "--max-models") || !positive(plan_progress_every, "--plan-progress-every")) {
+      !positive(max_models, "--max-models") || !positive(plan_progress_every, "--plan-progress-every") ||
+      !positive(max_mesh_triangles, "--max-mesh-triangles")) {
     return false;
   }
   if (max_message_bytes < 1024) {
@@ -37,12 +38,38 @@ bool ServerOptions::IsValid(std::string* why) const {
     *why = "--shutdown-grace must be a number of seconds in [0, 1e7]";
     return false;
   }
+  if (tls_cert.empty() != tls_key.empty()) {
+    *why = tls_cert.empty() ? "--tls-key needs --tls-cert" : "--tls-cert needs --tls-key";
+    return false;
+  }
+  if (!tls_client_ca.empty() && tls_cert.empty()) {
+    *why = "--tls-client-ca (mutual TLS) needs --tls-cert and --tls-key";
+    return false;
+  }
+  if (!positive(token_max_in_flight, "--token-max-in-flight") || !positive(token_max_models, "--token-max-models")) {
+    return false;
+  }
+  // One token must leave a thread for the others (one of the threads polls).
+  if (!token_file.empty() && token_max_in_flight > max_threads - 2) {
+    *why = "--token-max-in-flight (" + std::to_string(token_max_in_flight) + ") must be at most --max-threads - 2 (" +
+           std::to_string(max_threads - 2) + "), so that one token cannot hold every thread";
+    return false;
+  }
   return true;
+}
+
+std::string MissingSecurity(const ServerOptions& o) {
+  if (IsLoopback(o.listen)) return {};
+  std::string missing;
+  if (o.tls_cert.empty() || o.tls_key.empty()) missing = "TLS (--tls-cert, --tls-key)";
+  if (o.token_file.empty()) missing += (missing.empty() ? "" : " and ") + std::string("tokens (--token-file)");
+  return missing;
 }
 
 bool IsLoopback(const std::string& listen) {
   const size_t colon = listen.rfind(':');
   const std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  if (listen.rfind("unix:", 0) == 0 || listen.rfind("unix-abstract:", 0) == 0) return true;
   return host == "localhost" || host == "[::1]" || host.rfind("127.", 0) == 0 ||
          host.rfind("ipv4:127.", 0) == 0 || host == "ipv6:[::1]";
 }
@@ -60,6 +87,21 @@ std::string ModelLimitError(const ServerOptions& o, const v1::Model& model, cons
     return over("actuators", model.actuators_size(), o.max_actuators, "--max-actuators");
   }
   if (model.forces_size() > o.max_forces) return over("forces", model.forces_size(), o.max_forces, "--max-forces");
+  if (model.surface().has_mesh()) {
+    const v1::Mesh& mesh = model.surface().mesh();
+    const std::string at = field + ".surface.mesh.";
+    if (mesh.faces_size() / 3 > o.max_mesh_triangles) {
+      return at + "faces has " + std::to_string(mesh.faces_size() / 3) +
+             " triangles, more than this server's limit of " + std::to_string(o.max_mesh_triangles) +
+             " (--max-mesh-triangles)";
+    }
+    // A closed mesh has about half as many vertices as triangles; three times is generous.
+    if (mesh.vertices_size() / 3 > 3 * o.max_mesh_triangles) {
+      return at + "vertices has " + std::to_string(mesh.vertices_size() / 3) +
+             " vertices, more than this server's limit of 3 x " + std::to_string(o.max_mesh_triangles) +
+             " (--max-mesh-triangles)";
+    }
+  }
   return {};
 }
 

@@ -119,6 +119,95 @@ TEST(NewtonTest, AContactWithAVanishingGradientStaysOutOfTheActiveSet) {
   EXPECT_FALSE(sparse.Factorize(model, data, /*active=*/true));
 }
 
+TEST(NewtonTest, ReleasesTheContactWhenThePlanePulls) {
+  // Warm-started from an equilibrium in contact (on the plane, with its force), at
+  // currents or loads whose equilibrium is off the plane: Newton starts with the contact
+  // active, must let it go when the multiplier turns negative, and reach the free
+  // equilibrium that Ipopt finds from the same start. On the paper's catheter and on a
+  // rod of our own pushed onto a plane and then pulled off it.
+  struct Release {
+    const char* name;
+    Model pressed, pulled;
+    VectorXd u_pressed, u_pulled;
+  };
+  auto rod = [](double lateral) {
+    v1::Model proto = testing::UniformRodProto(6);
+    auto* f = proto.add_forces();
+    f->set_link(6);
+    f->set_distance(proto.links(6).length());
+    testing::SetVec(f->mutable_force(), {lateral, 0, 0});
+    auto* pl = proto.mutable_surface()->mutable_plane();
+    testing::SetVec(pl->mutable_point(), {0.004, 0, 0});
+    testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+    testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+    return testing::Validated(proto);
+  };
+  const Model paper = testing::PaperCatheter();
+  VectorXd u_contact(6), u_free(6);
+  u_contact << 0.05, -0.05, 0, 0.05, -0.05, 0.02;
+  u_free << 0, 0.1, 0, 0, 0.1, 0;
+  const std::vector<Release> cases = {{"paper", paper, paper, u_contact, u_free},
+                                      {"rod", rod(0.004), rod(-0.004), VectorXd(), VectorXd()}};
+  for (const Release& c : cases) {
+    SCOPED_TRACE(c.name);
+    NewtonWorkspace ws(c.pressed);
+    const VectorXd straight = VectorXd::Zero(c.pressed.num_dofs());
+    const EquilibriumResult on = SolveWithNewton(c.pressed, c.u_pressed, straight, 0.0, {}, ws);
+    ASSERT_TRUE(on.is_success()) << on.message;
+    ASSERT_TRUE(on.in_contact);
+    ASSERT_GT(on.contact_force, 0.0);
+    const EquilibriumResult off = SolveWithNewton(c.pulled, c.u_pulled, on.theta, on.contact_force, {}, ws);
+    ASSERT_TRUE(off.is_success()) << off.message;
+    EXPECT_FALSE(off.in_contact);
+    EXPECT_LT(off.contact_gap, -1e-4);
+    EquilibriumOptions tight;
+    tight.tolerance = 1e-14;
+    const EquilibriumResult ipopt = SolveWithIpopt(c.pulled, c.u_pulled, on.theta, tight);
+    ASSERT_TRUE(ipopt.is_success()) << ipopt.message;
+    EXPECT_FALSE(ipopt.in_contact);
+    EXPECT_LT((off.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-9);
+  }
+}
+
+TEST(NewtonTest, LeavesASaddleInContactForTheBuckledMinimum) {
+  // A column pressed sideways onto a plane and compressed beyond its Euler load, started
+  // slightly bent along the plane: the Hessian of the Lagrangian is indefinite on the
+  // tangent space there, so Newton must take its shifted (Levenberg) steps in contact, and
+  // it must reach the buckled minimum that Ipopt reaches from the same start: tip still
+  // on the plane with the same force, bent along it, stable.
+  const double L = 0.1, EI = 2e-5;
+  v1::Model proto = testing::UniformRodProto(12, L, EI);
+  auto* f = proto.add_forces();
+  f->set_link(12);
+  f->set_distance(proto.links(12).length());
+  testing::SetVec(f->mutable_force(), {0.002, 0, -1.5 * M_PI * M_PI * EI / (4 * L * L)});
+  auto* pl = proto.mutable_surface()->mutable_plane();
+  testing::SetVec(pl->mutable_point(), {0, 0, 0});
+  testing::SetVec(pl->mutable_normal(), {-1, 0, 0});
+  testing::SetVec(pl->mutable_axis(), {0, 0, 1});
+  const Model model = testing::Validated(proto);
+  VectorXd start = VectorXd::Zero(model.num_dofs());
+  for (int i = 0; i < model.num_joints(); ++i) start[3 * i] = 0.01;  // about x: the tip moves along the plane
+  NewtonWorkspace ws(model);
+  const EquilibriumResult newton = SolveWithNewton(model, VectorXd(), start, 0.002, {}, ws);
+  ASSERT_TRUE(newton.is_success()) << newton.message;
+  EquilibriumOptions tight;
+  tight.tolerance = 1e-14;
+  const EquilibriumResult ipopt = SolveWithIpopt(model, VectorXd(), start, tight);
+  ASSERT_TRUE(ipopt.is_success()) << ipopt.message;
+  EXPECT_TRUE(newton.in_contact);
+  EXPECT_TRUE(newton.stable);
+  EXPECT_GT(std::abs(newton.tip.y()), 0.01);  // m: buckled along the plane
+  EXPECT_NEAR(newton.contact_force, 0.002, 1e-9);
+  EXPECT_LT((newton.theta - ipopt.theta).cwiseAbs().maxCoeff(), 1e-7);
+  // Measured: 8 iterations with the tip-only contact of before, 9 with the contact layer's
+  // (one polishing step that round-off rejects); a shifted step with the wrong multiplier
+  // took twice as many.
+  EXPECT_LE(newton.iterations, 12);
+  std::printf("  %d Newton iterations; tip (%.4f, %.4f, %.4f) m\n", newton.iterations, newton.tip.x(),
+              newton.tip.y(), newton.tip.z());
+}
+
 TEST(NewtonTest, DefaultSolverSaysWhichBackendAnswered) {
   const Model model = testing::PaperCatheter();
   const EquilibriumResult r = SolveEquilibrium(model, VectorXd::Zero(6), VectorXd::Zero(27), {});
