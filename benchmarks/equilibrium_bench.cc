@@ -68,11 +68,12 @@ constexpr double kRodEI = 2e-5;     // N m^2
 constexpr double kRodGJ = 1.5e-5;   // N m^2
 constexpr double kRodLoad = 2.0;    // P L^2 / EI of the tip force
 constexpr double kWarmLoad = 0.99 * kRodLoad;  // the nearby problem a rod's warm start comes from
+constexpr double kTubeRadius = 0.01;  // m: the tube of the body-contact rows (section 4)
 
 /// tests/fixtures.h UniformRodProto(n) plus a tip force P L^2 / EI = `load` along +x (the
 /// rod runs along +z). `tip_coil`: also a coil triple on the tip link in a field along y;
 /// at u = 0 it changes nothing, but it gives the quasistatic Jacobian 3 columns.
-Model UniformRod(int n, double load, bool tip_coil) {
+v1::Model UniformRodProto(int n, double load, bool tip_coil) {
   v1::Model m;
   m.set_name("uniform-rod-" + std::to_string(n));
   SetVec(m.mutable_base()->mutable_position(), {0, 0, 0});
@@ -93,6 +94,11 @@ Model UniformRod(int n, double load, bool tip_coil) {
     SetVec(a->mutable_turns_area(), {1.4e-3, 1.4e-3, 1.1e-3});
     SetVec(m.mutable_field(), {0, 3.0, 0});
   }
+  return m;
+}
+
+Model UniformRod(int n, double load, bool tip_coil) {
+  const v1::Model m = UniformRodProto(n, load, tip_coil);
   Model model;
   std::string error;
   if (!ModelFromProto(m, &model, &error)) Die("uniform rod n = " + std::to_string(n) + ": " + error);
@@ -274,12 +280,14 @@ const EquilibriumResult& Reference(const Model& model, const VectorXd& u) {
 
 // kIpoptPrimal: Ipopt from the warm theta without WarmStart (what SolveEquilibrium does
 // when lambda_start = 0); the same as kIpopt when cold.
-enum class Backend { kIpopt, kIpoptPrimal, kNlopt, kNewton };
+// kIpoptReduced: Ipopt in theta with the dense Hessian ("ipopt-reduced"), cold only.
+enum class Backend { kIpopt, kIpoptPrimal, kIpoptReduced, kNlopt, kNewton };
 
 const char* BackendName(Backend b) {
   switch (b) {
     case Backend::kIpopt: return "ipopt";
     case Backend::kIpoptPrimal: return "ipopt_primal";
+    case Backend::kIpoptReduced: return "ipopt_reduced";
     case Backend::kNlopt: return "nlopt";
     case Backend::kNewton: return "newton";
   }
@@ -340,6 +348,7 @@ EquilibriumResult Solve(Backend backend, const SolveProblem& p, const Equilibriu
       return SolveWithIpopt(*p.model, p.u, p.start, options, warm);
     }
     case Backend::kIpoptPrimal:
+    case Backend::kIpoptReduced:
       return SolveWithIpopt(*p.model, p.u, p.start, options);
     case Backend::kNlopt:
       return SolveWithNlopt(*p.model, p.u, p.start, options);
@@ -365,9 +374,10 @@ void BM_Equilibrium(benchmark::State& state, Backend backend, std::string case_n
     return;
   }
   EquilibriumOptions options;
-  options.solver = backend == Backend::kNlopt    ? SolverKind::kNlopt
-                   : backend == Backend::kNewton ? SolverKind::kNewton
-                                                 : SolverKind::kIpopt;
+  options.solver = backend == Backend::kNlopt           ? SolverKind::kNlopt
+                   : backend == Backend::kNewton        ? SolverKind::kNewton
+                   : backend == Backend::kIpoptReduced ? SolverKind::kIpoptReduced
+                                                        : SolverKind::kIpopt;
   // n >= 100 Newton takes the sparse KKT path, which proves nothing about stability: the
   // dense eigenvalue check FinishEquilibrium would then run is O(n^3) and not part of the
   // solve, so it is off. (Ipopt and NLopt keep the default and pay for it: BM_StabilityCheck.)
@@ -506,6 +516,67 @@ void BM_Jacobians(benchmark::State& state, KktBackend kkt_backend) {
   state.counters["nnz"] = static_cast<double>(kkt.nonzeros());
 }
 
+// ------------------------------------------ 4. Ipopt: lifted against reduced, vs n
+
+/// A rod of `n` joints (the uniform rod with its tip load, PL^2/EI = 2) and a surface:
+/// "sphere_tip": inside a sphere of radius 55 mm centred 50 mm up the rod's axis, which the
+/// loaded tip reaches (tip contact); "tube_body": inside a tube of radius `tube_radius`
+/// around the rod's axis, every joint a contact point (contacts "body").
+const Model& RodWithSurface(const std::string& surface, int n) {
+  static std::map<std::pair<std::string, int>, std::unique_ptr<Model>> cache;
+  auto& slot = cache[{surface, n}];
+  if (slot) return *slot;
+  v1::Model m = UniformRodProto(n, kRodLoad, false);
+  m.set_name(m.name() + "-" + surface);
+  std::string error;
+  auto* s = m.mutable_surface();
+  s->set_inside(true);
+  if (surface == "sphere_tip") {
+    SetVec(s->mutable_sphere()->mutable_center(), {0, 0, 0.05});
+    s->mutable_sphere()->set_radius(0.055);
+  } else {
+    SetVec(s->mutable_cylinder()->mutable_point(), {0, 0, 0});
+    SetVec(s->mutable_cylinder()->mutable_direction(), {0, 0, 1});
+    s->mutable_cylinder()->set_radius(kTubeRadius);
+    s->set_contacts("body");
+  }
+  slot = std::make_unique<Model>();
+  if (!ModelFromProto(m, slot.get(), &error)) Die(surface + ": " + error);
+  return *slot;
+}
+
+/// Ipopt cold from theta = 0 on the uniform rod (the harness's uniform-rod-n* problems) or
+/// on a rod with a surface, lifted ("ipopt") or reduced ("ipopt-reduced"). The stability
+/// check (O(n^3), BM_StabilityCheck) is off: it is not part of either formulation's solve.
+void BM_Ipopt(benchmark::State& state, SolverKind solver, std::string surface) {
+  const int n = static_cast<int>(state.range(0));
+  const Model& model = surface.empty() ? Rod(n) : RodWithSurface(surface, n);
+  EquilibriumOptions options;
+  options.solver = solver;
+  options.check_stability = false;
+  options.max_seconds = 60.0;
+  const VectorXd u(0), start = VectorXd::Zero(model.num_dofs());
+  EquilibriumResult r = SolveWithIpopt(model, u, start, options);
+  const int expect_contact = surface.empty() ? 0 : 1;
+  std::string why = CheckResult(r, expect_contact);
+  if (!why.empty()) {
+    state.SkipWithError(why.c_str());
+    return;
+  }
+  for (auto _ : state) {
+    r = SolveWithIpopt(model, u, start, options);
+    benchmark::DoNotOptimize(r.theta.data());
+  }
+  why = CheckResult(r, expect_contact);
+  if (!why.empty()) {
+    state.SkipWithError(why.c_str());
+    return;
+  }
+  state.counters["iters"] = r.iterations;
+  state.counters["residual"] = r.kkt_residual;
+  state.counters["active"] = static_cast<double>(r.active_contacts().size());
+}
+
 // ------------------------------------------------------------------------ register
 
 void RegisterAll() {
@@ -524,9 +595,11 @@ void RegisterAll() {
 
   for (const char* case_name : {"paper_contact", "paper_free", "rod100"}) {
     for (Backend backend :
-         {Backend::kIpopt, Backend::kIpoptPrimal, Backend::kNlopt, Backend::kNewton}) {
+         {Backend::kIpopt, Backend::kIpoptPrimal, Backend::kIpoptReduced, Backend::kNlopt,
+          Backend::kNewton}) {
       for (bool warm : {false, true}) {
         if (backend == Backend::kIpoptPrimal && !warm) continue;  // = ipopt cold
+        if (backend == Backend::kIpoptReduced && warm) continue;
         const bool rod = std::string(case_name) == "rod100";
         // NLopt at n = 100: cold only, and only a few iterations.
         if (backend == Backend::kNlopt && rod && warm) continue;
@@ -537,6 +610,24 @@ void RegisterAll() {
                       ->Unit(benchmark::kMicrosecond);
         if (backend == Backend::kNlopt && rod) b->Iterations(3);
       }
+    }
+  }
+
+  for (SolverKind solver : {SolverKind::kIpopt, SolverKind::kIpoptReduced}) {
+    const std::string name = SolverName(solver);
+    for (int n : {9, 25, 50, 100, 200, 500, 1000}) {
+      auto* growth = benchmark::RegisterBenchmark(("BM_IpoptGrowth/" + name).c_str(), BM_Ipopt,
+                                                  solver, std::string())
+                         ->Unit(benchmark::kMillisecond)
+                         ->Arg(n);
+      // The reduced formulation takes seconds from n = 500: one solve a repetition.
+      if (solver == SolverKind::kIpoptReduced && n >= 500) growth->Iterations(1);
+    }
+    for (const char* surface : {"sphere_tip", "tube_body"}) {
+      benchmark::RegisterBenchmark(("BM_IpoptContact/" + name + "/" + surface).c_str(), BM_Ipopt,
+                                   solver, std::string(surface))
+          ->Unit(benchmark::kMillisecond)
+          ->Arg(100);
     }
   }
 

@@ -421,13 +421,19 @@ IpoptRun RunIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
     o.SetNumericValue("bound_relax_factor", 0.0);
     if (lifted) {
       // Measured on the lifted chains (README § Benchmarks): AMD orders them with the least
-      // work; a factorisation needs more than 5 % above MUMPS's estimate (it reallocated
-      // and refactorised at 5 %); one iterative refinement step is rarely needed.
+      // work of MUMPS's orderings; a factorisation needs more than 5 % above MUMPS's
+      // estimate (at 5 % it reallocated and refactorised); the iterative refinement step
+      // Ipopt takes by default is rarely needed; the adaptive barrier converges in the tube
+      // where the monotone one does not.
       o.SetIntegerValue("mumps_mem_percent", 50);
       o.SetIntegerValue("mumps_pivot_order", 0);
       o.SetIntegerValue("min_refinement_steps", 0);
       o.SetStringValue("mu_strategy", "adaptive");
       if (model.has_surface()) o.SetNumericValue("bound_mult_init_val", ContactForceScale(model));
+      // Cold, the consistent equality multipliers are zero (the backward pass with no
+      // contact force: nu_i = 0 always, y^p_i = 0): no least-squares estimate, which costs a
+      // factorisation.
+      if (!warm.enabled) o.SetNumericValue("constr_mult_init_max", 0.0);
     } else {
       o.SetIntegerValue("mumps_mem_percent", 5);
     }

@@ -1,12 +1,13 @@
 // Catheters of the Ipopt tests: every load of model.md (gravity, a point force, rest angles,
 // two actuators) on a uniform rod along +z, in free space and against a plane, a sphere and
-// a cylinder, touched by the tip or along the body.
+// a cylinder (inside and out), an ellipsoid and its mesh, touched by the tip or along the body.
 #pragma once
 
 #include <string>
 #include <vector>
 
 #include "tests/fixtures.h"
+#include "tests/mesh_fixtures.h"
 
 namespace cathplan::testing {
 
@@ -115,6 +116,59 @@ inline std::vector<CatheterCase> CatheterCases() {
     SetVec(pl->mutable_point(), {-0.0005, 0, 0});
     SetVec(pl->mutable_normal(), {1, 0, 0});
     SetVec(pl->mutable_axis(), {0, 0, 1});
+    c.proto.mutable_surface()->set_contacts("body");
+    c.proto.mutable_surface()->set_link_samples(1);
+    cases.push_back(c);
+  }
+  {
+    // Inside an ellipsoid chamber, rotated about y; the field bends the tip onto its side.
+    CatheterCase c{"tip_inside_ellipsoid", LoadedRod(10, {0, -9.81, 0}), {0, 0, 0.1, 0.01, 0, 0.12}, 1};
+    auto* e = c.proto.mutable_surface()->mutable_ellipsoid();
+    SetVec(e->mutable_center(), {0.002, 0.001, 0.05});
+    const double a = 0.2, ca = std::cos(a), sa = std::sin(a);
+    SetVec(e->mutable_rotation(), {ca, 0, sa, 0, 1, 0, -sa, 0, ca});
+    SetVec(e->mutable_radii(), {0.018, 0.022, 0.07});
+    c.proto.mutable_surface()->set_inside(true);
+    cases.push_back(c);
+  }
+  {
+    // The same chamber as a mesh (an icosphere of 1280 faces mapped onto it).
+    CatheterCase c{"tip_inside_mesh", LoadedRod(10, {0, -9.81, 0}), {0, 0, 0.1, 0.01, 0, 0.12}, 1};
+    const double a = 0.2, ca = std::cos(a), sa = std::sin(a);
+    Eigen::Matrix3d R;
+    R << ca, 0, sa, 0, 1, 0, -sa, 0, ca;
+    const TriMesh mesh = EllipsoidMesh(3, {0.018, 0.022, 0.07}, {0.002, 0.001, 0.05}, R);
+    *c.proto.mutable_surface()->mutable_mesh() = mesh.ToProto(5e-4);
+    c.proto.mutable_surface()->set_inside(true);
+    cases.push_back(c);
+  }
+  {
+    // Inside a ball, every joint a contact point (a convex free side: straight links stay
+    // inside); the tip touches, the joints do not.
+    CatheterCase c{"body_inside_sphere", LoadedRod(12, {0, -9.81, 0}), {0, 0, 0.1, 0.01, 0, 0.12}, 1};
+    auto* sp = c.proto.mutable_surface()->mutable_sphere();
+    SetVec(sp->mutable_center(), {-0.012, 0, 0.045});
+    sp->set_radius(0.05);
+    c.proto.mutable_surface()->set_inside(true);
+    c.proto.mutable_surface()->set_contacts("body");
+    cases.push_back(c);
+  }
+  {
+    // Outside a post across the rod's bending plane: the tip rests on it.
+    CatheterCase c{"tip_outside_cylinder", LoadedRod(10, {0, -9.81, 0}), {0, 0, 0.1, 0.01, 0, 0.12}, 1};
+    auto* cy = c.proto.mutable_surface()->mutable_cylinder();
+    SetVec(cy->mutable_point(), {0.07, 0, 0.07});
+    SetVec(cy->mutable_direction(), {0, 1, 0});
+    cy->set_radius(0.01);
+    cases.push_back(c);
+  }
+  {
+    // Draped over a large ball 0.5 mm below the clamp's line, the joints touching (an obstacle: a
+    // link may cut the ball between its joints, so a sample inside every link too).
+    CatheterCase c{"body_over_ball", LoadedRod(10, {-9.81, 0, 0}), {0, 0.002, 0.004, 0, 0.002, 0.005}, 2};
+    auto* sp = c.proto.mutable_surface()->mutable_sphere();
+    SetVec(sp->mutable_center(), {-0.2005, 0, 0.04});
+    sp->set_radius(0.2);
     c.proto.mutable_surface()->set_contacts("body");
     c.proto.mutable_surface()->set_link_samples(1);
     cases.push_back(c);
