@@ -22,6 +22,10 @@
 //    ipopt warm passes WarmStart{true, lambda}; ipopt_primal warm passes only the start.
 //  - BM_NewtonWarm/<kkt backend>/n and BM_Jacobians/<kkt backend>/n, with the KKT matrix's
 //    non-zeros as the counter nnz (dense only up to n = 200).
+//  - BM_IpoptGrowth/<ipopt|ipopt-reduced>/n: Ipopt cold on the uniform rod over n (the
+//    growth exponent: benchmarks/fit_growth.py); BM_IpoptContact/<formulation>/<surface>/100.
+//  - BM_Contact/<newton|ipopt>/<plane_tip|sphere_tip|wall_tip|wall_body>/n: the issue's
+//    contact ratios (a sphere against a plane, ~10 body contacts against the tip alone).
 //
 // The program fixes glibc's malloc thresholds (see main(); CATHPLAN_BENCH_DEFAULT_MALLOC=1
 // keeps the defaults).
@@ -577,6 +581,122 @@ void BM_Ipopt(benchmark::State& state, SolverKind solver, std::string surface) {
   state.counters["active"] = static_cast<double>(r.active_contacts().size());
 }
 
+// ---------------------------- 5. contact: a sphere against a plane, body against tip
+
+/// The rods of the two contact ratios, each pair one catheter in one run:
+///  - "plane_tip" / "sphere_tip": the uniform rod with its tip load, the tip stopped by a
+///    plane x = 0.7 x_free (x_free: the free tip's deflection) or by a ball of radius 20 mm
+///    tangent to that plane at the free tip's height (outside it): one tip contact each;
+///  - "wall_tip" / "wall_body": the rod (no tip load) clamped along +z at x = 0 with links
+///    of 0.2 g under gravity -x over a wall x = -d, its tip only (contacts "tip") or every
+///    joint (contacts "body") a contact point; d is chosen (bisection, Newton) so that about
+///    kBodyContacts joints lie on the wall in the body solve.
+constexpr int kBodyContacts = 10;
+constexpr double kContactFraction = 0.7;
+constexpr double kBallRadius = 0.02;
+
+const Model& ContactRod(const std::string& kind, int n) {
+  static std::map<std::pair<std::string, int>, std::unique_ptr<Model>> cache;
+  static std::map<int, double> wall_offset;
+  auto& slot = cache[{kind, n}];
+  if (slot) return *slot;
+  auto build = [&](v1::Model m) {
+    auto model = std::make_unique<Model>();
+    std::string error;
+    if (!ModelFromProto(m, model.get(), &error)) Die(kind + ": " + error);
+    return model;
+  };
+  EquilibriumOptions newton;
+  newton.solver = SolverKind::kNewton;
+  newton.check_stability = false;
+  if (kind == "plane_tip" || kind == "sphere_tip") {
+    const EquilibriumResult& free = Reference(Rod(n), VectorXd(0));
+    Data data(Rod(n));
+    ForwardKinematics(Rod(n), free.theta, data);
+    const Vec3 tip = data.tip;
+    const double x = kContactFraction * tip.x();
+    v1::Model m = UniformRodProto(n, kRodLoad, false);
+    auto* s = m.mutable_surface();
+    if (kind == "plane_tip") {
+      SetVec(s->mutable_plane()->mutable_point(), {x, 0, 0});
+      SetVec(s->mutable_plane()->mutable_normal(), {-1, 0, 0});
+      SetVec(s->mutable_plane()->mutable_axis(), {0, 0, 1});
+    } else {
+      SetVec(s->mutable_sphere()->mutable_center(), {x + kBallRadius, tip.y(), tip.z()});
+      s->mutable_sphere()->set_radius(kBallRadius);
+    }
+    slot = build(m);
+    return *slot;
+  }
+  auto wall = [&](double d, const std::string& contacts) {
+    v1::Model m = UniformRodProto(n, 0.0, false);
+    m.clear_forces();
+    for (int j = 0; j <= n; ++j) m.mutable_links(j)->set_mass(2e-4 / n);
+    SetVec(m.mutable_gravity(), {-9.81, 0, 0});
+    auto* s = m.mutable_surface();
+    SetVec(s->mutable_plane()->mutable_point(), {-d, 0, 0});
+    SetVec(s->mutable_plane()->mutable_normal(), {1, 0, 0});
+    SetVec(s->mutable_plane()->mutable_axis(), {0, 0, 1});
+    s->set_contacts(contacts);
+    return m;
+  };
+  if (!wall_offset.count(n)) {
+    // More active contacts the nearer the wall: bisection on log d.
+    double lo = 1e-5, hi = 0.05;
+    for (int it = 0; it < 30; ++it) {
+      const double d = std::sqrt(lo * hi);
+      const auto model = build(wall(d, "body"));
+      NewtonWorkspace ws(*model);
+      const EquilibriumResult r = SolveWithNewton(*model, VectorXd(0), VectorXd::Zero(model->num_dofs()),
+                                                  0.0, newton, ws);
+      const int active = r.is_success() ? static_cast<int>(r.active_contacts().size()) : 0;
+      if (active == kBodyContacts) {
+        lo = hi = d;
+        break;
+      }
+      (active > kBodyContacts ? lo : hi) = d;
+    }
+    wall_offset[n] = std::sqrt(lo * hi);
+  }
+  slot = build(wall(wall_offset[n], kind == "wall_body" ? "body" : "tip"));
+  return *slot;
+}
+
+/// One cold equilibrium (theta = 0) of a ContactRod, Newton or lifted Ipopt, stability
+/// check off (as in BM_Ipopt); counters: active contacts, iterations, the residual.
+void BM_Contact(benchmark::State& state, SolverKind solver, std::string kind) {
+  const int n = static_cast<int>(state.range(0));
+  const Model& model = ContactRod(kind, n);
+  EquilibriumOptions options;
+  options.solver = solver;
+  options.check_stability = false;
+  options.max_seconds = 60.0;
+  const VectorXd u(0), start = VectorXd::Zero(model.num_dofs());
+  NewtonWorkspace ws(model);
+  auto solve = [&] {
+    return solver == SolverKind::kNewton ? SolveWithNewton(model, u, start, 0.0, options, ws)
+                                         : SolveWithIpopt(model, u, start, options);
+  };
+  EquilibriumResult r = solve();
+  std::string why = CheckResult(r, 1);
+  if (!why.empty()) {
+    state.SkipWithError(why.c_str());
+    return;
+  }
+  for (auto _ : state) {
+    r = solve();
+    benchmark::DoNotOptimize(r.theta.data());
+  }
+  why = CheckResult(r, 1);
+  if (!why.empty()) {
+    state.SkipWithError(why.c_str());
+    return;
+  }
+  state.counters["iters"] = r.iterations;
+  state.counters["residual"] = r.kkt_residual;
+  state.counters["active"] = static_cast<double>(r.active_contacts().size());
+}
+
 // ------------------------------------------------------------------------ register
 
 void RegisterAll() {
@@ -628,6 +748,16 @@ void RegisterAll() {
                                    solver, std::string(surface))
           ->Unit(benchmark::kMillisecond)
           ->Arg(100);
+    }
+  }
+
+  for (SolverKind solver : {SolverKind::kNewton, SolverKind::kIpopt}) {
+    for (const char* kind : {"plane_tip", "sphere_tip", "wall_tip", "wall_body"}) {
+      auto* b = benchmark::RegisterBenchmark(
+          ("BM_Contact/" + std::string(SolverName(solver)) + "/" + kind).c_str(), BM_Contact, solver,
+          std::string(kind));
+      b->Unit(benchmark::kMillisecond)->Arg(100);
+      if (std::string(kind) == "plane_tip" || std::string(kind) == "sphere_tip") b->Arg(25);
     }
   }
 

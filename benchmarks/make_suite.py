@@ -26,6 +26,10 @@ problem's name. Units are SI.
                           its tip pressed onto it (5.8 mN)
   ramp-30-free            the same ramp, the catheter bent 24 deg away from it (the
                           constraint inactive, 21 mm off)
+  rod-tip-on-ball         a rod (n = 25) under a tip load, its tip stopped by a ball
+  rod-in-ellipsoid        the same rod inside an ellipsoid chamber, its tip on the wall
+  rod-in-tube-body        a rod (n = 20) lying in a tube under gravity, every joint a contact
+  rod-over-ball-body      a rod (n = 40) draped over a large ball, joints and link midpoints
   uniform-rod-n<N>        the scaling series, N = 9 ... 1000: tip force P L^2 / EI = 2
 
 The scaling series' models are named "uniform-rod-<N>": the harness fits growth exponents
@@ -166,6 +170,36 @@ def problems():
                                  "axis": [1, 0, 0]}}
     out["ramp-30-contact"] = request(ramp, [0.01, 0, -0.04, 0, 0.01, -0.03])
     out["ramp-30-free"] = request(ramp, [0, 0, 0.03, 0, 0, 0.03])
+
+    # Curved surfaces (contact.md), the uniform rod of the series at n = 25 under its tip
+    # load P L^2 / EI = 2 (free, its tip ends near (50, 0, 85) mm): stopped by a ball of
+    # radius 20 mm from outside, and inside an ellipsoid chamber.
+    rod = tip_force(uniform_rod(25, "rod-tip-on-ball"), [2 * EI / L**2, 0, 0])
+    rod["surface"] = {"sphere": {"center": [0.055, 0, 0.085], "radius": 0.02}}
+    out["rod-tip-on-ball"] = request(rod)
+    rod = tip_force(uniform_rod(25, "rod-in-ellipsoid"), [2 * EI / L**2, 0, 0])
+    rod["surface"] = {"ellipsoid": {"center": [0.01, 0, 0.05], "rotation": IDENTITY,
+                                    "radii": [0.03, 0.032, 0.07]}, "inside": True}
+    out["rod-in-ellipsoid"] = request(rod)
+
+    # Contacts along the body (contacts "body"), under gravity across the rod: lying in a tube
+    # 4 mm in radius from a clamp 0.2 mm above its lowest line (n = 20), and draped over a
+    # ball of radius 0.2 m 0.5 mm below the clamp, a sample inside every link (n = 40).
+    rod = uniform_rod(20, "rod-in-tube-body")
+    rod["base"]["position"] = [-0.0038, 0, 0]
+    for link in rod["links"]:
+        link["mass"] = 4e-4 * link["length"] / L
+    rod["gravity"] = [-9.81, 0, 0]
+    rod["surface"] = {"cylinder": {"point": [0, 0, 0], "direction": [0, 0, 1], "radius": 0.004},
+                      "inside": True, "contacts": "body"}
+    out["rod-in-tube-body"] = request(rod)
+    rod = uniform_rod(40, "rod-over-ball-body")
+    for link in rod["links"]:
+        link["mass"] = 4e-4 * link["length"] / L
+    rod["gravity"] = [-9.81, 0, 0]
+    rod["surface"] = {"sphere": {"center": [-0.2005, 0, 0.04], "radius": 0.2},
+                      "contacts": "body", "link_samples": 1}
+    out["rod-over-ball-body"] = request(rod)
 
     for n in SERIES:
         rod = tip_force(uniform_rod(n, "uniform-rod-%d" % n), [2 * EI / L**2, 0, 0])

@@ -68,6 +68,10 @@ def vec(d, key, size=3, alt=None):
     return np.array([num(x) for x in v], dtype=float)
 
 
+
+class Unsupported(Exception):
+    """A problem the baseline's model does not cover (a curved surface, body contacts)."""
+
 class Prb:
     """The model of model.md, read from its proto3 JSON (snake_case or lowerCamelCase)."""
 
@@ -91,7 +95,13 @@ class Prb:
                        for f in m.get("forces", [])]
         self.field = vec(m, "field")
         self.gravity = vec(m, "gravity")
-        plane = m.get("surface", {}).get("plane")
+        surface = m.get("surface", {})
+        shapes = [k for k in ("sphere", "ellipsoid", "cylinder", "mesh") if k in surface]
+        contacts = surface.get("contacts") or "tip"
+        if shapes or contacts != "tip":
+            raise Unsupported("the baseline models a plane touched by the tip only (this problem: %s)"
+                              % ", ".join(shapes + ["contacts " + contacts]))
+        plane = surface.get("plane")
         self.plane = None
         if plane is not None:
             self.plane = (vec(plane, "point"), vec(plane, "normal"))
@@ -302,6 +312,10 @@ def main():
         line = {"name": name, "file": path}
         try:
             model, u, start = load(path)
+        except Unsupported as e:
+            line.update(status="SKIPPED", message="%s: %s" % (path, e))
+            print(json.dumps(line), flush=True)
+            continue
         except (OSError, ValueError, KeyError, TypeError) as e:
             line.update(status="INVALID_REQUEST", message="%s: %s" % (path, e))
             print(json.dumps(line), flush=True)

@@ -468,7 +468,7 @@ IpoptRun RunIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
 // method on eq. 8 with that active set, which Ipopt converges in a few iterations), and
 // drops any contact whose force comes out negative. Active: lambda_k > s_k, force in N
 // against gap in m (at the crossover both are ~sqrt(mu), a micronewton against a micrometre).
-constexpr int kPolishRounds = 3;
+constexpr int kPolishRounds = 8;
 
 bool PolishActiveSet(const Model& model, const VectorXd& u, const EquilibriumOptions& options,
                      SolverKind kind, const std::atomic<bool>* cancel, IpoptRun* run) {
@@ -485,14 +485,19 @@ bool PolishActiveSet(const Model& model, const VectorXd& u, const EquilibriumOpt
     }
   }
   if (active == 0) return false;
+  // A primal active set over the polish runs: a contact whose force comes out negative
+  // leaves it, a contact left off it that the polished point pushes through the surface
+  // joins it (from the polished point), until neither happens.
+  VectorXd theta = run->theta, lambda = run->lambda;
+  int iterations = 0;
   for (int round = 0; round < kPolishRounds; ++round) {
-    VectorXd lambda = run->lambda;
     for (int k = 0; k < m; ++k) {
       if (rows[k] == ContactRow::kInactive) lambda[k] = 0.0;
     }
-    const IpoptRun polished = RunIpopt(model, u, run->theta, options, kind,
+    const IpoptRun polished = RunIpopt(model, u, theta, options, kind,
                                        WarmStart{true, lambda}, rows, cancel);
     if (!polished.converged()) return false;
+    iterations += polished.iterations;
     bool dropped = false;
     for (int k = 0; k < m; ++k) {
       if (rows[k] == ContactRow::kActive && polished.lambda[k] < 0.0) {
@@ -502,17 +507,25 @@ bool PolishActiveSet(const Model& model, const VectorXd& u, const EquilibriumOpt
     }
     if (dropped) continue;
     ForwardKinematics(model, polished.theta, data);
+    bool added = false;
     for (int k = 0; k < m; ++k) {
-      if (rows[k] == ContactRow::kInactive && ContactFunction(model, data, k) > kContactTolerance) {
-        return false;  // a contact the interior point held off is now through the surface
+      if (rows[k] == ContactRow::kInactive && model.contacts[k].link > 0 &&
+          ContactFunction(model, data, k) > kContactTolerance) {
+        rows[k] = ContactRow::kActive;  // the interior point held it off; now through
+        added = true;
       }
+    }
+    if (added) {
+      theta = polished.theta;
+      lambda = polished.lambda;
+      continue;
     }
     run->theta = polished.theta;
     run->lambda = polished.lambda;
     for (int k = 0; k < m; ++k) {
       if (rows[k] == ContactRow::kInactive) run->lambda[k] = 0.0;
     }
-    run->iterations += polished.iterations;
+    run->iterations += iterations;
     return true;
   }
   return false;

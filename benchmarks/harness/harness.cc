@@ -44,12 +44,12 @@ namespace {
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
-// The harness judges the tip's contact (the suite's problems touch with the tip only): its
-// multiplier as the model's vector of contact multipliers.
-VectorXd TipLambdas(const Model& model, double lambda) {
-  VectorXd l = VectorXd::Zero(model.num_contacts());
-  if (l.size() > 0) l[0] = lambda;
-  return l;
+// The multipliers a backend returned, one per contact point of the model (the harness
+// judges every contact, tip and body); a backend that returned another number of them (or
+// none) gets zeros, which the residual then judges.
+VectorXd ContactMultipliers(const Model& model, const EquilibriumResult& r) {
+  const VectorXd l = r.lambda();
+  return l.size() == model.num_contacts() ? l : VectorXd::Zero(model.num_contacts());
 }
 
 // The growth series' large-n fit starts here: below it fixed costs dominate.
@@ -213,22 +213,24 @@ constexpr double kSamePoint = 1e-6;  // rad, ||theta - theta_checked||_2
 class StabilityCache {
  public:
   explicit StabilityCache(const Problem& p) : p_(p) {}
-  bool Stable(const VectorXd& theta, bool in_contact, double lambda) {
-    for (const auto& [point, contact, stable] : checked_) {
-      if (contact == in_contact && (point - theta).norm() <= kSamePoint) return stable;
+  /// The reduced Hessian of the Lagrangian (every multiplier) on the tangent space of every
+  /// active constraint, positive definite (FinishEquilibrium's check).
+  bool Stable(const VectorXd& theta, const std::vector<int>& active, const VectorXd& lambda) {
+    for (const auto& [point, contacts, stable] : checked_) {
+      if (contacts == active && (point - theta).norm() <= kSamePoint) return stable;
     }
     EquilibriumOptions check;
     check.check_stability = true;
     Data data(p_.model);
     EquilibriumResult r;
-    FinishEquilibrium(p_.model, p_.u, theta, TipLambdas(p_.model, lambda), true, check, data, &r);
-    checked_.emplace_back(theta, in_contact, r.stable);
+    FinishEquilibrium(p_.model, p_.u, theta, lambda, true, check, data, &r);
+    checked_.emplace_back(theta, active, r.stable);
     return r.stable;
   }
 
  private:
   const Problem& p_;
-  std::vector<std::tuple<VectorXd, bool, bool>> checked_;
+  std::vector<std::tuple<VectorXd, std::vector<int>, bool>> checked_;
 };
 
 bool Skipped(const BackendResult& b) { return b.status() == kSkipped || b.status() == kError; }
@@ -244,7 +246,7 @@ struct Measured {
   std::string backend_status, message;
   uint32_t iterations = 0;
   VectorXd theta;
-  double lambda = 0.0;
+  VectorXd lambda;  // one per contact point
   uint32_t runs = 0;
   double median_ms = 0.0, min_ms = 0.0, max_ms = 0.0, total_seconds = 0.0;
   bool runs_agree = true;
@@ -328,25 +330,37 @@ Measured MeasureCpp(const std::string& backend, const Problem& p, const Equilibr
   m.message = first.message;
   m.iterations = static_cast<uint32_t>(std::max(0, first.iterations));
   m.theta = first.theta;
-  m.lambda = first.contact_force;
+  m.lambda = ContactMultipliers(p.model, first);
   Judge(p, m.theta, m.lambda, options.tolerance,
-        [&](const VectorXd& th, bool c, double l) { return stability.Stable(th, c, l); }, &m.judged);
+        [&](const VectorXd& th, const std::vector<int>& a, const VectorXd& l) {
+          return stability.Stable(th, a, l);
+        },
+        &m.judged);
   return m;
 }
 
-/// scipy's lambda, which it does not return: the least-squares fit of eq. (8) within
-/// kMultiplierFitGap of the plane, as NLopt's.
-double FitMultiplier(const Problem& p, const VectorXd& theta) {
-  if (!p.model.has_surface() || theta.size() != p.model.num_dofs() || !theta.allFinite()) return 0.0;
+/// scipy's multipliers, which it does not return: the least-squares fit of eq. (8) over the
+/// contacts within kMultiplierFitGap of the surface, as NLopt's, clamped at zero.
+VectorXd FitMultipliers(const Problem& p, const VectorXd& theta) {
+  const int m = p.model.num_contacts();
+  VectorXd lambda = VectorXd::Zero(m);
+  if (!p.model.has_surface() || theta.size() != p.model.num_dofs() || !theta.allFinite()) return lambda;
   const int N = p.model.num_dofs();
   Data data(p.model);
   ForwardKinematics(p.model, theta, data);
-  if (std::abs(ContactFunction(p.model, data)) > kMultiplierFitGap) return 0.0;
-  VectorXd g(N), a(N);
+  std::vector<int> near;
+  for (int k = 0; k < m; ++k) {
+    if (std::abs(ContactFunction(p.model, data, k)) <= kMultiplierFitGap) near.push_back(k);
+  }
+  if (near.empty()) return lambda;
+  VectorXd g(N);
   ComputeLoads(p.model, p.u, Vec3::Zero(), data);
   Gradient(p.model, data, g);
-  ContactGradient(p.model, data, a);
-  return a.squaredNorm() > 0.0 ? std::max(0.0, -a.dot(g) / a.squaredNorm()) : 0.0;
+  MatrixXd A;
+  ContactGradients(p.model, data, near, &A);
+  const VectorXd fit = A.colPivHouseholderQr().solve(-g);
+  for (size_t c = 0; c < near.size(); ++c) lambda[near[c]] = std::max(0.0, fit[c]);
+  return lambda;
 }
 
 /// The baseline's point at one setting, judged like every other.
@@ -361,7 +375,7 @@ Measured MeasureScipy(const Problem& p, double key, const google::protobuf::Repe
   m.message = message;
   m.iterations = iterations;
   m.theta = Eigen::Map<const VectorXd>(theta.data(), theta.size());
-  m.lambda = FitMultiplier(p, m.theta);
+  m.lambda = FitMultipliers(p, m.theta);
   m.runs = repeats;
   m.median_ms = 1e3 * seconds;
   m.min_ms = 1e3 * min_seconds;
@@ -369,7 +383,10 @@ Measured MeasureScipy(const Problem& p, double key, const google::protobuf::Repe
   m.total_seconds = seconds * repeats;
   m.runs_agree = runs_agree;
   Judge(p, m.theta, m.lambda, tolerance,
-        [&](const VectorXd& th, bool c, double l) { return stability.Stable(th, c, l); }, &m.judged);
+        [&](const VectorXd& th, const std::vector<int>& a, const VectorXd& l) {
+          return stability.Stable(th, a, l);
+        },
+        &m.judged);
   return m;
 }
 
@@ -574,7 +591,9 @@ void FillScipyRow(const Problem& p, const ScipyLine& line, const BenchOptions& o
   const int N = p.model.num_dofs();
   b->set_iterations(line.iterations());
   if (line.theta_size() != N) {
-    b->set_status(line.status() == "INVALID_REQUEST" ? line.status() : kError);
+    b->set_status(line.status() == "INVALID_REQUEST" ? line.status()
+                  : line.status() == kSkipped         ? kSkipped
+                                                      : kError);
     b->set_message(line.message().empty() ? "the baseline returned " + std::to_string(line.theta_size()) +
                                                 " numbers for theta, not " + std::to_string(N)
                                           : line.message());
@@ -770,22 +789,24 @@ NloptStopping NloptAtTarget(const Model& model, double target) {
   return s;
 }
 
-void Judge(const Problem& p, const VectorXd& theta, double lambda, double tolerance,
+void Judge(const Problem& p, const VectorXd& theta, const VectorXd& lambda, double tolerance,
            const StabilityCheck& stable, BackendResult* out) {
   const Model& m = p.model;
   out->set_stable(false);
-  if (theta.size() != m.num_dofs() || !theta.allFinite() || !std::isfinite(lambda)) {
+  if (theta.size() != m.num_dofs() || !theta.allFinite() || lambda.size() != m.num_contacts() ||
+      !lambda.allFinite()) {
     out->set_status(kInaccurate);
     out->set_kkt_residual(std::numeric_limits<double>::infinity());
     out->set_relative_residual(std::numeric_limits<double>::infinity());
     return;
   }
-  // The residual as the contract defines it, by the library's one implementation of it.
+  // The residual as the contract defines it, by the library's one implementation of it:
+  // every contact within kContactTolerance of the surface with its multiplier.
   EquilibriumOptions measure;
   measure.check_stability = false;
   Data data(m);
   EquilibriumResult r;
-  FinishEquilibrium(m, p.u, theta, TipLambdas(m, lambda), true, measure, data, &r);
+  FinishEquilibrium(m, p.u, theta, lambda, true, measure, data, &r);
   out->set_kkt_residual(r.kkt_residual);
   out->set_contact_gap(r.contact_gap);
   out->set_in_contact(r.in_contact);
@@ -806,12 +827,22 @@ void Judge(const Problem& p, const VectorXd& theta, double lambda, double tolera
   out->set_relative_residual(elastic > 0.0 ? imbalance / elastic
                                            : imbalance > 0.0 ? std::numeric_limits<double>::infinity() : 0.0);
 
-  const bool feasible = (!m.has_surface() || r.contact_gap <= kContactTolerance) && r.contact_force >= 0.0;
+  // Feasible: every contact point on the free side (or on the surface), every force of a
+  // point on the surface >= 0.
+  bool feasible = true;
+  std::vector<int> active;
+  for (int k = 0; k < m.num_contacts(); ++k) {
+    const ContactState& c = r.contacts[k];
+    if (c.gap > kContactTolerance || (c.in_contact && c.force < 0.0)) feasible = false;
+    if (c.in_contact) active.push_back(k);
+  }
   if (!(r.kkt_residual <= tolerance) || !feasible) {
     out->set_status(kInaccurate);
     return;
   }
-  out->set_stable(stable(theta, r.in_contact, r.contact_force));
+  VectorXd on_surface = VectorXd::Zero(m.num_contacts());
+  for (int k : active) on_surface[k] = lambda[k];
+  out->set_stable(stable(theta, active, on_surface));
   out->set_status(out->stable() ? kOk : kUnstable);
 }
 

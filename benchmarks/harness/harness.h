@@ -21,9 +21,10 @@
 //
 // One rule says OK (Judge()), applied by the harness to the point every backend returns,
 // whatever the backend said of it: the residual, measured by the library's
-// FinishEquilibrium on (theta, lambda), at most `tolerance`; the point feasible (h <=
-// kContactTolerance, lambda >= 0); and stable (the reduced Hessian, the harness's own dense
-// check). A point that misses the tolerance or feasibility is INACCURATE; one that meets
+// FinishEquilibrium on (theta, lambda), every contact point with its multiplier, at most
+// `tolerance`; the point feasible (h_k <= kContactTolerance at every contact point, lambda_k
+// >= 0 at every point on the surface); and stable (the reduced Hessian on the tangent space
+// of every active constraint, the harness's own dense check). A point that misses the tolerance or feasibility is INACCURATE; one that meets
 // them at a saddle is UNSTABLE. The backend's own verdict is kept beside (`backend_status`).
 // The tolerance is the contract's kkt_residual as it stands, ||grad U + lambda grad h|| /
 // max(1, ||grad U||): the scale is 1 for these catheters (||grad U|| ~ 1e-4 N m), so it is
@@ -180,8 +181,14 @@ NloptStopping NloptAtTarget(const Model& model, double target);
 /// library's FinishEquilibrium. `stable` is asked only of a point that meets the tolerance
 /// and is feasible. Fills status (kOk, kInaccurate, kUnstable), kkt_residual,
 /// relative_residual, contact_gap, in_contact, contact_force, energy and stable of *out.
-using StabilityCheck = std::function<bool(const VectorXd& theta, bool in_contact, double lambda)>;
-void Judge(const Problem& p, const VectorXd& theta, double lambda, double tolerance,
+/// Every contact counts: lambda has one multiplier per contact point of the model; the
+/// residual is that of eq. (8) with every multiplier of a point on the surface, feasibility
+/// asks h_k <= kContactTolerance of every point and lambda_k >= 0 of every point on the
+/// surface, and `stable` gets the active set (the points on the surface) and their
+/// multipliers (zero elsewhere): the reduced Hessian on the tangent space of all of them.
+using StabilityCheck =
+    std::function<bool(const VectorXd& theta, const std::vector<int>& active, const VectorXd& lambda)>;
+void Judge(const Problem& p, const VectorXd& theta, const VectorXd& lambda, double tolerance,
            const StabilityCheck& stable, BackendResult* out);
 
 /// The terminal table: one row per problem and backend, then the notes (the rule, the

@@ -7,6 +7,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -21,6 +22,7 @@
 
 #include "kkt/newton.h"
 #include "model/kinematics.h"
+#include "model/model_io.h"
 #include "proto/json.h"
 #include "solver/equilibrium.h"
 
@@ -144,22 +146,88 @@ double Gap(const Problem& p, const VectorXd& theta) {
   return ContactFunction(p.model, data);
 }
 
-/// Stable: the Hessian of the Lagrangian (tip force lambda n) positive definite on the
-/// tangent space of the contact (a basis from an SVD of grad h), or on the whole space.
-bool Stable(const Problem& p, const VectorXd& theta, double lambda, bool in_contact) {
-  const int N = p.model.num_dofs();
+/// Body contacts: the multipliers of the points on the surface that fit eq. (8) best (least
+/// squares), zero elsewhere. No multipliers fit better: the residual with them is a lower
+/// bound of any backend's.
+VectorXd FittedMultipliers(const Problem& p, const VectorXd& theta) {
+  const int N = p.model.num_dofs(), m = p.model.num_contacts();
   Data data(p.model);
   ForwardKinematics(p.model, theta, data);
-  const Vec3 f_tip = in_contact ? Vec3(lambda * p.model.chart->normal) : Vec3::Zero();
-  ComputeLoads(p.model, p.u, f_tip, data);
+  ComputeLoads(p.model, p.u, Vec3::Zero(), data);
+  VectorXd g(N);
+  Gradient(p.model, data, g);
+  std::vector<int> active;
+  for (int k = 0; k < m; ++k) {
+    if (std::abs(ContactFunction(p.model, data, k)) <= kContactTolerance) active.push_back(k);
+  }
+  VectorXd lambda = VectorXd::Zero(m);
+  if (active.empty()) return lambda;
+  MatrixXd A;
+  ContactGradients(p.model, data, active, &A);
+  const VectorXd fit = A.colPivHouseholderQr().solve(-g);
+  for (size_t c = 0; c < active.size(); ++c) lambda[active[c]] = fit[c];
+  return lambda;
+}
+
+double FittedResidual(const Problem& p, const VectorXd& theta) {
+  const int N = p.model.num_dofs();
+  const VectorXd lambda = FittedMultipliers(p, theta);
+  Data data(p.model);
+  ForwardKinematics(p.model, theta, data);
+  ComputeLoads(p.model, p.u, Vec3::Zero(), data);
+  VectorXd g(N), a(N);
+  Gradient(p.model, data, g);
+  VectorXd r = g;
+  for (int k = 0; k < p.model.num_contacts(); ++k) {
+    ContactGradient(p.model, data, k, a);
+    r += lambda[k] * a;
+  }
+  return r.norm() / std::max(1.0, g.norm());
+}
+
+/// The largest h_k over the contact points.
+double MaxGap(const Problem& p, const VectorXd& theta) {
+  if (!p.model.has_surface()) return 0.0;
+  Data data(p.model);
+  ForwardKinematics(p.model, theta, data);
+  double gap = -std::numeric_limits<double>::infinity();
+  for (int k = 0; k < p.model.num_contacts(); ++k) gap = std::max(gap, ContactFunction(p.model, data, k));
+  return gap;
+}
+
+/// Stable: the Hessian of the Lagrangian positive definite on the tangent space of every
+/// active contact (a basis from an SVD of their gradients), or on the whole space.
+bool Stable(const Problem& p, const VectorXd& theta, double lambda, bool in_contact) {
+  const int N = p.model.num_dofs(), m = p.model.num_contacts();
+  Data data(p.model);
+  ForwardKinematics(p.model, theta, data);
+  // The multipliers: the tip's given (one contact), else fitted; the active set: every point
+  // on the surface (the tip's contact as the row says, with one contact).
+  VectorXd l = VectorXd::Zero(m);
+  std::vector<int> active;
+  if (m == 1) {
+    if (in_contact) {
+      l[0] = lambda;
+      active.push_back(0);
+    }
+  } else if (m > 1) {
+    l = FittedMultipliers(p, theta);
+    for (int k = 0; k < m; ++k) {
+      if (std::abs(ContactFunction(p.model, data, k)) <= kContactTolerance) active.push_back(k);
+    }
+  }
+  // The Hessian of U + sum_k lambda_k h_k (the surface's curvature included) on the null
+  // space of the active gradients, a basis from an SVD.
+  ComputeLagrangianLoads(p.model, p.u, m > 0 ? l : VectorXd(), data);
   MatrixXd H(N, N);
   Hessian(p.model, data, H);
   MatrixXd Z = MatrixXd::Identity(N, N);
-  if (in_contact) {
-    VectorXd a(N);
-    ContactGradient(p.model, data, a);
-    Eigen::JacobiSVD<MatrixXd> svd(a.transpose(), Eigen::ComputeFullV);
-    Z = svd.matrixV().rightCols(N - 1);
+  if (!active.empty()) {
+    MatrixXd A;
+    ContactGradients(p.model, data, active, &A);
+    Eigen::JacobiSVD<MatrixXd> svd(A.transpose(), Eigen::ComputeFullV);
+    const int rank = static_cast<int>(svd.rank());
+    Z = svd.matrixV().rightCols(N - rank);
   }
   const MatrixXd Hz = Z.transpose() * H * Z;
   double k_min = std::numeric_limits<double>::infinity();
@@ -183,6 +251,20 @@ void ExpectRowsFollowTheRule(const BenchReport& report, const std::vector<Proble
       if (b.status() == kSkipped || b.status() == kError) continue;
       ASSERT_EQ(b.theta_size(), p.model.num_dofs());
       const VectorXd theta = Theta(b);
+      if (p.model.num_contacts() > 1) {
+        // Body contacts (the report keeps the tip's force only): every point on the free
+        // side, and no multipliers fit eq. (8) better than the backend's.
+        const double fitted = FittedResidual(p, theta);
+        EXPECT_GE(b.kkt_residual(), fitted * (1 - 1e-9) - 1e-17);
+        if (b.status() == kOk) {
+          EXPECT_LE(MaxGap(p, theta), kContactTolerance);
+          EXPECT_LE(fitted, tol);
+          EXPECT_TRUE(Stable(p, theta, 0.0, b.in_contact()));
+        } else if (b.status() == kUnstable) {
+          EXPECT_FALSE(Stable(p, theta, 0.0, b.in_contact()));
+        }
+        continue;
+      }
       const double residual = Residual(p, theta, b.contact_force());
       const double gap = Gap(p, theta);
       EXPECT_NEAR(b.kkt_residual(), residual, 1e-12 * std::max(1.0, residual) + 1e-17);
@@ -465,14 +547,17 @@ TEST_F(HarnessTest, TheRuleNamesWhatAPointMisses) {
   const EquilibriumResult r = SolveWithNewton(rod.model, rod.u, rod.start, 0.0, EquilibriumOptions(), ws);
   ASSERT_EQ(r.status, Status::kOk);
   int stability_asked = 0;
-  const StabilityCheck stable = [&](const VectorXd&, bool, double) {
+  const VectorXd none = VectorXd::Zero(0);
+  const StabilityCheck stable = [&](const VectorXd&, const std::vector<int>&, const VectorXd&) {
     ++stability_asked;
     return true;
   };
-  const StabilityCheck saddle = [&](const VectorXd&, bool, double) { return false; };
+  const StabilityCheck saddle = [&](const VectorXd&, const std::vector<int>&, const VectorXd&) {
+    return false;
+  };
 
   BackendResult b;
-  Judge(rod, r.theta, 0.0, 1e-11, stable, &b);
+  Judge(rod, r.theta, none, 1e-11, stable, &b);
   EXPECT_EQ(b.status(), kOk);
   EXPECT_EQ(stability_asked, 1);
   // The relative residual, against the elastic moments computed here.
@@ -481,18 +566,18 @@ TEST_F(HarnessTest, TheRuleNamesWhatAPointMisses) {
     elastic += rod.model.stiffness[i].cwiseProduct(r.theta.segment<3>(3 * i)).squaredNorm();
   }
   EXPECT_NEAR(b.relative_residual(), Residual(rod, r.theta, 0.0) / std::sqrt(elastic), 1e-12 * b.relative_residual());
-  Judge(rod, r.theta, 0.0, 1e-11, saddle, &b);
+  Judge(rod, r.theta, none, 1e-11, saddle, &b);
   EXPECT_EQ(b.status(), kUnstable);
 
   // A point 1e-6 rad off: INACCURATE, whatever a backend said, and stability not asked.
   VectorXd off = r.theta;
   off[1] += 1e-6;
-  Judge(rod, off, 0.0, 1e-11, stable, &b);
+  Judge(rod, off, none, 1e-11, stable, &b);
   EXPECT_EQ(b.status(), kInaccurate);
   EXPECT_GT(b.kkt_residual(), 1e-11);
   EXPECT_EQ(stability_asked, 1);
   // The same point against a looser tolerance.
-  Judge(rod, off, 0.0, 10 * Residual(rod, off, 0.0), stable, &b);
+  Judge(rod, off, none, 10 * Residual(rod, off, 0.0), stable, &b);
   EXPECT_EQ(b.status(), kOk);
 
   // Infeasible: the free equilibrium behind a plane that it crosses (h > 0 at its tip).
@@ -504,13 +589,79 @@ TEST_F(HarnessTest, TheRuleNamesWhatAPointMisses) {
   behind.model.contacts = {{behind.model.num_joints(), behind.model.link_length.back(), "tip"}};
   ASSERT_GT(Gap(behind, r.theta), kContactTolerance);
   ASSERT_LE(Residual(behind, r.theta, 0.0), 1e-11);
-  Judge(behind, r.theta, 0.0, 1e-11, stable, &b);
+  Judge(behind, r.theta, VectorXd::Zero(1), 1e-11, stable, &b);
   EXPECT_EQ(b.status(), kInaccurate);
 
   // A non-finite point.
   VectorXd nan = r.theta;
   nan[0] = std::nan("");
-  Judge(rod, nan, 0.0, 1e-11, stable, &b);
+  Judge(rod, nan, none, 1e-11, stable, &b);
+  EXPECT_EQ(b.status(), kInaccurate);
+}
+
+// Body contacts: the rule uses every contact. A rod of 10 joints under gravity over a wall,
+// every joint a contact point: Newton's point with its multipliers is OK; with the tip's
+// multiplier alone it misses the tolerance; with one body multiplier negative it is
+// infeasible; a joint pushed through the wall too; and stability is asked on the tangent
+// space of every active contact.
+TEST_F(HarnessTest, TheRuleJudgesEveryContactAlongTheBody) {
+  v1::Model proto = Rod(10);
+  proto.clear_forces();
+  for (int j = 0; j <= 10; ++j) proto.mutable_links(j)->set_mass(2e-5);
+  SetVec(proto.mutable_gravity(), {-9.81, 0, 0});
+  auto* plane = proto.mutable_surface()->mutable_plane();
+  SetVec(plane->mutable_point(), {-0.0005, 0, 0});
+  SetVec(plane->mutable_normal(), {1, 0, 0});
+  SetVec(plane->mutable_axis(), {0, 0, 1});
+  proto.mutable_surface()->set_contacts("body");
+  Problem p;
+  p.name = "rod-over-wall";
+  std::string error;
+  ASSERT_TRUE(ModelFromProto(proto, &p.model, &error)) << error;
+  p.u = VectorXd::Zero(0);
+  p.start = VectorXd::Zero(p.model.num_dofs());
+  NewtonWorkspace ws(p.model);
+  const EquilibriumResult r = SolveWithNewton(p.model, p.u, p.start, 0.0, EquilibriumOptions(), ws);
+  ASSERT_EQ(r.status, Status::kOk) << r.message;
+  const std::vector<int> active = r.active_contacts();
+  ASSERT_GE(active.size(), 2u);
+  std::vector<int> asked_active;
+  const StabilityCheck stable = [&](const VectorXd&, const std::vector<int>& a, const VectorXd& l) {
+    asked_active = a;
+    for (int k = 0; k < p.model.num_contacts(); ++k) {
+      EXPECT_EQ(l[k] != 0.0, std::find(a.begin(), a.end(), k) != a.end() && r.lambda()[k] != 0.0);
+    }
+    return true;
+  };
+  BackendResult b;
+  Judge(p, r.theta, r.lambda(), 1e-11, stable, &b);
+  EXPECT_EQ(b.status(), kOk) << b.kkt_residual();
+  EXPECT_EQ(asked_active, active);
+  EXPECT_LE(b.kkt_residual(), 1e-11);
+  // The library's own stability check on every contact agrees (a minimum).
+  EXPECT_TRUE(Stable(p, r.theta, 0.0, true));
+
+  // The tip's multiplier alone (what the rule used to read): the body's forces are missing.
+  VectorXd tip_only = VectorXd::Zero(p.model.num_contacts());
+  tip_only[0] = r.lambda()[0];
+  Judge(p, r.theta, tip_only, 1e-11, stable, &b);
+  EXPECT_EQ(b.status(), kInaccurate);
+  EXPECT_GT(b.kkt_residual(), 1e-8);
+
+  // A body contact pulling (negative force): infeasible, whatever the residual.
+  const int body = active.back() == 0 ? active.front() : active.back();
+  ASSERT_NE(body, 0);
+  VectorXd pulling = r.lambda();
+  pulling[body] = -pulling[body];
+  Judge(p, r.theta, pulling, 1.0, stable, &b);
+  EXPECT_EQ(b.status(), kInaccurate);
+
+  // A joint through the wall: move the clamp's first joint towards it, until some contact
+  // point is behind it; then INACCURATE at any tolerance.
+  VectorXd through = r.theta;
+  through[1] -= 0.05;
+  ASSERT_GT(MaxGap(p, through), kContactTolerance);
+  Judge(p, through, r.lambda(), 1e3, stable, &b);
   EXPECT_EQ(b.status(), kInaccurate);
 }
 
