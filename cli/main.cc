@@ -91,7 +91,12 @@ struct PlanArgs {
   // The library's defaults, one source for every interface.
   double step = PlanOptions().step, alpha = PlanOptions().alpha, gamma = PlanOptions().gamma,
          max_current = PlanOptions().max_current;
-  int max_steps = PlanOptions().max_steps;
+  int max_steps = PlanOptions().max_steps, stall_steps = PlanOptions().stall_steps;
+  std::string force_policy = ForcePolicyName(PlanOptions().force_policy);
+  double force_floor = PlanOptions().force_floor, force_target = PlanOptions().force_target,
+         force_rate = PlanOptions().force_rate, relaxation = PlanOptions().relaxation;
+  std::vector<double> force_band;
+  std::string kkt_backend = KktBackendName(PlanOptions().backend);
   std::vector<double> start_currents, center;
   double size = kDefaultTrajectorySize;
   std::string out, plot, csv;
@@ -159,6 +164,30 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
   options.gamma = a.gamma;
   options.max_current = a.max_current;
   options.max_steps = a.max_steps;
+  options.stall_steps = a.stall_steps;
+  if (!ParseForcePolicy(a.force_policy, &options.force_policy)) {
+    throw BadInput("--force-policy must be hold, floor, band, target or none (got '" + a.force_policy + "')");
+  }
+  options.force_floor = a.force_floor;
+  options.force_target = a.force_target;
+  options.force_rate = a.force_rate;
+  options.relaxation = a.relaxation;
+  if (cmd->count("--force-band")) {
+    const VectorXd band = CheckedList(a.force_band, 2, "--force-band");
+    options.force_min = band[0];
+    options.force_max = band[1];
+    if (!cmd->count("--force-policy")) options.force_policy = ForcePolicy::kBand;
+  }
+  if (cmd->count("--force-target") && !cmd->count("--force-policy")) options.force_policy = ForcePolicy::kTarget;
+  if (options.force_policy == ForcePolicy::kBand && !cmd->count("--force-band")) {
+    throw BadInput("--force-policy band needs --force-band=min,max (N)");
+  }
+  if (options.force_policy == ForcePolicy::kTarget && !cmd->count("--force-target")) {
+    throw BadInput("--force-policy target needs --force-target N");
+  }
+  if (!ParseKktBackendName(a.kkt_backend, &options.backend)) {
+    throw BadInput("--kkt-backend must be auto, dense, structured or sparse (got '" + a.kkt_backend + "')");
+  }
   std::string why;
   if (!options.IsValid(&why)) throw BadInput(why);
 
@@ -192,6 +221,7 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
                1e3 * plan.max_error, 1e3 * plan.solve_seconds,
                plan.updates ? 1e6 * plan.update_seconds / plan.updates : 0.0,
                plan.updates ? 1e6 * plan.simulate_seconds / plan.updates : 0.0);
+  std::fprintf(stderr, "cathplan plan: force policy %s\n", plan.force_policy.c_str());
   if (!plan.message.empty()) std::fprintf(stderr, "cathplan plan: %s\n", plan.message.c_str());
   if (!a.plot.empty()) {
     if (!PlotPlan(plan, via, title, a.plot, &why)) {
@@ -229,6 +259,27 @@ int Main(int argc, char** argv) {
   plan->add_option("--start-currents", plan_args.start_currents, "currents at the start (A)")->delimiter(',');
   plan->add_option("--max-current", plan_args.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
   plan->add_option("--max-steps", plan_args.max_steps, "bound on the plan's steps")->capture_default_str();
+  plan->add_option("--stall-steps", plan_args.stall_steps,
+                   "steps without progress before a via point is declared out of reach")->capture_default_str();
+  plan->add_option("--force-policy", plan_args.force_policy,
+                   "contact force: hold (held where the path finds it, above a floor), floor (eq. 12 above a floor), "
+                   "band, target, none (eq. 12 as printed)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"hold", "floor", "band", "target", "none"}));
+  plan->add_option("--force-floor", plan_args.force_floor, "hold, floor: the force kept above this (N), beside the catheter's floor")
+      ->capture_default_str();
+  plan->add_option("--force-band", plan_args.force_band, "band: min,max contact force (N); implies --force-policy band")
+      ->delimiter(',');
+  plan->add_option("--force-target", plan_args.force_target, "target: contact force (N); implies --force-policy target");
+  plan->add_option("--force-rate", plan_args.force_rate,
+                   "largest force change a step, in units of the force that presses the tip by the step (k_n |dy|)")
+      ->capture_default_str();
+  plan->add_option("--relaxation", plan_args.relaxation,
+                   "revisits (laps): share of the drift from the first visit's currents taken back per catheter length of path; 0: none")
+      ->capture_default_str();
+  plan->add_option("--kkt-backend", plan_args.kkt_backend, "auto|dense|structured|sparse")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"auto", "dense", "structured", "sparse"}));
   plan->add_option("--center", plan_args.center, "trajectory centre y1,y2 (m)")->delimiter(',');
   plan->add_option("--size", plan_args.size, "circle radius / polygon half-width (m)")->capture_default_str();
   plan->add_option("--out", plan_args.out, "write the Plan JSON here instead of standard output");

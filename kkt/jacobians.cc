@@ -5,16 +5,20 @@
 namespace cathplan {
 
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
-                      Data& data, KktSystem& kkt, Jacobians* out, std::string* why) {
+                      Data& data, KktSystem& kkt, Jacobians* out, std::string* why,
+                      bool factorized) {
   const int N = model.num_dofs(), M = model.num_currents();
   const bool active = model.plane && eq.in_contact;
   out->contact_active = active;
-  ForwardKinematics(model, eq.theta, data);
+  factorized = factorized && kkt.factorized() && kkt.active() == active;
+  if (!factorized) ForwardKinematics(model, eq.theta, data);
   out->J_tip_theta.resize(3, N);
   TipJacobian(model, data, out->J_tip_theta);
   const double lambda = active ? eq.contact_force : 0.0;
-  ComputeLoads(model, u, active ? Vec3(lambda * model.plane->normal) : Vec3::Zero(), data);
-  if (!kkt.Factorize(model, data, active)) {
+  if (!factorized) {
+    ComputeLoads(model, u, active ? Vec3(lambda * model.plane->normal) : Vec3::Zero(), data);
+  }
+  if (!factorized && !kkt.Factorize(model, data, active)) {
     *why = std::string("singular KKT matrix at the equilibrium") +
            (active ? " (in contact)" : " (free space)") + ": the quasistatic Jacobian does not exist";
     return false;

@@ -26,8 +26,12 @@ struct Jacobians {
 
 /// At the equilibrium `eq` (theta, contact_force, in_contact) for currents u. Returns
 /// false with a message when the KKT matrix is singular there (no Jacobian exists).
+/// `factorized`: kkt already holds the KKT matrix factorised at eq and data its kinematics
+/// (NewtonWorkspace::solution_factorized after the solve that gave eq), so neither is
+/// computed again.
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
-                      Data& data, KktSystem& kkt, Jacobians* out, std::string* why);
+                      Data& data, KktSystem& kkt, Jacobians* out, std::string* why,
+                      bool factorized = false);
 
 /// The `Jacobians` message of an equilibrium, as every interface answers it: the
 /// equilibrium, and at a successful one the four Jacobians and dlambda/du; where the KKT

@@ -138,6 +138,16 @@ const char* KktBackendName(KktBackend backend) {
   return "unknown";
 }
 
+bool ParseKktBackendName(const std::string& name, KktBackend* backend) {
+  for (KktBackend b : {KktBackend::kAuto, KktBackend::kDense, KktBackend::kStructured, KktBackend::kSparse}) {
+    if (name == KktBackendName(b)) {
+      *backend = b;
+      return true;
+    }
+  }
+  return false;
+}
+
 KktSystem::KktSystem(const Model& model, KktBackend backend)
     : backend_(backend), N_(model.num_dofs()) {
   if (backend_ == KktBackend::kAuto) {
@@ -210,6 +220,11 @@ void AssembleLifted(const Model& model, const Data& data, const VectorXd* a, Emi
 }  // namespace
 
 bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
+  factorized_ = FactorizeAt(model, data, active);
+  return factorized_;
+}
+
+bool KktSystem::FactorizeAt(const Model& model, const Data& data, bool active) {
   active_ = active;
   known_pd_ = false;
   VectorXd a;
@@ -398,6 +413,7 @@ bool KktSystem::Factorize(const Model& model, const Data& data, bool active) {
 bool KktSystem::ProveStable(const Model& model, const Data& data, bool active) {
   if (structured_ && !active) {
     // Free space needs only the inertia, not the elimination.
+    factorized_ = false;
     Structured& st = *structured_;
     for (int i = 1; i <= st.n; ++i) st.H_diag[i] = HessianDiagonalBlock(model, data, i);
     int negative = 0;

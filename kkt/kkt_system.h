@@ -21,6 +21,7 @@
 #pragma once
 
 #include <memory>
+#include <string>
 
 #include "model/kinematics.h"
 
@@ -29,6 +30,8 @@ namespace cathplan {
 enum class KktBackend { kAuto, kDense, kSparse, kStructured };
 
 const char* KktBackendName(KktBackend backend);
+/// "auto", "dense", "structured", "sparse" -> backend; false if unknown.
+bool ParseKktBackendName(const std::string& name, KktBackend* backend);
 
 /// From this many joints on kAuto picks the structured path, below it the dense one.
 /// Measured (README § Benchmarks): at n = 9 dense is faster (Jacobians 9.5 vs 16 us), at
@@ -61,11 +64,15 @@ class KktSystem {
   /// Sparse path: unknown (returns false).
   bool known_positive_definite() const { return known_pd_; }
   bool active() const { return active_; }
+  /// Whether the last Factorize (or ProveStable) left a factorisation that Solve can use
+  /// at the point it was given (ProveStable's free-space structured path does not).
+  bool factorized() const { return factorized_; }
   KktBackend backend() const { return backend_; }
   /// Non-zeros of the matrix factorised last (dense: (N + active)^2).
   long nonzeros() const { return nonzeros_; }
 
  private:
+  bool FactorizeAt(const Model& model, const Data& data, bool active);
   struct Dense;
   struct Sparse;
   struct Structured;
@@ -73,6 +80,7 @@ class KktSystem {
   int N_;
   bool active_ = false;
   bool known_pd_ = false;
+  bool factorized_ = false;
   long nonzeros_ = 0;
   std::unique_ptr<Dense> dense_;
   std::unique_ptr<Sparse> sparse_;

@@ -38,6 +38,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   Data& data = ws.data;
   KktSystem& kkt = ws.kkt;
   ws.residuals.clear();
+  ws.solution_factorized = false;
   EquilibriumResult result;
   result.solver = SolverKind::kNewton;
 
@@ -247,6 +248,8 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   }
   FinishEquilibrium(model, u, x.theta, x.active ? x.lambda : 0.0, converged, options, data,
                     &result, &proven_stable);
+  ws.solution_factorized = proven_stable && kkt.factorized() && result.is_success() &&
+                           kkt.active() == result.in_contact;
   result.solve_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return result;
 }

@@ -29,6 +29,10 @@ struct NewtonWorkspace {
   Data data;
   KktSystem kkt;
   std::vector<double> residuals;  // of the last solve, one per iteration
+  /// After a solve that returned kOk: kkt holds the KKT matrix factorised at the solution
+  /// (the proof of stability) and data its kinematics, so that ComputeJacobians can reuse
+  /// them (its `factorized` argument).
+  bool solution_factorized = false;
 };
 
 /// Solves eq. (3) from `start`; lambda_start is the contact force of the equilibrium the

@@ -1,12 +1,15 @@
 #include "planner/planner.h"
 
+#include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
+#include <unordered_map>
 
 #include <Eigen/Cholesky>
-#include <Eigen/LU>
-#include <Eigen/SVD>
+#include <Eigen/Eigenvalues>
 
+#include "planner/surface_chart.h"
 #include "solver/backends.h"
 
 namespace cathplan {
@@ -23,113 +26,350 @@ std::string FormatPoint(const Eigen::Vector2d& y) {
   return buf;
 }
 
+std::string FormatForce(double f) {
+  char buf[48];
+  std::snprintf(buf, sizeof buf, "%.4g mN", 1e3 * f);
+  return buf;
+}
+
 std::string ViaName(int i, const Eigen::Vector2d& y) {
   return "via point " + std::to_string(i) + " " + FormatPoint(y);
 }
 
-// J_q^T P J_q with P = I - J_k^T (J_k J_k^T)^-1 J_k, the projector onto the internal
-// motions: |dv|^2 = du^T (J_q^T P J_q) du (eq. 12).
-MatrixXd InternalMotionGram(const Jacobians& J) {
-  const Eigen::Matrix3d G = J.J_tip_theta * J.J_tip_theta.transpose();
-  const MatrixXd JkJq = J.J_tip_theta * J.dtheta_du;
-  return J.dtheta_du.transpose() * J.dtheta_du - JkJq.transpose() * G.ldlt().solve(JkJq);
+// Rows of unit norm whose Schur pivot in C W^-1 C^T (entries <= 1, W >= I) falls below
+// this are dependent to working precision.
+constexpr double kDependentRows = 1e-12;
+// A violation of a row of unit norm (in A) or a multiplier below this share of the
+// problem's scale is zero: round-off, not an active bound.
+constexpr double kActiveSetTolerance = 1e-13;
+// The force floor of kHold and kFloor, in steps of press: k_n sigma / 2.
+constexpr double kFloorPress = 0.5;
+
+// The inequalities of the bounded update as rows q^T du <= b, each q of unit norm: 0 and 1
+// the force's upper and lower bound (q = +-dlambda/du / |dlambda/du|), 2 + 2k and 3 + 2k
+// coil k's upper and lower current limit.
+struct Inequalities {
+  const VectorXd& g;  // dlambda/du
+  const VectorXd& u;
+  double g_norm = 0.0;
+  double dl_min = -std::numeric_limits<double>::infinity();
+  double dl_max = std::numeric_limits<double>::infinity();
+  double u_max = 0.0;
+  bool force_rows = false;
+
+  int count() const { return 2 + 2 * static_cast<int>(u.size()); }
+  bool exists(int i) const {
+    if (i == 0) return force_rows && std::isfinite(dl_max);
+    if (i == 1) return force_rows && std::isfinite(dl_min);
+    return u_max > 0.0;
+  }
+  bool is_force(int i) const { return i < 2; }
+  double sign(int i) const { return i % 2 == 0 ? 1.0 : -1.0; }
+  int coil(int i) const { return (i - 2) / 2; }
+  double Bound(int i) const {
+    if (i == 0) return dl_max / g_norm;
+    if (i == 1) return -dl_min / g_norm;
+    return u_max - sign(i) * u[coil(i)];
+  }
+  double Value(int i, const VectorXd& du) const {
+    if (i < 2) return sign(i) * g.dot(du) / g_norm;
+    return sign(i) * du[coil(i)];
+  }
+  template <typename RowRef>
+  void Row(int i, RowRef&& row) const {
+    if (i < 2) {
+      row = (sign(i) / g_norm) * g.transpose();
+    } else {
+      row.setZero();
+      row[coil(i)] = sign(i);
+    }
+  }
+};
+
+// Fills ws.C, ws.d with the task rows, the force row (when `force_row`: g^T du = force
+// value, or g^T du = 0 for RelaxCurrents) and the working inequalities (skipping the force
+// ones when `skip_force`), every row scaled to unit norm. Returns the number of rows.
+int AssembleRows(const MatrixXd& task, const VectorXd& dy, const Inequalities& ineq,
+                 bool force_row, double force_value, bool skip_force, UpdateWorkspace& ws) {
+  const int M = static_cast<int>(ineq.u.size());
+  const int max_rows = static_cast<int>(task.rows()) + 1 + static_cast<int>(ws.working.size());
+  if (ws.C.rows() < max_rows || ws.C.cols() != M) {
+    ws.C.resize(std::max<int>(max_rows, static_cast<int>(task.rows()) + 1 + 2 * M + 2), M);
+  }
+  if (ws.d.size() < ws.C.rows()) ws.d.resize(ws.C.rows());
+  int r = 0;
+  for (int q = 0; q < task.rows(); ++q, ++r) {
+    const double norm = task.row(q).norm();
+    ws.C.row(r) = task.row(q) / norm;
+    ws.d[r] = dy[q] / norm;
+  }
+  if (force_row) {
+    ws.C.row(r) = ineq.g.transpose() / ineq.g_norm;
+    ws.d[r] = force_value / ineq.g_norm;
+    ++r;
+  }
+  for (int i : ws.working) {
+    if (skip_force && ineq.is_force(i)) continue;
+    ineq.Row(i, ws.C.row(r));
+    ws.d[r] = ineq.Bound(i);
+    ++r;
+  }
+  return r;
 }
 
-// min 1/2 du^T W du  s.t.  A du = b, du_k = fixed_k for k in `fixed`. False if singular.
-bool SolveEquality(const MatrixXd& W, const MatrixXd& A, const VectorXd& b,
-                   const std::vector<int>& free_idx, const VectorXd& du_fixed, VectorXd* du) {
-  const int F = static_cast<int>(free_idx.size()), r = static_cast<int>(A.rows());
-  if (F < r) return false;
-  MatrixXd K = MatrixXd::Zero(F + r, F + r);
-  VectorXd rhs = VectorXd::Zero(F + r);
-  const VectorXd W_fixed = W * du_fixed;  // du_fixed is zero on the free set
-  const VectorXd b_free = b - A * du_fixed;
-  for (int i = 0; i < F; ++i) {
-    for (int j = 0; j < F; ++j) K(i, j) = W(free_idx[i], free_idx[j]);
-    for (int q = 0; q < r; ++q) K(F + q, i) = K(i, F + q) = A(q, free_idx[i]);
-    rhs[i] = -W_fixed[free_idx[i]];
+// The equality-constrained problem of the active set,
+//   minimise 1/2 du^T W du + c^T du  subject to  C du = d   (the first `rows` rows),
+// in closed form: du = W^-1 (C^T nu - c), nu = (C W^-1 C^T)^-1 (d + C W^-1 c). With
+// `zero_rhs` d = 0; with `linear` the term c is ws.c. False when the rows are dependent.
+bool SolveEquality(int rows, bool linear, UpdateWorkspace& ws, VectorXd* du) {
+  const int M = static_cast<int>(ws.W.rows());
+  ws.Winv_Ct.resize(M, rows);
+  ws.Winv_Ct = ws.C.topRows(rows).transpose();
+  ws.W_llt.solveInPlace(ws.Winv_Ct);
+  ws.S.resize(rows, rows);
+  ws.S.noalias() = ws.C.topRows(rows) * ws.Winv_Ct;
+  ws.S_ldlt.compute(ws.S);
+  if (ws.S_ldlt.info() != Eigen::Success) return false;
+  const double dmax = ws.S_ldlt.vectorD().cwiseAbs().maxCoeff();
+  if (!(ws.S_ldlt.vectorD().cwiseAbs().minCoeff() > kDependentRows * std::max(dmax, 1e-300))) {
+    return false;
   }
-  rhs.tail(r) = b_free;
-  Eigen::FullPivLU<MatrixXd> lu(K);
-  lu.setThreshold(1e-10);
-  if (!lu.isInvertible()) return false;
-  const VectorXd sol = lu.solve(rhs);
-  *du = du_fixed;
-  for (int i = 0; i < F; ++i) (*du)[free_idx[i]] = sol[i];
+  ws.nu = ws.d.head(rows);
+  if (linear) {
+    ws.Winv_c = ws.c;
+    ws.W_llt.solveInPlace(ws.Winv_c);
+    ws.nu.noalias() += ws.C.topRows(rows) * ws.Winv_c;
+  }
+  ws.S_ldlt.solveInPlace(ws.nu);
+  du->resize(M);
+  du->noalias() = ws.Winv_Ct * ws.nu;
+  if (linear) *du -= ws.Winv_c;
   return du->allFinite();
 }
 
 }  // namespace
+
+const char* ForcePolicyName(ForcePolicy policy) {
+  switch (policy) {
+    case ForcePolicy::kHold: return "hold";
+    case ForcePolicy::kFloor: return "floor";
+    case ForcePolicy::kBand: return "band";
+    case ForcePolicy::kTarget: return "target";
+    case ForcePolicy::kNone: return "none";
+  }
+  return "unknown";
+}
+
+bool ParseForcePolicy(const std::string& name, ForcePolicy* policy) {
+  for (ForcePolicy p : {ForcePolicy::kHold, ForcePolicy::kFloor, ForcePolicy::kBand, ForcePolicy::kTarget,
+                        ForcePolicy::kNone}) {
+    if (name == ForcePolicyName(p)) {
+      *policy = p;
+      return true;
+    }
+  }
+  return false;
+}
 
 bool PlanOptions::IsValid(std::string* why) const {
   auto bad = [&](const std::string& s) {
     *why = s;
     return false;
   };
+  auto finite_nonneg = [](double x) { return x >= 0.0 && std::isfinite(x); };
   if (!(step > 0.0) || !std::isfinite(step)) return bad("step must be a finite number > 0 (m)");
   if (!(alpha > 0.0 && alpha < 1.0)) return bad("alpha must lie in (0, 1)");
-  if (!(gamma >= 0.0) || !std::isfinite(gamma)) return bad("gamma must be a finite number >= 0");
+  if (!finite_nonneg(gamma)) return bad("gamma must be a finite number >= 0");
   if (max_steps < 1) return bad("max_steps must be >= 1");
-  if (!(contact_force >= 0.0) || !std::isfinite(contact_force)) {
-    return bad("contact_force must be a finite number >= 0 (N)");
+  if (stall_steps < 1) return bad("stall_steps must be >= 1");
+  if (!finite_nonneg(max_current)) return bad("max_current must be a finite number >= 0 (0: unbounded)");
+  if (!finite_nonneg(force_floor)) return bad("force_floor must be a finite number >= 0 (N)");
+  if (!finite_nonneg(force_min) || !finite_nonneg(force_max)) {
+    return bad("force_min and force_max must be finite numbers >= 0 (N)");
   }
-  if (!(max_current >= 0.0) || !std::isfinite(max_current)) {
-    return bad("max_current must be a finite number >= 0 (0: unbounded)");
+  if (!finite_nonneg(force_target)) return bad("force_target must be a finite number >= 0 (N)");
+  if (!(force_rate > 0.0) || !std::isfinite(force_rate)) return bad("force_rate must be a finite number > 0");
+  if (!finite_nonneg(relaxation)) return bad("relaxation must be a finite number >= 0");
+  if (force_policy == ForcePolicy::kBand && !(force_max > force_min)) {
+    return bad("the force band needs force_max > force_min (N)");
+  }
+  if (force_policy == ForcePolicy::kTarget && !(force_target > 0.0)) {
+    return bad("the force target must be > 0 (N)");
   }
   return true;
+}
+
+std::string PlanOptions::ForcePolicySummary() const {
+  char buf[320];
+  const std::string rate = "changing by at most " + std::to_string(force_rate).substr(0, 5) + " k_n |dy| a step";
+  switch (force_policy) {
+    case ForcePolicy::kHold:
+      std::snprintf(buf, sizeof buf,
+                    "hold: the contact force held where the path found it, at least %s + max(k_n sigma / 2, "
+                    "twice its prediction error), %s",
+                    FormatForce(force_floor).c_str(), rate.c_str());
+      break;
+    case ForcePolicy::kFloor:
+      std::snprintf(buf, sizeof buf,
+                    "floor: eq. (12) as printed while the contact force stays above %s + max(k_n sigma / 2, "
+                    "twice its prediction error), %s",
+                    FormatForce(force_floor).c_str(), rate.c_str());
+      break;
+    case ForcePolicy::kBand:
+      std::snprintf(buf, sizeof buf, "band: %s <= contact force <= %s (inequalities), %s",
+                    FormatForce(force_min).c_str(), FormatForce(force_max).c_str(), rate.c_str());
+      break;
+    case ForcePolicy::kTarget:
+      std::snprintf(buf, sizeof buf, "target: contact force towards %s, %s", FormatForce(force_target).c_str(),
+                    rate.c_str());
+      break;
+    case ForcePolicy::kNone:
+      std::snprintf(buf, sizeof buf, "none: eq. (12) as printed, the contact force unbounded");
+      break;
+  }
+  return buf;
+}
+
+void PrepareUpdate(const Jacobians& J, double gamma, UpdateWorkspace* ws) {
+  // gram = J_q^T P J_q, P = I - J_k^T (J_k J_k^T)^+ J_k: |dv|^2 = du^T gram du (eq. 12).
+  // The pseudo-inverse: the straight catheter's J_k has rank 2 (its tip cannot move along
+  // itself).
+  const Mat3 G = J.J_tip_theta * J.J_tip_theta.transpose();
+  const Eigen::SelfAdjointEigenSolver<Mat3> eig(G);
+  const Vec3 ev = eig.eigenvalues();
+  Vec3 inv;
+  for (int k = 0; k < 3; ++k) inv[k] = ev[k] > 1e-12 * ev[2] ? 1.0 / ev[k] : 0.0;
+  const Mat3 G_pinv = eig.eigenvectors() * inv.asDiagonal() * eig.eigenvectors().transpose();
+  const int M = static_cast<int>(J.dtheta_du.cols());
+  ws->tip_solve.resize(3, M);
+  ws->tip_solve.noalias() = G_pinv * J.J_tip_u;
+  ws->gram.resize(M, M);
+  ws->gram.noalias() = J.dtheta_du.transpose() * J.dtheta_du;
+  ws->gram.noalias() -= J.J_tip_u.transpose() * ws->tip_solve;
+  ws->W = gamma * ws->gram;
+  ws->W.diagonal().array() += 1.0;
+  ws->W_llt.compute(ws->W);
+}
+
+double InternalMotion(const UpdateWorkspace& ws, const VectorXd& du) {
+  return std::sqrt(std::max(0.0, du.dot(ws.gram * du)));
+}
+
+bool SolveUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& dy, const VectorXd& u,
+                 const PlanOptions& options, const UpdateTerms& terms, UpdateWorkspace& ws,
+                 VectorXd* du, std::string* why) {
+  for (int q = 0; q < task.rows(); ++q) {
+    if (!(task.row(q).norm() > 0.0)) {
+      *why = "the task Jacobian has a zero row: the currents cannot move the tip that way";
+      return false;
+    }
+  }
+  Inequalities ineq{J.dlambda_du, u};
+  ineq.u_max = options.max_current;
+  ineq.g_norm = J.contact_active ? J.dlambda_du.norm() : 0.0;
+  ineq.dl_min = terms.dlambda_min;
+  ineq.dl_max = terms.dlambda_max;
+  const bool wants_force = std::isfinite(terms.dlambda_min) || std::isfinite(terms.dlambda_max);
+  if (wants_force && !(ineq.g_norm > 0.0)) {
+    *why = "the contact force does not respond to the currents here";
+    return false;
+  }
+  ineq.force_rows = wants_force;
+  const bool force_equality = wants_force && terms.dlambda_min == terms.dlambda_max;
+  if (force_equality) ineq.force_rows = false;  // the equality row instead
+
+  ws.working.clear();
+  const int n_ineq = ineq.count();
+  const int max_iterations = 4 * n_ineq + 10;
+  const int fixed_rows = static_cast<int>(task.rows()) + (force_equality ? 1 : 0);
+  for (int iter = 0; iter < max_iterations; ++iter) {
+    const int rows = AssembleRows(task, dy, ineq, force_equality, terms.dlambda_min, false, ws);
+    if (!SolveEquality(rows, false, ws, du)) {
+      bool limits = false, force = force_equality;
+      for (int i : ws.working) (ineq.is_force(i) ? force : limits) = true;
+      if (limits) {
+        *why = "the current limit of " + std::to_string(options.max_current) + " A" +
+               (force ? " and the contact force's bounds leave" : " leaves") +
+               " too few coils free to move the tip that way";
+      } else if (force) {
+        *why = "the task and the contact force's row are dependent: the currents cannot move the "
+               "tip that way at that force";
+      } else {
+        *why = "the task Jacobian is rank-deficient: the currents cannot move the tip that way";
+      }
+      return false;
+    }
+    const double scale = std::max(1e-300, du->cwiseAbs().maxCoeff());
+    // A working bound whose multiplier says it pushes the wrong way is let go.
+    int drop = -1;
+    double worst_nu = kActiveSetTolerance * std::max(1e-300, ws.nu.cwiseAbs().maxCoeff());
+    for (size_t w = 0; w < ws.working.size(); ++w) {
+      const double nu = ws.nu[fixed_rows + static_cast<int>(w)];  // > 0: the wrong sign
+      if (nu > worst_nu) {
+        worst_nu = nu;
+        drop = static_cast<int>(w);
+      }
+    }
+    if (drop >= 0) {
+      ws.working.erase(ws.working.begin() + drop);
+      continue;
+    }
+    // The bound violated most joins the working set.
+    int add = -1;
+    double worst = 0.0;
+    for (int i = 0; i < n_ineq; ++i) {
+      if (!ineq.exists(i) || std::find(ws.working.begin(), ws.working.end(), i) != ws.working.end()) {
+        continue;
+      }
+      const double b = ineq.Bound(i);
+      const double excess = ineq.Value(i, *du) - b;
+      if (excess > kActiveSetTolerance * (scale + std::abs(b)) && excess > worst) {
+        worst = excess;
+        add = i;
+      }
+    }
+    if (add < 0) return true;
+    ws.working.push_back(add);
+  }
+  *why = "the bounded update did not settle (cycling active set)";
+  return false;
+}
+
+void RelaxCurrents(const MatrixXd& task, const Jacobians& J, const VectorXd& u,
+                   const VectorXd& u_ref, const PlanOptions& options, double share,
+                   UpdateWorkspace& ws, VectorXd* du) {
+  if (!(share > 0.0)) return;
+  Inequalities ineq{J.dlambda_du, u};
+  ineq.u_max = options.max_current;
+  ineq.g_norm = J.contact_active ? J.dlambda_du.norm() : 0.0;
+  const bool force_row = false;
+  const VectorXd zero = VectorXd::Zero(task.rows());
+  const int rows = AssembleRows(task, zero, ineq, force_row, 0.0, /*skip_force=*/true, ws);
+  ws.d.head(rows).setZero();
+  // minimise 1/2 r^T W r + share (u + du)^T r in the null space of the rows: with W = I,
+  // r = -share (u + du).
+  ws.c = share * (u + *du - u_ref);
+  VectorXd r;
+  if (!SolveEquality(rows, /*linear=*/true, ws, &r)) return;
+  // As far as the bounds that are not held allow.
+  double t = 1.0;
+  if (options.max_current > 0.0) {
+    for (int k = 0; k < u.size(); ++k) {
+      const double next = u[k] + (*du)[k];
+      if (r[k] > 0.0) t = std::min(t, std::max(0.0, options.max_current - next) / r[k]);
+      if (r[k] < 0.0) t = std::min(t, std::max(0.0, options.max_current + next) / -r[k]);
+    }
+  }
+  *du += t * r;
 }
 
 bool ActuationUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& dy,
                      const VectorXd& u, const PlanOptions& options, VectorXd* du,
                      double* internal_motion, std::string* why) {
-  const int M = static_cast<int>(u.size());
-  // W = I + gamma J_q^T P J_q, P = I - J_k^T (J_k J_k^T)^-1 J_k: the internal motions.
-  const MatrixXd JqPJq = InternalMotionGram(J);
-  const MatrixXd W = MatrixXd::Identity(M, M) + options.gamma * JqPJq;
-
-  // The unbounded closed form, through the same solve with no bound active.
-  std::vector<int> free_idx(M);
-  for (int k = 0; k < M; ++k) free_idx[k] = k;
-  VectorXd fixed = VectorXd::Zero(M);
-  const double scale = task.cwiseAbs().maxCoeff();
-  if (!(scale > 0.0)) {
-    *why = "the task Jacobian is zero";
-    return false;
-  }
-  if (!SolveEquality(W, task, dy, free_idx, fixed, du)) {
-    *why = "the task Jacobian is singular: the currents cannot move the tip that way";
-    return false;
-  }
-  if (options.max_current > 0.0) {
-    // Active set: clamp the worst violator at its bound and re-solve, until none is left.
-    for (int iter = 0; iter < M; ++iter) {
-      int worst = -1;
-      double worst_excess = 1e-15;
-      for (int k : free_idx) {
-        const double excess = std::abs(u[k] + (*du)[k]) - options.max_current;
-        if (excess > worst_excess) {
-          worst_excess = excess;
-          worst = k;
-        }
-      }
-      if (worst < 0) break;
-      const double bound = u[worst] + (*du)[worst] > 0.0 ? options.max_current : -options.max_current;
-      fixed[worst] = bound - u[worst];
-      free_idx.erase(std::find(free_idx.begin(), free_idx.end(), worst));
-      if (!SolveEquality(W, task, dy, free_idx, fixed, du)) {
-        *why = "the current limit of " + std::to_string(options.max_current) +
-               " A leaves too few coils free to move the tip that way";
-        return false;
-      }
-    }
-    for (int k = 0; k < M; ++k) {
-      if (std::abs(u[k] + (*du)[k]) > options.max_current * (1.0 + 1e-12)) {
-        *why = "the current limit cannot be met";
-        return false;
-      }
-    }
-  }
-  *internal_motion = std::sqrt(std::max(0.0, du->dot(JqPJq * *du)));
+  UpdateWorkspace ws;
+  PrepareUpdate(J, options.gamma, &ws);
+  if (!SolveUpdate(task, J, dy, u, options, UpdateTerms{}, ws, du, why)) return false;
+  *internal_motion = InternalMotion(ws, *du);
   return true;
 }
 
@@ -156,6 +396,16 @@ std::vector<Eigen::Vector2d> Trajectory(const std::string& kind, const Eigen::Ve
     }
     return out;
   }
+  if (kind == "figure-eight") {
+    // The lemniscate of Gerono, y = c + size (sin t, sin t cos t): its speed is at most
+    // sqrt(2) size.
+    const int n = std::max(16, static_cast<int>(std::ceil(2 * M_PI * std::sqrt(2.0) * size / spacing)));
+    for (int k = 0; k <= n; ++k) {
+      const double t = 2 * M_PI * (k % n) / n;
+      out.push_back(c + size * Eigen::Vector2d(std::sin(t), std::sin(t) * std::cos(t)));
+    }
+    return out;
+  }
   const double a = size, b = 0.7 * size;
   if (kind == "rectangle") {
     corners = {c + Eigen::Vector2d(-a, -b), c + Eigen::Vector2d(a, -b), c + Eigen::Vector2d(a, b),
@@ -163,6 +413,14 @@ std::vector<Eigen::Vector2d> Trajectory(const std::string& kind, const Eigen::Ve
   } else if (kind == "rhomboid") {
     corners = {c + Eigen::Vector2d(a, 0), c + Eigen::Vector2d(0, b), c + Eigen::Vector2d(-a, 0),
                c + Eigen::Vector2d(0, -b)};
+  } else if (kind == "star") {
+    // Five points at radius `size`, the inner corners at the regular star's sin 18 / sin 54.
+    const double inner = size * std::sin(M_PI / 10) / std::sin(3 * M_PI / 10);
+    for (int k = 0; k < 10; ++k) {
+      const double phi = M_PI / 2 + M_PI * k / 5;
+      const double r = k % 2 == 0 ? size : inner;
+      corners.push_back(c + r * Eigen::Vector2d(std::cos(phi), std::sin(phi)));
+    }
   } else {
     return {};
   }
@@ -181,6 +439,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                     const PlanCallback& callback) {
   const auto t0 = Clock::now();
   PlanResult plan;
+  plan.force_policy = options.ForcePolicySummary();
   auto finish = [&](Status status, const std::string& message) {
     plan.status = status;
     plan.message = message;
@@ -201,7 +460,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 
   std::string why;
   if (!options.IsValid(&why)) return finish(Status::kInvalidRequest, why);
-  if (!model.plane) return finish(Status::kInvalidRequest, "the model has no surface to plan on");
+  if (!model.has_surface()) return finish(Status::kInvalidRequest, "the model has no surface to plan on");
   if (via.empty()) return finish(Status::kInvalidRequest, "via_points must not be empty");
   for (size_t i = 0; i < via.size(); ++i) {
     if (!via[i].allFinite()) {
@@ -224,6 +483,9 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   NewtonWorkspace ws(model, options.backend);
   KktSystem kkt(model, options.backend);
   Data data(model);
+  UpdateWorkspace uw;
+  // Whether ws holds the factorised KKT matrix of `eq` (the last accepted re-solve).
+  bool ws_holds_eq = false;
 
   // simulate: the equilibrium at u, warm-started from the first-order prediction, then
   // from the previous equilibrium, then Ipopt from it.
@@ -235,12 +497,17 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       const VectorXd predicted = prev.theta + J->dtheta_du * du;
       const double lambda = std::max(0.0, prev.contact_force + J->dlambda_du.dot(du));
       r = SolveWithNewton(model, u, predicted, lambda, eq_options, ws);
+      plan.newton_iterations += r.iterations;
     }
-    if (!r.is_success()) r = SolveWithNewton(model, u, prev.theta, prev.contact_force, eq_options, ws);
+    if (!r.is_success()) {
+      r = SolveWithNewton(model, u, prev.theta, prev.contact_force, eq_options, ws);
+      plan.newton_iterations += r.iterations;
+    }
     if (!r.is_success()) {
       WarmStart warm{prev.contact_force > 0.0, prev.contact_force};
       r = SolveWithIpopt(model, u, prev.theta, eq_options, warm);
     }
+    ++plan.simulates;
     plan.simulate_seconds += Seconds(ts);
     return r;
   };
@@ -251,17 +518,19 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     EquilibriumResult none;
     none.theta = VectorXd::Zero(model.num_dofs());
     eq = simulate(none, nullptr, VectorXd(), u);
+    ws_holds_eq = ws.solution_factorized;
   }
   if (!eq.is_success()) {
     return finish(Status::kNotConverged, "the start equilibrium: " + std::string(StatusName(eq.status)) +
                                              " (" + eq.message + ")");
   }
-  auto record = [&](int via_index, double internal) {
+  auto record = [&](int via_index, double internal, const Eigen::Vector2d& desired) {
     PlanStep s;
     s.currents = u;
     s.theta = eq.theta;
     s.tip = eq.tip;
     s.surface = eq.surface_coords;
+    s.desired = desired;
     s.via_index = via_index;
     s.in_contact = eq.in_contact;
     s.contact_force = eq.contact_force;
@@ -274,70 +543,21 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     }
     return true;
   };
-  record(-1, 0.0);
+  record(-1, 0.0, eq.surface_coords);
 
   Jacobians J;
   VectorXd du;
-  // The actuation update: `approach` aims the tip in space (free-space tip Jacobian), else
-  // on the surface (eq. 12).
-  auto update = [&](bool approach, VectorXd target, double* internal,
-                    std::string* fail) -> bool {
-    const auto tu = Clock::now();
-    bool ok = false;
-    if (!ComputeJacobians(model, u, eq, data, kkt, &J, fail)) {
-      plan.update_seconds += Seconds(tu);
-      return false;
-    }
-    if (approach) {
-      // The approach: the straight tip cannot move along itself (J_tip has a tiny singular
-      // value there), so aim for dx in the least-squares sense, damped in the metric W of
-      // eq. (12) (Levenberg-Marquardt), rather than as a hard constraint.
-      const MatrixXd& T = J.J_tip_u;
-      const MatrixXd JqPJq = InternalMotionGram(J);
-      const MatrixXd W = MatrixXd::Identity(u.size(), u.size()) + options.gamma * JqPJq;
-      const Eigen::JacobiSVD<MatrixXd> svd(T);
-      const double mu = 1e-4 * svd.singularValues()[0] * svd.singularValues()[0];
-      du = (T.transpose() * T + mu * W).ldlt().solve(T.transpose() * target);
-      if (options.max_current > 0.0) {
-        // Keep within the limits by shortening the step.
-        double s = 1.0;
-        for (int k = 0; k < du.size(); ++k) {
-          const double room = options.max_current - std::copysign(u[k], du[k]);
-          if (std::abs(du[k]) > room) s = std::min(s, std::max(0.0, room) / std::abs(du[k]));
-        }
-        du *= s;
-      }
-      *internal = std::sqrt(std::max(0.0, du.dot(JqPJq * du)));
-      ++plan.updates;
-      plan.update_seconds += Seconds(tu);
-      if (!(du.norm() > 0.0) || !du.allFinite()) {
-        *fail = "the currents cannot move the tip towards the surface";
-        return false;
-      }
-      return true;
-    }
-    MatrixXd A = J.J_surface_u;
-    if (options.contact_force > 0.0) {
-      // Hold the contact force near its target while sliding.
-      A.conservativeResize(3, Eigen::NoChange);
-      A.row(2) = J.dlambda_du.transpose() * (options.step / options.contact_force);
-      const double dlambda = std::clamp(options.contact_force - eq.contact_force,
-                                        -0.5 * options.contact_force, 0.5 * options.contact_force);
-      target.conservativeResize(3);
-      target[2] = dlambda * (options.step / options.contact_force);  // scaled like dy
-    }
-    // Under current limits a shorter step may still be possible.
-    for (int k = 0; k < 6 && !ok; ++k, target.head<2>() *= 0.5) {
-      ok = ActuationUpdate(A, J, target, u, options, &du, internal, fail);
-      if (options.max_current <= 0.0) break;
-    }
-    ++plan.updates;
-    plan.update_seconds += Seconds(tu);
+  // The Jacobians at eq, and the metric of eq. (12) there.
+  auto jacobians = [&](std::string* fail) {
+    const bool reuse = ws_holds_eq;
+    const bool ok = ComputeJacobians(model, u, eq, reuse ? ws.data : data, reuse ? ws.kkt : kkt, &J,
+                                     fail, reuse);
+    if (ok) PrepareUpdate(J, options.gamma, &uw);
     return ok;
   };
 
   const double sigma = options.step;
-  const Vec3 n = model.plane->normal;
+  const Vec3 n = ChartNormal(model);
   // Approach: drive the tip onto the surface (free-space tip Jacobian), aiming a little
   // past the plane so that the re-solve lands in contact, and towards the first via point
   // along the plane: a tip pushed straight down in a plane of symmetry can land on a
@@ -349,26 +569,47 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       if (static_cast<int>(plan.steps.size()) > options.max_steps) {
         return finish(Status::kUnreachable, ViaName(0, via[0]) + " not reached: max_steps ran out before the tip reached the surface");
       }
+      const std::string where = "approaching the surface towards " + ViaName(0, via[0]) + ": ";
       // Aim at the first via point itself, a quarter step below the plane: the tip lands
       // near it, where the path starts (landing far from it can leave a fold between).
-      const Vec3 target = model.plane->point + model.plane->e1 * via[0][0] +
-                          model.plane->e2 * via[0][1] - n * (0.25 * sigma);
+      const Vec3 target = ChartPoint(model, via[0]) - n * (0.25 * sigma);
       Vec3 dx3 = target - eq.tip;
       if (dx3.norm() > sigma) dx3 *= sigma / dx3.norm();
-      const VectorXd dx = dx3;
-      double internal = 0.0;
+      const auto tu = Clock::now();
       std::string fail;
-      if (!update(/*approach=*/true, dx, &internal, &fail)) {
-        return finish(Status::kUnreachable, "approaching the surface towards " + ViaName(0, via[0]) + ": " + fail);
+      if (!jacobians(&fail)) return finish(Status::kUnreachable, where + fail);
+      // The straight tip cannot move along itself (J_tip has a tiny singular value there),
+      // so aim for dx in the least-squares sense, damped in the metric W of eq. (12)
+      // (Levenberg-Marquardt), rather than as a hard constraint.
+      const MatrixXd& T = J.J_tip_u;
+      const Mat3 TTt = T * T.transpose();
+      const double mu = 1e-4 * Eigen::SelfAdjointEigenSolver<Mat3>(TTt, Eigen::EigenvaluesOnly).eigenvalues()[2];
+      du = (T.transpose() * T + mu * uw.W).ldlt().solve(T.transpose() * dx3);
+      if (options.max_current > 0.0) {
+        // Keep within the limits by shortening the step.
+        double s = 1.0;
+        for (int k = 0; k < du.size(); ++k) {
+          const double room = options.max_current - std::copysign(u[k], du[k]);
+          if (std::abs(du[k]) > room) s = std::min(s, std::max(0.0, room) / std::abs(du[k]));
+        }
+        du *= s;
+      }
+      const double internal = InternalMotion(uw, du);
+      ++plan.updates;
+      plan.update_seconds += Seconds(tu);
+      if (!(du.norm() > 0.0) || !du.allFinite()) {
+        return finish(Status::kUnreachable, where + "the currents cannot move the tip towards the surface");
       }
       const EquilibriumResult next = simulate(eq, &J, du, u + du);
       if (!next.is_success()) {
-        return finish(Status::kNotConverged, "approaching the surface towards " + ViaName(0, via[0]) + ": the equilibrium solve failed: " +
-                                                 next.message);
+        return finish(Status::kNotConverged, where + "the equilibrium solve failed: " + next.message);
       }
       u += du;
       eq = next;
-      if (!record(-1, internal)) return finish(Status::kNotConverged, "the plan was cancelled");
+      ws_holds_eq = ws.solution_factorized;
+      if (!record(-1, internal, ChartCoordinates(model, plan.steps.back().tip + dx3))) {
+        return finish(Status::kNotConverged, "the plan was cancelled");
+      }
       if (-eq.contact_gap < best_gap * (1 - 1e-3)) {
         best_gap = -eq.contact_gap;
         stall = 0;
@@ -379,7 +620,111 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     }
   }
 
+  // The force policy's state: the errors of the force's first-order prediction over the
+  // last steps (their largest, doubled, is the margin every bound keeps), and the force
+  // that kHold holds.
+  std::array<double, 10> force_errors{};
+  int force_error_count = 0;
+  auto note_force_error = [&](double e) { force_errors[force_error_count++ % force_errors.size()] = e; };
+  auto force_margin = [&] { return 2.0 * *std::max_element(force_errors.begin(), force_errors.end()); };
+  const double inf = std::numeric_limits<double>::infinity();
+  // The bounds the policy keeps the force within once it is inside them (N).
+  double keep_lo = 0.0, keep_hi = inf;
+  if (options.force_policy == ForcePolicy::kFloor || options.force_policy == ForcePolicy::kHold) {
+    keep_lo = options.force_floor;
+  }
+  if (options.force_policy == ForcePolicy::kBand) {
+    keep_lo = options.force_min;
+    keep_hi = options.force_max;
+  }
+  double held = -1.0;  // kHold: the force held (N); < 0 until the first step on the surface
+  // The rows of the force policy for one update of length |dy| (m), given du12, the update
+  // without them. k_n = 1 / (n^T J_k K^-1 J_k^T n) is the force that pressing the tip into
+  // the surface costs the joints' stiffness K per metre: every step's force change is
+  // bounded by Delta = force_rate k_n |dy|, and the floor is k_n sigma / 2 (the force of
+  // half a step's press) plus twice the measured error of the force's prediction.
+  auto force_terms = [&](double dy_norm, const VectorXd& du12) {
+    UpdateTerms terms;
+    if (!J.contact_active || !(J.dlambda_du.norm() > 0.0) || options.force_policy == ForcePolicy::kNone) {
+      return terms;
+    }
+    const double lambda = eq.contact_force, dl12 = J.dlambda_du.dot(du12);
+    const VectorXd v = J.J_tip_theta.transpose() * n;
+    double compliance = 0.0;  // 1 / k_n (m/N)
+    for (int j = 0; j < model.num_joints(); ++j) {
+      compliance += v.segment<3>(3 * j).cwiseAbs2().cwiseQuotient(model.stiffness[j]).sum();
+    }
+    const double k_n = compliance > 0.0 ? 1.0 / compliance : inf;
+    const double delta = options.force_rate * dy_norm * k_n;
+    const double margin = force_margin();
+    if (options.force_policy == ForcePolicy::kTarget || options.force_policy == ForcePolicy::kHold) {
+      double ref = options.force_target;
+      if (options.force_policy == ForcePolicy::kHold) {
+        if (held < 0.0) held = lambda;
+        held = std::max(held, keep_lo + std::max(margin, kFloorPress * sigma * k_n));
+        ref = held;
+      }
+      terms.dlambda_min = terms.dlambda_max = std::clamp(ref - lambda, -delta, delta);
+      return terms;
+    }
+    double lo = keep_lo + std::max(margin, options.force_policy == ForcePolicy::kFloor ? kFloorPress * sigma * k_n : 0.0);
+    double hi = keep_hi - margin;
+    if (lo > hi) lo = hi = 0.5 * (keep_lo + keep_hi);
+    double dmin = lo - lambda, dmax = hi - lambda;
+    if (lambda < lo) {  // below: up towards the bounds, no faster than delta
+      dmin = std::min(dmin, delta);
+      dmax = std::min(dmax, delta);
+    } else if (lambda > hi) {  // above: down towards them
+      dmin = std::max(dmin, -delta);
+      dmax = std::max(dmax, -delta);
+    } else {
+      dmin = std::max(dmin, -delta);
+      dmax = std::min(dmax, delta);
+    }
+    if (dl12 >= dmin && dl12 <= dmax) return terms;  // eq. (12) as printed
+    terms.dlambda_min = dmin;
+    terms.dlambda_max = dmax;
+    return terms;
+  };
+
+  // Long paths: the first step that came within sigma of a surface point, at least 4 sigma
+  // of path before the current one (a revisit: a later lap of a closed path), from a grid
+  // of cells of size sigma that keeps the earliest step in each.
+  std::unordered_map<long long, int> first_in_cell;
+  std::vector<double> travelled{0.0};  // path length at each step (m)
+  auto cell_of = [&](const Eigen::Vector2d& y, int dx, int dy_) {
+    const long long cx = static_cast<long long>(std::floor(y[0] / sigma)) + dx;
+    const long long cy = static_cast<long long>(std::floor(y[1] / sigma)) + dy_;
+    return (cx << 32) ^ (cy & 0xffffffffLL);
+  };
+  auto note_step = [&]() {
+    const size_t s = plan.steps.size() - 1;
+    if (s > 0) travelled.push_back(travelled.back() + (plan.steps[s].surface - plan.steps[s - 1].surface).norm());
+    if (plan.steps[s].in_contact) first_in_cell.emplace(cell_of(plan.steps[s].surface, 0, 0), static_cast<int>(s));
+  };
+  for (size_t s = 0; s < plan.steps.size(); ++s) {
+    if (s > 0) travelled.push_back(travelled.back() + (plan.steps[s].surface - plan.steps[s - 1].surface).norm());
+    if (plan.steps[s].in_contact) first_in_cell.emplace(cell_of(plan.steps[s].surface, 0, 0), static_cast<int>(s));
+  }
+  auto revisit = [&](const Eigen::Vector2d& y) {
+    if (!(options.relaxation > 0.0)) return -1;
+    int best = -1;
+    for (int dx = -1; dx <= 1; ++dx) {
+      for (int dy_ = -1; dy_ <= 1; ++dy_) {
+        const auto it = first_in_cell.find(cell_of(y, dx, dy_));
+        if (it == first_in_cell.end()) continue;
+        const int k = it->second;
+        if ((plan.steps[k].surface - y).norm() > sigma) continue;
+        if (travelled.back() - travelled[k] < 4.0 * sigma) continue;
+        if (best < 0 || k < best) best = k;
+      }
+    }
+    return best;
+  };
+
   // Algorithm 1.
+  VectorXd du12;
+  const double catheter_length = model.length();
   for (int i = 0; i < static_cast<int>(via.size()); ++i) {
     Eigen::Vector2d dy = via[i] - eq.surface_coords;
     double best = dy.norm();
@@ -394,20 +739,60 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                                                 FormatPoint(eq.surface_coords));
       }
       if (dy.norm() > sigma) dy *= sigma / dy.norm();
-      double internal = 0.0;
       std::string fail;
+      {
+        const auto tu = Clock::now();
+        const bool ok = jacobians(&fail);
+        plan.update_seconds += Seconds(tu);
+        if (!ok) return finish(Status::kUnreachable, ViaName(i, via[i]) + " is out of reach: " + fail);
+      }
+      const MatrixXd& A = J.J_surface_u;
       EquilibriumResult next;
+      double internal = 0.0;
       // A re-solve that lands far from the first-order prediction has left the branch (a
-      // fold, a snap): retry with shorter steps.
+      // fold, a snap), or one that takes the force out of the bounds it was within: retry
+      // with shorter steps.
       bool followed = false;
       for (int k = 0; k < 5 && !followed; ++k, dy *= 0.5) {
-        if (!update(/*approach=*/false, dy, &internal, &fail)) {
-          return finish(Status::kUnreachable, ViaName(i, via[i]) + " is out of reach: " + fail);
+        const auto tu = Clock::now();
+        // Under current limits a shorter step may still be possible.
+        bool ok = false;
+        Eigen::Vector2d dy_try = dy;
+        for (int h = 0; h < 6; ++h) {
+          ok = SolveUpdate(A, J, dy_try, u, options, UpdateTerms{}, uw, &du12, &fail);
+          if (ok) {
+            const UpdateTerms terms = force_terms(dy_try.norm(), du12);
+            if (std::isfinite(terms.dlambda_min) || std::isfinite(terms.dlambda_max)) {
+              ok = SolveUpdate(A, J, dy_try, u, options, terms, uw, &du, &fail);
+            } else {
+              du = du12;
+            }
+          }
+          if (ok || options.max_current <= 0.0) break;
+          dy_try *= 0.5;
         }
+        if (ok) {
+          const int ref = revisit(eq.surface_coords);
+          if (ref >= 0) {
+            RelaxCurrents(A, J, u, plan.steps[ref].currents, options,
+                          options.relaxation * dy_try.norm() / catheter_length, uw, &du);
+          }
+          internal = InternalMotion(uw, du);
+        }
+        ++plan.updates;
+        plan.update_seconds += Seconds(tu);
+        if (!ok) return finish(Status::kUnreachable, ViaName(i, via[i]) + " is out of reach: " + fail);
         next = simulate(eq, &J, du, u + du);
         if (!next.is_success()) continue;
-        const Eigen::Vector2d predicted = eq.surface_coords + J.J_surface_u * du;
-        followed = next.in_contact && (next.surface_coords - predicted).norm() <= 0.5 * dy.norm() + 1e-6;
+        const double predicted_force = eq.contact_force + J.dlambda_du.dot(du);
+        note_force_error(next.in_contact ? std::abs(next.contact_force - predicted_force)
+                                         : std::max(predicted_force, std::abs(J.dlambda_du.dot(du))));
+        const Eigen::Vector2d predicted = eq.surface_coords + A * du;
+        const double dy_asked = (A * du).norm();
+        const bool within_before = eq.contact_force >= keep_lo && eq.contact_force <= keep_hi;
+        const bool within_after = next.contact_force >= keep_lo && next.contact_force <= keep_hi;
+        followed = next.in_contact && (next.surface_coords - predicted).norm() <= 0.5 * dy_asked + 1e-6 &&
+                   (!within_before || within_after);
       }
       if (!next.is_success()) {
         return finish(Status::kNotConverged, ViaName(i, via[i]) + ": the equilibrium solve failed: " +
@@ -416,11 +801,15 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       if (!followed) {
         return finish(Status::kUnreachable,
                       ViaName(i, via[i]) + " is out of reach: the equilibrium branch ends near " +
-                          FormatPoint(eq.surface_coords) + " (the tip snaps or leaves the surface)");
+                          FormatPoint(eq.surface_coords) + " (the tip snaps or leaves the surface" +
+                          (keep_lo > 0.0 || std::isfinite(keep_hi) ? ", or the force leaves its bounds)" : ")"));
       }
+      const Eigen::Vector2d desired = eq.surface_coords + A * du;
       u += du;
       eq = next;
-      if (!record(i, internal)) return finish(Status::kNotConverged, "the plan was cancelled");
+      ws_holds_eq = ws.solution_factorized;
+      if (!record(i, internal, desired)) return finish(Status::kNotConverged, "the plan was cancelled");
+      note_step();
       dy = via[i] - eq.surface_coords;
       if (dy.norm() < best * (1 - 1e-3)) {
         best = dy.norm();

@@ -15,8 +15,11 @@
 
 #include <atomic>
 #include <functional>
+#include <limits>
 #include <string>
 #include <vector>
+
+#include <Eigen/Cholesky>
 
 #include "kkt/jacobians.h"
 #include "kkt/newton.h"
@@ -24,21 +27,70 @@
 
 namespace cathplan {
 
+/// What the update does with the contact force lambda (N) while the tip slides. Each
+/// policy is rows on dlambda = dlambda/du du in the bounded update (SolveUpdate), beside
+/// the current limits. Two scales of the catheter's own set the numbers, so that no policy
+/// needs tuning to a catheter:
+///  - k_n = 1 / (n^T J_k K^-1 J_k^T n) (N/m), the force that pressing the tip into the
+///    surface costs the joints' stiffness K: a step of length |dy| changes the force by at
+///    most force_rate k_n |dy|, so that the force's share of the shape changes less than
+///    the step moves the tip (it does not bend the path);
+///  - the error of the force's first-order prediction, measured at every re-solve: the
+///    bounds keep twice its recent largest as a margin, so that the re-solved force, not
+///    only the predicted one, stays within them.
+enum class ForcePolicy {
+  /// The default: the force stays where the path found it, the start's force, or the floor
+  /// force_floor + max(k_n sigma / 2, the margin) when that is higher: an equality row that
+  /// moves it back by at most the rate. Eq. (12) lets the force drift as the tip slides
+  /// (up until the catheter folds, or down until the tip lifts off); holding it keeps the
+  /// tip on the surface and the update nearly linear (README § Contact force).
+  kHold,
+  /// Eq. (12) as printed while the force stays above the floor force_floor + max(k_n sigma
+  /// / 2, the margin) and changes by less than the rate; those two inequalities where not.
+  kFloor,
+  /// force_min <= lambda <= force_max (tissue safety): inequalities (with the margin) and
+  /// the rate; a force outside the band is brought into it at the rate. Once inside, no
+  /// step leaves it (a step that would is retried shorter).
+  kBand,
+  /// lambda towards force_target at the rate: an equality row.
+  kTarget,
+  /// Eq. (12) exactly as printed: the force goes where the update takes it.
+  kNone,
+};
+
+const char* ForcePolicyName(ForcePolicy policy);
+/// "hold", "floor", "band", "target", "none" -> policy; false if unknown.
+bool ParseForcePolicy(const std::string& name, ForcePolicy* policy);
+
 struct PlanOptions {
   double step = 0.002;      // sigma (m)
   double alpha = 0.5;       // a via point is reached when |dy| <= alpha sigma
-  double gamma = 1.0;       // internal-motion weight
+  double gamma = 1.0;       // internal-motion weight (0: the minimum-norm du)
   int max_steps = 5000;     // over the whole plan, approach included
   double max_current = 0.0; // A; 0: unbounded
-  /// The contact force (N) the update keeps the tip pressing with: one more row of the
-  /// constraint of eq. (12), dlambda/du du = target - lambda, so that the tip neither lifts
-  /// off nor digs in as it slides. 0: eq. (12) exactly as printed.
-  double contact_force = 0.002;
+
+  ForcePolicy force_policy = ForcePolicy::kHold;
+  double force_floor = 0.0;   // N, kHold and kFloor: the user's floor, beside the catheter's
+  double force_min = 0.0;     // N, kBand
+  double force_max = 0.0;     // N, kBand
+  double force_target = 0.0;  // N, kTarget
+  /// The largest force change of a step of length |dy|, in units of k_n |dy| (every
+  /// policy but kNone).
+  double force_rate = 0.25;
+  /// Long paths (laps): where the tip comes back within sigma of where it was at least 4
+  /// sigma of path before, each step takes back this share, per catheter length of path,
+  /// of the currents' difference from that first visit's, within the null space of the
+  /// task (at first order the tip does not move), so that the laps of a closed path do not
+  /// drift the currents and the force into a fold. 0: none.
+  double relaxation = 1.0;
+
   /// Steps without progress towards a via point before it is declared out of reach.
   int stall_steps = 25;
   KktBackend backend = KktBackend::kAuto;
 
   bool IsValid(std::string* why) const;
+  /// One line naming the force policy and its numbers ("floor: lambda >= max(0 N, ...)").
+  std::string ForcePolicySummary() const;
 };
 
 struct PlanStep {
@@ -46,9 +98,12 @@ struct PlanStep {
   VectorXd theta;
   Vec3 tip = Vec3::Zero();
   Eigen::Vector2d surface = Eigen::Vector2d::Zero();  // y (m)
+  /// The surface point the step aimed at (y before the step + the dy it asked for); the
+  /// start: its own y; approach steps: the chart coordinates of the point aimed at.
+  Eigen::Vector2d desired = Eigen::Vector2d::Zero();
   int via_index = -1;           // the via point being approached; -1: the approach phase
   bool in_contact = false;
-  double contact_force = 0.002;   // N
+  double contact_force = 0.0;   // lambda (N)
   double internal_motion = 0.0; // |dv| of the update that led here (rad)
 };
 
@@ -66,10 +121,13 @@ struct PlanResult {
   int first_path_step = -1;     // the step that first reached via point 0
   double rms_error = 0.0;       // m, from first_path_step on, to the via polyline
   double max_error = 0.0;
+  std::string force_policy;     // PlanOptions::ForcePolicySummary() of the run
   double solve_seconds = 0.0;
   double update_seconds = 0.0;    // total in the actuation update (Jacobians + eq. 12)
   double simulate_seconds = 0.0;  // total in the equilibrium re-solves
   int updates = 0;
+  int simulates = 0;
+  int newton_iterations = 0;      // over every re-solve
 
   bool is_success() const { return status == Status::kOk; }
 };
@@ -77,10 +135,58 @@ struct PlanResult {
 /// Called after every step; return false to cancel the plan.
 using PlanCallback = std::function<bool(const PlanProgress&)>;
 
-/// The closed-form update of eq. (12) (and its bounded form). Returns false when the
-/// surface motion dy cannot be produced (rank-deficient A, or the current limits): *why
-/// says which. `task` is the task Jacobian (2 x 3m on the surface, 3 x 3m for the
-/// approach), `dy` the desired motion.
+/// Rows the planner adds to eq. (12) in one update.
+struct UpdateTerms {
+  /// Bounds on dlambda = dlambda/du du (N); equal bounds make an equality row. Infinite:
+  /// no row.
+  double dlambda_min = -std::numeric_limits<double>::infinity();
+  double dlambda_max = std::numeric_limits<double>::infinity();
+};
+
+/// Buffers of the update, sized on first use, so that a planner's loop allocates nothing.
+/// PrepareUpdate() fills the first block from one set of Jacobians.
+struct UpdateWorkspace {
+  MatrixXd gram;              // J_q^T P J_q (eq. 12: |dv|^2 = du^T gram du)
+  MatrixXd tip_solve;         // (J_k J_k^T)^+ J_k J_q
+  MatrixXd W;                 // I + gamma gram
+  Eigen::LLT<MatrixXd> W_llt;
+  // The equality-constrained problem of the active set: rows C (unit norm), right side d.
+  MatrixXd C, Winv_Ct, S;
+  VectorXd d, nu, c, Winv_c;
+  Eigen::LDLT<MatrixXd> S_ldlt;
+  std::vector<int> working;   // the active inequalities of the last solve
+};
+
+/// The metric of eq. (12) at J: gram and W = I + gamma gram, factorised.
+void PrepareUpdate(const Jacobians& J, double gamma, UpdateWorkspace* ws);
+
+/// The bounded update: eq. (12) with the force rows and the current limits,
+///
+///   minimise    1/2 du^T W du,   W = I + gamma J_q^T P J_q
+///   subject to  task du = dy
+///               dlambda_min <= dlambda/du du <= dlambda_max      (terms; in contact)
+///               -u_max <= u + du <= u_max                        (options.max_current > 0)
+///
+/// solved exactly by an active set over the closed form of the equality-constrained
+/// problem (ws must be prepared from J). Returns false when the rows cannot all be met (a
+/// rank-deficient task, or limits that leave too few coils free): *why says which. `task`
+/// is 2 x 3m on the surface (3 x 3m for the approach), `dy` the desired motion.
+bool SolveUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& dy, const VectorXd& u,
+                 const PlanOptions& options, const UpdateTerms& terms, UpdateWorkspace& ws,
+                 VectorXd* du, std::string* why);
+
+/// Long paths: moves du, within the null space of the task, of dlambda/du (in contact) and of
+/// the bounds the last SolveUpdate held active, by `share` of the currents u + du towards
+/// zero in the metric W (at first order neither the tip nor the force moves), as far as the
+/// other bounds allow.
+void RelaxCurrents(const MatrixXd& task, const Jacobians& J, const VectorXd& u,
+                   const VectorXd& u_ref, const PlanOptions& options, double share,
+                   UpdateWorkspace& ws, VectorXd* du);
+
+/// |dv| = sqrt(du^T J_q^T P J_q du) (rad) with the gram of a prepared workspace.
+double InternalMotion(const UpdateWorkspace& ws, const VectorXd& du);
+
+/// Eq. (12) with the current limits only (prepare, solve): the paper's update.
 bool ActuationUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& dy,
                      const VectorXd& u, const PlanOptions& options, VectorXd* du,
                      double* internal_motion, std::string* why);
