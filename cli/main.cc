@@ -94,7 +94,8 @@ struct PlanArgs {
   int max_steps = PlanOptions().max_steps, stall_steps = PlanOptions().stall_steps;
   std::string force_policy = ForcePolicyName(PlanOptions().force_policy);
   double force_floor = PlanOptions().force_floor, force_target = PlanOptions().force_target,
-         force_rate = PlanOptions().force_rate, relaxation = PlanOptions().relaxation;
+         force_rate = PlanOptions().force_rate, force_slack = PlanOptions().force_slack,
+         relaxation = PlanOptions().relaxation;
   std::vector<double> force_band;
   std::string kkt_backend = KktBackendName(PlanOptions().backend);
   std::vector<double> start_currents, center;
@@ -166,11 +167,12 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
   options.max_steps = a.max_steps;
   options.stall_steps = a.stall_steps;
   if (!ParseForcePolicy(a.force_policy, &options.force_policy)) {
-    throw BadInput("--force-policy must be hold, floor, band, target or none (got '" + a.force_policy + "')");
+    throw BadInput("--force-policy must be floor, band, target or none (got '" + a.force_policy + "')");
   }
   options.force_floor = a.force_floor;
   options.force_target = a.force_target;
   options.force_rate = a.force_rate;
+  options.force_slack = a.force_slack;
   options.relaxation = a.relaxation;
   if (cmd->count("--force-band")) {
     const VectorXd band = CheckedList(a.force_band, 2, "--force-band");
@@ -262,11 +264,13 @@ int Main(int argc, char** argv) {
   plan->add_option("--stall-steps", plan_args.stall_steps,
                    "steps without progress before a via point is declared out of reach")->capture_default_str();
   plan->add_option("--force-policy", plan_args.force_policy,
-                   "contact force: hold (held where the path finds it, above a floor), floor (eq. 12 above a floor), "
+                   "contact force: floor (eq. 12 within a factor --force-slack of the start force, above a floor), "
                    "band, target, none (eq. 12 as printed)")
       ->capture_default_str()
-      ->check(CLI::IsMember({"hold", "floor", "band", "target", "none"}));
-  plan->add_option("--force-floor", plan_args.force_floor, "hold, floor: the force kept above this (N), beside the catheter's floor")
+      ->check(CLI::IsMember({"floor", "band", "target", "none"}));
+  plan->add_option("--force-slack", plan_args.force_slack, "floor: eq. 12 runs free within this factor of the start force")
+      ->capture_default_str();
+  plan->add_option("--force-floor", plan_args.force_floor, "floor: the force kept above this (N), beside the catheter's floor")
       ->capture_default_str();
   plan->add_option("--force-band", plan_args.force_band, "band: min,max contact force (N); implies --force-policy band")
       ->delimiter(',');

@@ -42,7 +42,7 @@ constexpr double kDependentRows = 1e-12;
 // A violation of a row of unit norm (in A) or a multiplier below this share of the
 // problem's scale is zero: round-off, not an active bound.
 constexpr double kActiveSetTolerance = 1e-13;
-// The force floor of kHold and kFloor, in steps of press: k_n sigma / 2.
+// kFloor's floor, in steps of press: k_n sigma / 2.
 constexpr double kFloorPress = 0.5;
 
 // The inequalities of the bounded update as rows q^T du <= b, each q of unit norm: 0 and 1
@@ -151,7 +151,6 @@ bool SolveEquality(int rows, bool linear, UpdateWorkspace& ws, VectorXd* du) {
 
 const char* ForcePolicyName(ForcePolicy policy) {
   switch (policy) {
-    case ForcePolicy::kHold: return "hold";
     case ForcePolicy::kFloor: return "floor";
     case ForcePolicy::kBand: return "band";
     case ForcePolicy::kTarget: return "target";
@@ -161,8 +160,7 @@ const char* ForcePolicyName(ForcePolicy policy) {
 }
 
 bool ParseForcePolicy(const std::string& name, ForcePolicy* policy) {
-  for (ForcePolicy p : {ForcePolicy::kHold, ForcePolicy::kFloor, ForcePolicy::kBand, ForcePolicy::kTarget,
-                        ForcePolicy::kNone}) {
+  for (ForcePolicy p : {ForcePolicy::kFloor, ForcePolicy::kBand, ForcePolicy::kTarget, ForcePolicy::kNone}) {
     if (name == ForcePolicyName(p)) {
       *policy = p;
       return true;
@@ -189,6 +187,7 @@ bool PlanOptions::IsValid(std::string* why) const {
   }
   if (!finite_nonneg(force_target)) return bad("force_target must be a finite number >= 0 (N)");
   if (!(force_rate > 0.0) || !std::isfinite(force_rate)) return bad("force_rate must be a finite number > 0");
+  if (!(force_slack >= 1.0) || !std::isfinite(force_slack)) return bad("force_slack must be a finite number >= 1");
   if (!finite_nonneg(relaxation)) return bad("relaxation must be a finite number >= 0");
   if (force_policy == ForcePolicy::kBand && !(force_max > force_min)) {
     return bad("the force band needs force_max > force_min (N)");
@@ -203,20 +202,15 @@ std::string PlanOptions::ForcePolicySummary() const {
   char buf[320];
   const std::string rate = "changing by at most " + std::to_string(force_rate).substr(0, 5) + " k_n |dy| a step";
   switch (force_policy) {
-    case ForcePolicy::kHold:
-      std::snprintf(buf, sizeof buf,
-                    "hold: the contact force held where the path found it, at least %s + max(k_n sigma / 2, "
-                    "twice its prediction error), %s",
-                    FormatForce(force_floor).c_str(), rate.c_str());
-      break;
     case ForcePolicy::kFloor:
       std::snprintf(buf, sizeof buf,
-                    "floor: eq. (12) as printed while the contact force stays above %s + max(k_n sigma / 2, "
-                    "twice its prediction error), %s",
-                    FormatForce(force_floor).c_str(), rate.c_str());
+                    "floor: eq. (12) as printed while the contact force stays within a factor %g of where the "
+                    "path found it and above %s + max(k_n sigma / 2, twice its prediction error); those "
+                    "bounds as inequalities where not, re-entered %s",
+                    force_slack, FormatForce(force_floor).c_str(), rate.c_str());
       break;
     case ForcePolicy::kBand:
-      std::snprintf(buf, sizeof buf, "band: %s <= contact force <= %s (inequalities), %s",
+      std::snprintf(buf, sizeof buf, "band: %s <= contact force <= %s (inequalities), entered %s",
                     FormatForce(force_min).c_str(), FormatForce(force_max).c_str(), rate.c_str());
       break;
     case ForcePolicy::kTarget:
@@ -515,8 +509,10 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   VectorXd u = start_currents;
   EquilibriumResult eq;
   {
+    // From the catheter's rest shape (theta = rest; the straight catheter when it has none).
     EquilibriumResult none;
-    none.theta = VectorXd::Zero(model.num_dofs());
+    none.theta.resize(model.num_dofs());
+    for (int j = 0; j < model.num_joints(); ++j) none.theta.segment<3>(3 * j) = model.rest[j];
     eq = simulate(none, nullptr, VectorXd(), u);
     ws_holds_eq = ws.solution_factorized;
   }
@@ -622,7 +618,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 
   // The force policy's state: the errors of the force's first-order prediction over the
   // last steps (their largest, doubled, is the margin every bound keeps), and the force
-  // that kHold holds.
+  // where the path found it (kFloor's bounds are relative to it).
   std::array<double, 10> force_errors{};
   int force_error_count = 0;
   auto note_force_error = [&](double e) { force_errors[force_error_count++ % force_errors.size()] = e; };
@@ -630,19 +626,18 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   const double inf = std::numeric_limits<double>::infinity();
   // The bounds the policy keeps the force within once it is inside them (N).
   double keep_lo = 0.0, keep_hi = inf;
-  if (options.force_policy == ForcePolicy::kFloor || options.force_policy == ForcePolicy::kHold) {
-    keep_lo = options.force_floor;
-  }
+  if (options.force_policy == ForcePolicy::kFloor) keep_lo = options.force_floor;
   if (options.force_policy == ForcePolicy::kBand) {
     keep_lo = options.force_min;
     keep_hi = options.force_max;
   }
-  double held = -1.0;  // kHold: the force held (N); < 0 until the first step on the surface
+  double held = -1.0;  // N; < 0 until the first update on the surface
   // The rows of the force policy for one update of length |dy| (m), given du12, the update
-  // without them. k_n = 1 / (n^T J_k K^-1 J_k^T n) is the force that pressing the tip into
-  // the surface costs the joints' stiffness K per metre: every step's force change is
-  // bounded by Delta = force_rate k_n |dy|, and the floor is k_n sigma / 2 (the force of
-  // half a step's press) plus twice the measured error of the force's prediction.
+  // without them (eq. 12 with the current limits). k_n = 1 / (n^T J_k K^-1 J_k^T n) is the
+  // force that pressing the tip into the surface costs the joints' stiffness K per metre:
+  // a force outside its bounds moves back by at most Delta = force_rate k_n |dy| a step,
+  // and the floor is k_n sigma / 2 (half a step's press) or twice the measured error of the
+  // force's prediction, whichever is larger.
   auto force_terms = [&](double dy_norm, const VectorXd& du12) {
     UpdateTerms terms;
     if (!J.contact_active || !(J.dlambda_du.norm() > 0.0) || options.force_policy == ForcePolicy::kNone) {
@@ -657,19 +652,22 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     const double k_n = compliance > 0.0 ? 1.0 / compliance : inf;
     const double delta = options.force_rate * dy_norm * k_n;
     const double margin = force_margin();
-    if (options.force_policy == ForcePolicy::kTarget || options.force_policy == ForcePolicy::kHold) {
-      double ref = options.force_target;
-      if (options.force_policy == ForcePolicy::kHold) {
-        if (held < 0.0) held = lambda;
-        held = std::max(held, keep_lo + std::max(margin, kFloorPress * sigma * k_n));
-        ref = held;
-      }
-      terms.dlambda_min = terms.dlambda_max = std::clamp(ref - lambda, -delta, delta);
+    const double floor = keep_lo + std::max(margin, kFloorPress * sigma * k_n);
+    if (held < 0.0) held = lambda;  // the force where the path found it
+    if (options.force_policy == ForcePolicy::kTarget) {
+      terms.dlambda_min = terms.dlambda_max = std::clamp(options.force_target - lambda, -delta, delta);
       return terms;
     }
-    double lo = keep_lo + std::max(margin, options.force_policy == ForcePolicy::kFloor ? kFloorPress * sigma * k_n : 0.0);
-    double hi = keep_hi - margin;
-    if (lo > hi) lo = hi = 0.5 * (keep_lo + keep_hi);
+    double lo, hi;
+    if (options.force_policy == ForcePolicy::kFloor) {
+      const double ref = std::max(held, floor);
+      lo = std::max(ref / options.force_slack, floor);
+      hi = ref * options.force_slack;
+    } else {
+      lo = keep_lo + margin;
+      hi = keep_hi - margin;
+    }
+    if (lo > hi) lo = hi = 0.5 * (lo + hi);
     double dmin = lo - lambda, dmax = hi - lambda;
     if (lambda < lo) {  // below: up towards the bounds, no faster than delta
       dmin = std::min(dmin, delta);
@@ -677,11 +675,10 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     } else if (lambda > hi) {  // above: down towards them
       dmin = std::max(dmin, -delta);
       dmax = std::max(dmax, -delta);
-    } else {
-      dmin = std::max(dmin, -delta);
-      dmax = std::min(dmax, delta);
     }
-    if (dl12 >= dmin && dl12 <= dmax) return terms;  // eq. (12) as printed
+    // Within the bounds: eq. (12) as printed, the bounds as inequalities where it would
+    // leave them.
+    if (dl12 >= dmin && dl12 <= dmax) return terms;
     terms.dlambda_min = dmin;
     terms.dlambda_max = dmax;
     return terms;
@@ -764,6 +761,13 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
             const UpdateTerms terms = force_terms(dy_try.norm(), du12);
             if (std::isfinite(terms.dlambda_min) || std::isfinite(terms.dlambda_max)) {
               ok = SolveUpdate(A, J, dy_try, u, options, terms, uw, &du, &fail);
+              if (!ok) {
+                // The force's rows cannot be met beside the task (the force is tied to the
+                // tip's motion here, or the limits leave too few coils): eq. (12) alone;
+                // the re-solve is still checked against the force's bounds.
+                ok = SolveUpdate(A, J, dy_try, u, options, UpdateTerms{}, uw, &du, &fail);
+                ++plan.force_rows_dropped;
+              }
             } else {
               du = du12;
             }

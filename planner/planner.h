@@ -32,25 +32,23 @@ namespace cathplan {
 /// the current limits. Two scales of the catheter's own set the numbers, so that no policy
 /// needs tuning to a catheter:
 ///  - k_n = 1 / (n^T J_k K^-1 J_k^T n) (N/m), the force that pressing the tip into the
-///    surface costs the joints' stiffness K: a step of length |dy| changes the force by at
-///    most force_rate k_n |dy|, so that the force's share of the shape changes less than
-///    the step moves the tip (it does not bend the path);
+///    surface costs the joints' stiffness K: a force outside its bounds is brought back by
+///    at most force_rate k_n |dy| a step, so that the correction changes the shape less
+///    than the step moves the tip (it does not bend the path); the floor is k_n sigma / 2;
 ///  - the error of the force's first-order prediction, measured at every re-solve: the
 ///    bounds keep twice its recent largest as a margin, so that the re-solved force, not
 ///    only the predicted one, stays within them.
 enum class ForcePolicy {
-  /// The default: the force stays where the path found it, the start's force, or the floor
-  /// force_floor + max(k_n sigma / 2, the margin) when that is higher: an equality row that
-  /// moves it back by at most the rate. Eq. (12) lets the force drift as the tip slides
-  /// (up until the catheter folds, or down until the tip lifts off); holding it keeps the
-  /// tip on the surface and the update nearly linear (README § Contact force).
-  kHold,
-  /// Eq. (12) as printed while the force stays above the floor force_floor + max(k_n sigma
-  /// / 2, the margin) and changes by less than the rate; those two inequalities where not.
+  /// The default: eq. (12) as printed while the force stays within a factor force_slack of
+  /// where the path found it and above the floor force_floor + max(k_n sigma / 2, the
+  /// margin); those bounds as inequalities where eq. (12) would leave them. Unbounded, eq.
+  /// (12) lets the force drift as the tip slides, up until the catheter folds or down until
+  /// the tip lifts off (README § Contact force); nothing pulls it towards any number.
   kFloor,
-  /// force_min <= lambda <= force_max (tissue safety): inequalities (with the margin) and
-  /// the rate; a force outside the band is brought into it at the rate. Once inside, no
-  /// step leaves it (a step that would is retried shorter).
+  /// force_min <= lambda <= force_max (tissue safety): eq. (12) within, the two
+  /// inequalities (with the margin) where it would leave; a force outside the band is
+  /// brought into it at the rate. Once inside, no step leaves it (a step that would is
+  /// retried shorter).
   kBand,
   /// lambda towards force_target at the rate: an equality row.
   kTarget,
@@ -59,7 +57,7 @@ enum class ForcePolicy {
 };
 
 const char* ForcePolicyName(ForcePolicy policy);
-/// "hold", "floor", "band", "target", "none" -> policy; false if unknown.
+/// "floor", "band", "target", "none" -> policy; false if unknown.
 bool ParseForcePolicy(const std::string& name, ForcePolicy* policy);
 
 struct PlanOptions {
@@ -69,14 +67,17 @@ struct PlanOptions {
   int max_steps = 5000;     // over the whole plan, approach included
   double max_current = 0.0; // A; 0: unbounded
 
-  ForcePolicy force_policy = ForcePolicy::kHold;
-  double force_floor = 0.0;   // N, kHold and kFloor: the user's floor, beside the catheter's
+  ForcePolicy force_policy = ForcePolicy::kFloor;
+  double force_floor = 0.0;   // N, kFloor: the user's floor, beside the catheter's
   double force_min = 0.0;     // N, kBand
   double force_max = 0.0;     // N, kBand
   double force_target = 0.0;  // N, kTarget
-  /// The largest force change of a step of length |dy|, in units of k_n |dy| (every
-  /// policy but kNone).
+  /// The largest correction of the force in a step of length |dy| (back into its bounds,
+  /// towards the target), in units of k_n |dy|.
   double force_rate = 0.25;
+  /// kFloor: eq. (12) runs free while the force stays within this factor of where the path
+  /// found it (above the floor); those bounds hold it where not.
+  double force_slack = 2.0;
   /// Long paths (laps): where the tip comes back within sigma of where it was at least 4
   /// sigma of path before, each step takes back this share, per catheter length of path,
   /// of the currents' difference from that first visit's, within the null space of the
@@ -128,6 +129,7 @@ struct PlanResult {
   int updates = 0;
   int simulates = 0;
   int newton_iterations = 0;      // over every re-solve
+  int force_rows_dropped = 0;     // updates whose force rows could not be met (eq. 12 ran)
 
   bool is_success() const { return status == Status::kOk; }
 };

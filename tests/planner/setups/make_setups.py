@@ -126,15 +126,22 @@ setups["ramp30-hanging"] = model(
     R, field=[3.0 * v for v in col(R, 2)], gravity=[0, -9.81, 0], plane_point=pt, plane_normal=nrm,
     plane_axis=ax)
 
-# 2. A short stiff catheter with one coil set at the tip, clamped horizontally along +x,
-#    gravity across it, the field across both; the surface square to the clamp (tilt 0).
-R = mul(rot([0, 1, 0], 90.0), [[1, 0, 0], [0, 1, 0], [0, 0, 1]])  # link z = world +x
-stiff = dict(r_out=1.2e-3, r_in=0.7e-3, E=12e6, G=4.5e6)
-pt, nrm, ax = plane_below(R, [0, 0, 1], 0.0, 0.062)
-setups["square-stiff"] = model(
-    "square-stiff", catheter(0.075, coil_at=(0.062,), flexible_links=(5, 1), coil_length=0.008,
-                             turns_area=(2.0e-3, 2.0e-3, 1.5e-3), **stiff),
-    R, field=[0, 0, 3.0], gravity=[0, 0, -9.81], plane_point=pt, plane_normal=nrm, plane_axis=[0, 1, 0])
+# 2. A short, stiff, pre-curved catheter (a clinical curve of 60 degrees over its distal
+#    half, rest rotations about the links' y axes) clamped horizontally along +x, gravity
+#    across it, the field across both (world y): rotating about its axis swings the curved
+#    tip. The surface is square to the clamp (tilt 0), a wall the curve presses against.
+R = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]  # link z = world +x, link x = world -z
+stiff = dict(r_out=2.0e-3, r_in=1.0e-3, E=20e6, G=7.5e6)
+links, joints, actuators = catheter(0.050, coil_at=(0.020, 0.040), flexible_links=(2, 2, 1), coil_length=0.008,
+                                    turns_area=(3.0e-3, 3.0e-3, 2.0e-3), **stiff)
+bend = math.radians(60.0) / 3  # on the three distal flexible joints
+for j in (3, 4, 5):
+    joints[j]["rest"] = [0, bend, 0]
+WALL = float(os.environ.get("CATHPLAN_WALL", "0.0415"))
+pt, nrm, ax = plane_below(R, [0, 1, 0], 0.0, WALL)
+setups["wall-precurved"] = model(
+    "wall-precurved", (links, joints, actuators), R, field=[0, 0, 3.0], gravity=[0, 0, -9.81],
+    plane_point=pt, plane_normal=nrm, plane_axis=[0, 1, 0])
 
 # 3. A long soft catheter, 12 joints, clamped along an oblique axis; the surface at 60
 #    degrees from the clamp's axis; the field along world y.
