@@ -251,8 +251,8 @@ int Main(int argc, char** argv) {
   PlanArgs plan_args;
   CLI::App* plan = app.add_subcommand("plan", "Algorithm 1: currents that steer the tip along a path on the surface");
   plan->add_option("model", plan_args.model, "model file (JSON) or bundled model name")->required();
-  auto* traj = plan->add_option("--trajectory", plan_args.trajectory, "circle|rectangle|rhomboid")
-                   ->check(CLI::IsMember({"circle", "rectangle", "rhomboid"}));
+  auto* traj = plan->add_option("--trajectory", plan_args.trajectory, "circle|rectangle|rhomboid|star|figure-eight")
+                   ->check(CLI::IsMember({"circle", "rectangle", "rhomboid", "star", "figure-eight"}));
   auto* via = plan->add_option("--via", plan_args.via, "CSV of via points, one 'y1,y2' (m) a line");
   traj->excludes(via);
   plan->add_option("--step", plan_args.step, "sigma (m)")->capture_default_str();
@@ -285,7 +285,8 @@ int Main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::IsMember({"auto", "dense", "structured", "sparse"}));
   plan->add_option("--center", plan_args.center, "trajectory centre y1,y2 (m)")->delimiter(',');
-  plan->add_option("--size", plan_args.size, "circle radius / polygon half-width (m)")->capture_default_str();
+  plan->add_option("--size", plan_args.size, "circle radius / polygon, figure-eight half-width / star radius (m)")
+      ->capture_default_str();
   plan->add_option("--out", plan_args.out, "write the Plan JSON here instead of standard output");
   plan->add_option("--csv", plan_args.csv, "write the steps as CSV");
   plan->add_option("--plot", plan_args.plot, "draw the plan (.svg or .png, with gnuplot)");
@@ -324,7 +325,7 @@ int Main(int argc, char** argv) {
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);
     if (plan->parsed()) {
       if (plan_args.trajectory.empty() && plan_args.via.empty()) {
-        throw BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv");
+        throw BadInput("plan: give --trajectory circle|rectangle|rhomboid|star|figure-eight or --via FILE.csv");
       }
       return RunPlan(plan_args, plan);
     }

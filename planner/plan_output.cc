@@ -1,5 +1,6 @@
 #include "planner/plan_output.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -25,23 +26,70 @@ void ToProto(const PlanResult& plan, v1::Plan* out) {
     p->mutable_surface()->set_y2(s.surface[1]);
     // The approach phase heads for via point 0.
     p->set_via_index(static_cast<uint32_t>(std::max(0, s.via_index)));
+    p->set_in_contact(s.in_contact);
+    p->set_contact_force(s.contact_force);
+    p->set_internal_motion(s.internal_motion);
+    p->mutable_desired()->set_y1(s.desired[0]);
+    p->mutable_desired()->set_y2(s.desired[1]);
   }
   out->set_rms_error(plan.rms_error);
   out->set_max_error(plan.max_error);
   out->set_solve_seconds(plan.solve_seconds);
+  out->set_force_policy(plan.force_policy);
+}
+
+bool FromProto(const v1::PlanRequest& request, PlanOptions* options, std::string* why) {
+  PlanOptions o;
+  if (request.step() != 0.0) o.step = request.step();
+  if (request.alpha() != 0.0) o.alpha = request.alpha();
+  if (request.has_gamma()) o.gamma = request.gamma();
+  if (request.max_steps() != 0) o.max_steps = static_cast<int>(std::min<uint32_t>(request.max_steps(), 1u << 30));
+  o.max_current = request.max_current();
+  switch (request.force_policy()) {
+    case v1::FORCE_POLICY_UNSPECIFIED:
+    case v1::FORCE_POLICY_FLOOR: o.force_policy = ForcePolicy::kFloor; break;
+    case v1::FORCE_POLICY_BAND: o.force_policy = ForcePolicy::kBand; break;
+    case v1::FORCE_POLICY_TARGET: o.force_policy = ForcePolicy::kTarget; break;
+    case v1::FORCE_POLICY_NONE: o.force_policy = ForcePolicy::kNone; break;
+    default:
+      *why = "force_policy " + std::to_string(static_cast<int>(request.force_policy())) +
+             " is not a known ForcePolicy value";
+      return false;
+  }
+  o.force_floor = request.force_floor();
+  o.force_min = request.force_min();
+  o.force_max = request.force_max();
+  o.force_target = request.force_target();
+  if (request.force_rate() != 0.0) o.force_rate = request.force_rate();
+  if (request.force_slack() != 0.0) o.force_slack = request.force_slack();
+  if (request.has_relaxation()) o.relaxation = request.relaxation();
+  if (request.stall_steps() != 0) o.stall_steps = static_cast<int>(std::min<uint32_t>(request.stall_steps(), 1u << 30));
+  switch (request.kkt_backend()) {
+    case v1::KKT_BACKEND_UNSPECIFIED: o.backend = KktBackend::kAuto; break;
+    case v1::KKT_BACKEND_DENSE: o.backend = KktBackend::kDense; break;
+    case v1::KKT_BACKEND_STRUCTURED: o.backend = KktBackend::kStructured; break;
+    case v1::KKT_BACKEND_SPARSE: o.backend = KktBackend::kSparse; break;
+    default:
+      *why = "kkt_backend " + std::to_string(static_cast<int>(request.kkt_backend())) +
+             " is not a known KktBackend value";
+      return false;
+  }
+  *options = o;
+  return true;
 }
 
 std::string PlanCsv(const PlanResult& plan) {
   std::ostringstream os;
   os.precision(12);
   const int m = plan.steps.empty() ? 0 : static_cast<int>(plan.steps[0].currents.size());
-  os << "step,via_index,in_contact,contact_force,y1,y2,tip_x,tip_y,tip_z";
+  os << "step,via_index,in_contact,contact_force,y1,y2,tip_x,tip_y,tip_z,internal_motion,desired_y1,desired_y2";
   for (int k = 0; k < m; ++k) os << ",u_" << k + 1;
   os << "\n";
   for (size_t s = 0; s < plan.steps.size(); ++s) {
     const PlanStep& p = plan.steps[s];
     os << s << "," << p.via_index << "," << (p.in_contact ? 1 : 0) << "," << p.contact_force << ","
-       << p.surface[0] << "," << p.surface[1] << "," << p.tip[0] << "," << p.tip[1] << "," << p.tip[2];
+       << p.surface[0] << "," << p.surface[1] << "," << p.tip[0] << "," << p.tip[1] << "," << p.tip[2] << ","
+       << p.internal_motion << "," << p.desired[0] << "," << p.desired[1];
     for (int k = 0; k < m; ++k) os << "," << p.currents[k];
     os << "\n";
   }

@@ -11,7 +11,14 @@ namespace cathplan {
 
 void ToProto(const PlanResult& plan, v1::Plan* out);
 
-/// step,via_index,in_contact,contact_force,y1,y2,tip_x,tip_y,tip_z,u_1..u_3m
+/// The planner's options of a PlanRequest, every interface's one reading of it: a field
+/// left out (0, or absent for the proto3 `optional` gamma and relaxation) reads as
+/// PlanOptions' default. False with a message naming the field for an enum value that is
+/// not known; the numbers are then checked by PlanOptions::IsValid.
+bool FromProto(const v1::PlanRequest& request, PlanOptions* options, std::string* why);
+
+/// step,via_index,in_contact,contact_force (N),y1,y2 (m),tip_x,tip_y,tip_z (m),
+/// internal_motion (rad),desired_y1,desired_y2 (m),u_1..u_3m (A)
 std::string PlanCsv(const PlanResult& plan);
 
 /// Draws the desired path (the via polyline) against the simulated tip path on the

@@ -514,6 +514,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     none.theta.resize(model.num_dofs());
     for (int j = 0; j < model.num_joints(); ++j) none.theta.segment<3>(3 * j) = model.rest[j];
     eq = simulate(none, nullptr, VectorXd(), u);
+    plan.start_seconds = plan.simulate_seconds;
     ws_holds_eq = ws.solution_factorized;
   }
   if (!eq.is_success()) {

@@ -125,7 +125,8 @@ struct PlanResult {
   std::string force_policy;     // PlanOptions::ForcePolicySummary() of the run
   double solve_seconds = 0.0;
   double update_seconds = 0.0;    // total in the actuation update (Jacobians + eq. 12)
-  double simulate_seconds = 0.0;  // total in the equilibrium re-solves
+  double simulate_seconds = 0.0;  // total in the equilibrium re-solves, the start's included
+  double start_seconds = 0.0;     // the start equilibrium's (from the rest shape)
   int updates = 0;
   int simulates = 0;
   int newton_iterations = 0;      // over every re-solve
@@ -202,9 +203,12 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 /// Distance from y to the polyline through the via points (m).
 double DistanceToPolyline(const std::vector<Eigen::Vector2d>& via, const Eigen::Vector2d& y);
 
-/// The paper's trajectories in surface coordinates (closed: the last point is the first).
-/// `size` is the circle's radius, the rectangle's and rhomboid's half-width (their
-/// half-height is 0.7 size); `spacing` the largest distance between via points.
+/// The paper's trajectories ("circle", "rectangle", "rhomboid"), a five-pointed "star" and
+/// a "figure-eight" (the lemniscate of Gerono) in surface coordinates, closed (the last
+/// point is the first). `size` is the circle's radius, the rectangle's and rhomboid's
+/// half-width (their half-height is 0.7 size), the star's outer radius, the figure-eight's
+/// half-width (half-height size / 2); `spacing` the largest distance between via points.
+/// Empty for an unknown kind.
 std::vector<Eigen::Vector2d> Trajectory(const std::string& kind, const Eigen::Vector2d& center,
                                         double size, double spacing);
 

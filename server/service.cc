@@ -355,19 +355,15 @@ grpc::Status CatheterPlannerService::Plan(grpc::ServerContext* context, const v1
     if (!VectorOrZeros(request->start_currents(), model->num_currents(), "start_currents", &u0, &why)) {
       return Invalid(why);
     }
-    // The proto's defaults (0 reads as the default), then the command line's options.
+    // The proto's defaults (a field left out reads as the default), then the server's limits.
     PlanOptions options;
-    if (request->step() != 0.0) options.step = request->step();
-    if (request->alpha() != 0.0) options.alpha = request->alpha();
-    if (request->gamma() != 0.0) options.gamma = request->gamma();
-    options.max_current = request->max_current();
+    if (!FromProto(*request, &options, &why)) return Invalid(why);
     if (request->max_steps() > static_cast<uint32_t>(options_.max_steps)) {
       return Invalid("max_steps = " + std::to_string(request->max_steps()) +
                      " is more than this server's limit of " + std::to_string(options_.max_steps) +
                      " (--max-steps)");
     }
-    options.max_steps = request->max_steps() != 0 ? static_cast<int>(request->max_steps())
-                                                   : std::min(options.max_steps, options_.max_steps);
+    if (request->max_steps() == 0) options.max_steps = std::min(options.max_steps, options_.max_steps);
     if (!options.IsValid(&why)) return Invalid(why);
 
     const int every = std::max(1, options_.plan_progress_every);

@@ -4,6 +4,9 @@ include(GoogleTest)
 
 add_library(cathplan_test_fixtures INTERFACE)
 target_include_directories(cathplan_test_fixtures INTERFACE ${PROJECT_SOURCE_DIR})
+# The planner's set-ups of our own (tests/planner/setups/setups.h).
+target_compile_definitions(cathplan_test_fixtures INTERFACE
+  CATHPLAN_PLANNER_SETUPS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/planner/setups")
 
 function(cathplan_test name)
   cmake_parse_arguments(T "" "" "SOURCES;LIBS" ${ARGN})

@@ -24,8 +24,14 @@ int main(int argc, char** argv) {
                "DEFAULT_STEP = %.17g\n"
                "DEFAULT_ALPHA = %.17g\n"
                "DEFAULT_GAMMA = %.17g\n"
-               "DEFAULT_MAX_STEPS = %d\n",
+               "DEFAULT_MAX_STEPS = %d\n"
+               "DEFAULT_STALL_STEPS = %d\n"
+               "DEFAULT_FORCE_POLICY = \"%s\"\n"
+               "DEFAULT_FORCE_RATE = %.17g\n"
+               "DEFAULT_FORCE_SLACK = %.17g\n"
+               "DEFAULT_RELAXATION = %.17g\n",
                center[0], center[1], cathplan::kDefaultTrajectorySize, plan.step, plan.alpha, plan.gamma,
-               plan.max_steps);
+               plan.max_steps, plan.stall_steps, cathplan::ForcePolicyName(plan.force_policy), plan.force_rate,
+               plan.force_slack, plan.relaxation);
   return std::fclose(out) == 0 ? 0 : 2;
 }

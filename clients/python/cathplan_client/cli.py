@@ -3,9 +3,12 @@
     python3 -m cathplan_client [--server 127.0.0.1:50051] [--timeout S] COMMAND ...
       equilibrium MODEL.json|NAME [--currents=u1,...] [--start THETA.json] [--solver ...]
       jacobian    MODEL.json|NAME [--currents=...] [--start ...] [--solver ...]
-      plan        MODEL.json|NAME (--trajectory circle|rectangle|rhomboid | --via VIA.csv)
+      plan        MODEL.json|NAME (--trajectory circle|rectangle|rhomboid|star|figure-eight | --via VIA.csv)
                   [--step 0.002] [--alpha 0.5] [--gamma 1] [--start-currents=...]
-                  [--max-current A] [--max-steps N] [--center=y1,y2] [--size m] [--out PLAN.json]
+                  [--max-current A] [--max-steps N] [--stall-steps 25] [--kkt-backend auto|dense|structured|sparse]
+                  [--force-policy floor|band|target|none] [--force-floor N] [--force-band=min,max]
+                  [--force-target N] [--force-rate 0.25] [--force-slack 2] [--relaxation 1]
+                  [--center=y1,y2] [--size m] [--out PLAN.json]
       put-model   MODEL.json          prints the model_id
       get-model   MODEL_ID            prints the Model
       health                          prints the server's health status
@@ -31,8 +34,9 @@ from google.protobuf import json_format
 from cathplan.v1 import cathplan_pb2 as pb
 
 from .client import Client, PlanCancelled
-from .trajectory import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_GAMMA, DEFAULT_MAX_STEPS, DEFAULT_SIZE,
-                         DEFAULT_STEP, read_via_csv, trajectory)
+from .trajectory import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_FORCE_POLICY, DEFAULT_FORCE_RATE,
+                         DEFAULT_FORCE_SLACK, DEFAULT_GAMMA, DEFAULT_MAX_STEPS, DEFAULT_RELAXATION, DEFAULT_SIZE,
+                         DEFAULT_STALL_STEPS, DEFAULT_STEP, TRAJECTORIES, read_via_csv, trajectory)
 
 EXIT_OK, EXIT_NOT_OK, EXIT_BAD_INPUT, EXIT_RPC = 0, 1, 2, 3
 
@@ -42,6 +46,21 @@ SOLVERS = {
     "ipopt": pb.SOLVER_IPOPT,
     "ipopt-lbfgs": pb.SOLVER_IPOPT_LBFGS,
     "nlopt": pb.SOLVER_NLOPT,
+}
+
+
+FORCE_POLICIES = {
+    "floor": pb.FORCE_POLICY_FLOOR,
+    "band": pb.FORCE_POLICY_BAND,
+    "target": pb.FORCE_POLICY_TARGET,
+    "none": pb.FORCE_POLICY_NONE,
+}
+
+KKT_BACKENDS = {
+    "auto": pb.KKT_BACKEND_UNSPECIFIED,
+    "dense": pb.KKT_BACKEND_DENSE,
+    "structured": pb.KKT_BACKEND_STRUCTURED,
+    "sparse": pb.KKT_BACKEND_SPARSE,
 }
 
 
@@ -188,12 +207,31 @@ def run_plan(client, args):
             raise BadInput("--size must be a number > 0 (m)")
         via = trajectory(args.trajectory, center, args.size, 2.0 * args.step)
     else:
-        raise BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv")
+        raise BadInput("plan: give --trajectory %s or --via FILE.csv" % "|".join(TRAJECTORIES))
+    policy = args.force_policy
+    band = []
+    if args.force_band is not None:
+        band = numbers(args.force_band, "--force-band")
+        if len(band) != 2:
+            raise BadInput("--force-band must have 2 numbers (min,max in newtons)")
+        policy = policy or "band"
+    if args.force_target is not None:
+        policy = policy or "target"
+    policy = policy or DEFAULT_FORCE_POLICY
+    if policy == "band" and not band:
+        raise BadInput("--force-policy band needs --force-band=min,max (N)")
+    if policy == "target" and args.force_target is None:
+        raise BadInput("--force-policy target needs --force-target N")
     request = pb.PlanRequest(
         start_currents=numbers(args.start_currents, "--start-currents") if args.start_currents else [],
         via_points=[pb.Point2(y1=y1, y2=y2) for y1, y2 in via],
         step=args.step, alpha=args.alpha, gamma=args.gamma, max_steps=args.max_steps,
-        max_current=args.max_current)
+        max_current=args.max_current, stall_steps=args.stall_steps,
+        kkt_backend=KKT_BACKENDS[args.kkt_backend], force_policy=FORCE_POLICIES[policy],
+        force_floor=args.force_floor, force_target=args.force_target or 0.0,
+        force_rate=args.force_rate, force_slack=args.force_slack, relaxation=args.relaxation)
+    if band:
+        request.force_min, request.force_max = band
     if isinstance(model, str):
         request.model_id = model
     else:
@@ -217,6 +255,7 @@ def run_plan(client, args):
     print("cathplan_client plan: %s, %d steps, rms error %.3f mm, max error %.3f mm"
           % (pb.Status.Name(plan.status), len(plan.steps), 1e3 * plan.rms_error, 1e3 * plan.max_error),
           file=sys.stderr)
+    print("cathplan_client plan: force policy %s" % plan.force_policy, file=sys.stderr)
     return print_status(plan.status, plan.message)
 
 
@@ -236,7 +275,7 @@ def parser():
     pl = sub.add_parser("plan", help="Algorithm 1: currents that steer the tip along a path on the surface")
     pl.add_argument("model")
     group = pl.add_mutually_exclusive_group()
-    group.add_argument("--trajectory", choices=["circle", "rectangle", "rhomboid"])
+    group.add_argument("--trajectory", choices=list(TRAJECTORIES))
     group.add_argument("--via", help="CSV of via points, one 'y1,y2' (m) a line")
     pl.add_argument("--step", type=float, default=DEFAULT_STEP, help="sigma (m)")
     pl.add_argument("--alpha", type=float, default=DEFAULT_ALPHA)
@@ -244,6 +283,20 @@ def parser():
     pl.add_argument("--start-currents", help="currents at the start (A)")
     pl.add_argument("--max-current", type=float, default=0.0)
     pl.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS)
+    pl.add_argument("--stall-steps", type=int, default=DEFAULT_STALL_STEPS,
+                    help="steps without progress before a via point is out of reach")
+    pl.add_argument("--kkt-backend", default="auto", choices=list(KKT_BACKENDS))
+    pl.add_argument("--force-policy", choices=list(FORCE_POLICIES), default=None,
+                    help="contact force policy (default %s)" % DEFAULT_FORCE_POLICY)
+    pl.add_argument("--force-floor", type=float, default=0.0, help="floor: the force kept above this (N)")
+    pl.add_argument("--force-band", help="band: min,max contact force (N); implies --force-policy band")
+    pl.add_argument("--force-target", type=float, help="target: contact force (N); implies --force-policy target")
+    pl.add_argument("--force-rate", type=float, default=DEFAULT_FORCE_RATE,
+                    help="largest force correction a step, in k_n |dy|")
+    pl.add_argument("--force-slack", type=float, default=DEFAULT_FORCE_SLACK,
+                    help="floor: eq. (12) free within this factor of the start force")
+    pl.add_argument("--relaxation", type=float, default=DEFAULT_RELAXATION,
+                    help="laps: share of a revisit's drift taken back per catheter length; 0: none")
     pl.add_argument("--center", help="trajectory centre y1,y2 (m)")
     pl.add_argument("--size", type=float, default=DEFAULT_SIZE, help="circle radius / polygon half-width (m)")
     pl.add_argument("--out", help="write the Plan JSON here instead of standard output")

@@ -6,14 +6,19 @@ import math
 
 # planner/planner.h's DefaultTrajectoryCenter(), kDefaultTrajectorySize and PlanOptions
 # defaults, written by the build (clients/python/defaults_main.cc).
-from ._defaults import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_GAMMA, DEFAULT_MAX_STEPS,  # noqa: F401
-                        DEFAULT_SIZE, DEFAULT_STEP)
+from ._defaults import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_FORCE_POLICY, DEFAULT_FORCE_RATE,  # noqa: F401
+                        DEFAULT_FORCE_SLACK, DEFAULT_GAMMA, DEFAULT_MAX_STEPS, DEFAULT_RELAXATION, DEFAULT_SIZE,
+                        DEFAULT_STALL_STEPS, DEFAULT_STEP)
+
+
+TRAJECTORIES = ("circle", "rectangle", "rhomboid", "star", "figure-eight")
 
 
 def trajectory(kind, center, size, spacing):
     """Closed paths in surface coordinates (m): the last point is the first. `size` is the
-    circle's radius, the rectangle's and rhomboid's half-width (half-height 0.7 size);
-    `spacing` the largest distance between via points."""
+    circle's radius, the rectangle's and rhomboid's half-width (half-height 0.7 size), the
+    star's outer radius, the figure-eight's half-width; `spacing` the largest distance
+    between via points."""
     c0, c1 = center
     if kind == "circle":
         n = max(8, int(math.ceil(2 * math.pi * size / spacing)))
@@ -22,13 +27,27 @@ def trajectory(kind, center, size, spacing):
             phi = 2 * math.pi * (k % n) / n
             out.append((c0 + size * math.cos(phi), c1 + size * math.sin(phi)))
         return out
+    if kind == "figure-eight":
+        n = max(16, int(math.ceil(2 * math.pi * math.sqrt(2.0) * size / spacing)))
+        out = []
+        for k in range(n + 1):
+            t = 2 * math.pi * (k % n) / n
+            out.append((c0 + size * math.sin(t), c1 + size * (math.sin(t) * math.cos(t))))
+        return out
     a, b = size, 0.7 * size
     if kind == "rectangle":
         corners = [(c0 + -a, c1 + -b), (c0 + a, c1 + -b), (c0 + a, c1 + b), (c0 + -a, c1 + b)]
     elif kind == "rhomboid":
         corners = [(c0 + a, c1 + 0.0), (c0 + 0.0, c1 + b), (c0 + -a, c1 + 0.0), (c0 + 0.0, c1 + -b)]
+    elif kind == "star":
+        inner = size * math.sin(math.pi / 10) / math.sin(3 * math.pi / 10)
+        corners = []
+        for k in range(10):
+            phi = math.pi / 2 + math.pi * k / 5
+            r = size if k % 2 == 0 else inner
+            corners.append((c0 + r * math.cos(phi), c1 + r * math.sin(phi)))
     else:
-        raise ValueError("unknown trajectory '%s' (circle, rectangle, rhomboid)" % kind)
+        raise ValueError("unknown trajectory '%s' (%s)" % (kind, ", ".join(TRAJECTORIES)))
     corners.append(corners[0])
     out = []
     for (x0, y0), (x1, y1) in zip(corners, corners[1:]):
