@@ -9,7 +9,6 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
-#include "planner/surface_chart.h"
 #include "solver/backends.h"
 
 namespace cathplan {
@@ -367,6 +366,24 @@ bool ActuationUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& d
   return true;
 }
 
+bool ProjectViaPoints(const Model& model, const std::vector<Vec3>& points,
+                      std::vector<Eigen::Vector2d>* via, std::string* why) {
+  if (!model.has_surface() || !model.chart) {
+    *why = "the model has no surface chart to read points in (surface.origin, surface.axis)";
+    return false;
+  }
+  via->clear();
+  for (size_t i = 0; i < points.size(); ++i) {
+    Vec3 on;
+    if (!model.surface->Project(points[i], &on)) {
+      *why = "point " + std::to_string(i) + " cannot be projected onto the surface";
+      return false;
+    }
+    via->push_back(model.chart->Coordinates(on));
+  }
+  return true;
+}
+
 double DistanceToPolyline(const std::vector<Eigen::Vector2d>& via, const Eigen::Vector2d& y) {
   if (via.size() == 1) return (y - via[0]).norm();
   double best = std::numeric_limits<double>::infinity();
@@ -455,6 +472,10 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   std::string why;
   if (!options.IsValid(&why)) return finish(Status::kInvalidRequest, why);
   if (!model.has_surface()) return finish(Status::kInvalidRequest, "the model has no surface to plan on");
+  if (!model.chart) {
+    return finish(Status::kInvalidRequest,
+                  "the surface has no chart to plan in: give surface.origin and surface.axis");
+  }
   if (via.empty()) return finish(Status::kInvalidRequest, "via_points must not be empty");
   for (size_t i = 0; i < via.size(); ++i) {
     if (!via[i].allFinite()) {
@@ -478,8 +499,6 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   KktSystem kkt(model, options.backend);
   Data data(model);
   UpdateWorkspace uw;
-  // Whether ws holds the factorised KKT matrix of `eq` (the last accepted re-solve).
-  bool ws_holds_eq = false;
 
   // simulate: the equilibrium at u, warm-started from the first-order prediction, then
   // from the previous equilibrium, then Ipopt from it.
@@ -487,18 +506,22 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                       const VectorXd& u) {
     const auto ts = Clock::now();
     EquilibriumResult r;
+    const VectorXd prev_lambda = prev.contacts.empty() ? VectorXd::Zero(model.num_contacts()) : prev.lambda();
     if (J) {
       const VectorXd predicted = prev.theta + J->dtheta_du * du;
-      const double lambda = std::max(0.0, prev.contact_force + J->dlambda_du.dot(du));
+      VectorXd lambda = prev_lambda;
+      for (size_t c = 0; c < J->active.size(); ++c) {
+        lambda[J->active[c]] = std::max(0.0, lambda[J->active[c]] + J->dlambdas_du.row(c).dot(du));
+      }
       r = SolveWithNewton(model, u, predicted, lambda, eq_options, ws);
       plan.newton_iterations += r.iterations;
     }
     if (!r.is_success()) {
-      r = SolveWithNewton(model, u, prev.theta, prev.contact_force, eq_options, ws);
+      r = SolveWithNewton(model, u, prev.theta, prev_lambda, eq_options, ws);
       plan.newton_iterations += r.iterations;
     }
     if (!r.is_success()) {
-      WarmStart warm{prev.contact_force > 0.0, prev.contact_force};
+      WarmStart warm{prev_lambda.size() > 0 && prev_lambda.maxCoeff() > 0.0, prev_lambda};
       r = SolveWithIpopt(model, u, prev.theta, eq_options, warm);
     }
     ++plan.simulates;
@@ -515,7 +538,6 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     for (int j = 0; j < model.num_joints(); ++j) none.theta.segment<3>(3 * j) = model.rest[j];
     eq = simulate(none, nullptr, VectorXd(), u);
     plan.start_seconds = plan.simulate_seconds;
-    ws_holds_eq = ws.solution_factorized;
   }
   if (!eq.is_success()) {
     return finish(Status::kNotConverged, "the start equilibrium: " + std::string(StatusName(eq.status)) +
@@ -531,6 +553,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     s.via_index = via_index;
     s.in_contact = eq.in_contact;
     s.contact_force = eq.contact_force;
+    s.contact_forces = eq.contacts.empty() ? VectorXd() : eq.lambda();
     s.internal_motion = internal;
     plan.steps.push_back(std::move(s));
     if (callback) {
@@ -546,15 +569,15 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   VectorXd du;
   // The Jacobians at eq, and the metric of eq. (12) there.
   auto jacobians = [&](std::string* fail) {
-    const bool reuse = ws_holds_eq;
-    const bool ok = ComputeJacobians(model, u, eq, reuse ? ws.data : data, reuse ? ws.kkt : kkt, &J,
-                                     fail, reuse);
+    const bool ok = ComputeJacobians(model, u, eq, data, kkt, &J, fail);
     if (ok) PrepareUpdate(J, options.gamma, &uw);
     return ok;
   };
 
   const double sigma = options.step;
-  const Vec3 n = ChartNormal(model);
+  const SurfaceChart& chart = *model.chart;
+  // Far enough along the chart's normal to find the surface for any via point of a path.
+  const double reach = model.length();
   // Approach: drive the tip onto the surface (free-space tip Jacobian), aiming a little
   // past the plane so that the re-solve lands in contact, and towards the first via point
   // along the plane: a tip pushed straight down in a plane of symmetry can land on a
@@ -569,7 +592,11 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       const std::string where = "approaching the surface towards " + ViaName(0, via[0]) + ": ";
       // Aim at the first via point itself, a quarter step below the plane: the tip lands
       // near it, where the path starts (landing far from it can leave a fold between).
-      const Vec3 target = ChartPoint(model, via[0]) - n * (0.25 * sigma);
+      Vec3 on_surface;
+      if (!ChartPoint(*model.surface, chart, via[0], reach, &on_surface)) {
+        return finish(Status::kUnreachable, ViaName(0, via[0]) + " is not on the surface: the chart point has no surface point along the normal");
+      }
+      const Vec3 target = on_surface - model.surface->FreeNormal(on_surface) * (0.25 * sigma);
       Vec3 dx3 = target - eq.tip;
       if (dx3.norm() > sigma) dx3 *= sigma / dx3.norm();
       const auto tu = Clock::now();
@@ -603,8 +630,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       }
       u += du;
       eq = next;
-      ws_holds_eq = ws.solution_factorized;
-      if (!record(-1, internal, ChartCoordinates(model, plan.steps.back().tip + dx3))) {
+        if (!record(-1, internal, chart.Coordinates(plan.steps.back().tip + dx3))) {
         return finish(Status::kNotConverged, "the plan was cancelled");
       }
       if (-eq.contact_gap < best_gap * (1 - 1e-3)) {
@@ -645,7 +671,8 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       return terms;
     }
     const double lambda = eq.contact_force, dl12 = J.dlambda_du.dot(du12);
-    const VectorXd v = J.J_tip_theta.transpose() * n;
+    // The tip's normal (the force policy concerns the tip's force, contact.md).
+    const VectorXd v = J.J_tip_theta.transpose() * model.surface->FreeNormal(eq.tip);
     double compliance = 0.0;  // 1 / k_n (m/N)
     for (int j = 0; j < model.num_joints(); ++j) {
       compliance += v.segment<3>(3 * j).cwiseAbs2().cwiseQuotient(model.stiffness[j]).sum();
@@ -812,8 +839,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       const Eigen::Vector2d desired = eq.surface_coords + A * du;
       u += du;
       eq = next;
-      ws_holds_eq = ws.solution_factorized;
-      if (!record(i, internal, desired)) return finish(Status::kNotConverged, "the plan was cancelled");
+        if (!record(i, internal, desired)) return finish(Status::kNotConverged, "the plan was cancelled");
       note_step();
       dy = via[i] - eq.surface_coords;
       if (dy.norm() < best * (1 - 1e-3)) {

@@ -104,7 +104,10 @@ struct PlanStep {
   Eigen::Vector2d desired = Eigen::Vector2d::Zero();
   int via_index = -1;           // the via point being approached; -1: the approach phase
   bool in_contact = false;
-  double contact_force = 0.0;   // lambda (N)
+  double contact_force = 0.0;   // the tip's lambda (N)
+  /// Every contact point's lambda (N), model.contacts' order (tip first); empty without a
+  /// surface.
+  VectorXd contact_forces;
   double internal_motion = 0.0; // |dv| of the update that led here (rad)
 };
 
@@ -199,6 +202,12 @@ bool ActuationUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& d
 PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                     const std::vector<Eigen::Vector2d>& via_points, const PlanOptions& options,
                     const PlanCallback& callback = {});
+
+/// Points in space projected onto the model's surface (along grad h) and read in its chart
+/// (contact.md): a via-point file's 'x,y,z' form. False with *why naming the point that
+/// cannot be projected, or when the model has no chart.
+bool ProjectViaPoints(const Model& model, const std::vector<Vec3>& points,
+                      std::vector<Eigen::Vector2d>* via, std::string* why);
 
 /// Distance from y to the polyline through the via points (m).
 double DistanceToPolyline(const std::vector<Eigen::Vector2d>& via, const Eigen::Vector2d& y);

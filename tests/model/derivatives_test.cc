@@ -54,7 +54,7 @@ TEST_P(DerivativesTest, GradientMatchesEnergyDifferences) {
 
 TEST_P(DerivativesTest, HessianMatchesGradientDifferencesWithContactForce) {
   // The Lagrangian's Hessian: loads with the tip force lambda n.
-  const Vec3 f_tip = 0.004 * model_.plane->normal;
+  const Vec3 f_tip = 0.004 * model_.chart->normal;
   Data data(model_);
   auto gradient = [&](const VectorXd& th) {
     ForwardKinematics(model_, th, data);
@@ -71,10 +71,14 @@ TEST_P(DerivativesTest, HessianMatchesGradientDifferencesWithContactForce) {
   EXPECT_LT(RelativeError(H, fd), kTolerance);
   // Exactly symmetric by construction, and symmetric as a second derivative must be.
   EXPECT_LT(RelativeError(H, H.transpose()), 1e-12);
+  // HessianDiagonalBlock (what the structured and sparse KKT systems use) against the
+  // differences themselves, not against Hessian(), which is built from it; relative to
+  // the largest entry of the whole Hessian, as above.
+  const double scale = fd.cwiseAbs().maxCoeff();
   for (int j = 1; j <= model_.num_joints(); ++j) {
-    EXPECT_LT(RelativeError(HessianDiagonalBlock(model_, data, j),
-                            H.block<3, 3>(3 * (j - 1), 3 * (j - 1))),
-              1e-14);
+    const Mat3 fd_jj = fd.block<3, 3>(3 * (j - 1), 3 * (j - 1));
+    EXPECT_LT((HessianDiagonalBlock(model_, data, j) - fd_jj).cwiseAbs().maxCoeff(), kTolerance * scale)
+        << "joint " << j;
   }
 }
 
@@ -114,7 +118,7 @@ TEST_P(DerivativesTest, TipJacobianAndContactGradientMatchKinematicsDifferences)
   EXPECT_LT(RelativeError(J, fd_tip), 1e-7);
   EXPECT_LT(RelativeError(a, fd_h), 1e-7);
   // grad h = -J^T n, as model.md states.
-  EXPECT_LT(RelativeError(a, -J.transpose() * model_.plane->normal), 1e-13);
+  EXPECT_LT(RelativeError(a, -J.transpose() * model_.chart->normal), 1e-13);
 }
 
 INSTANTIATE_TEST_SUITE_P(RandomConfigurations, DerivativesTest, ::testing::Range(0, 8));

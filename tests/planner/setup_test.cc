@@ -60,7 +60,8 @@ void ExpectIpoptReplay(const Model& model, const PlanResult& plan) {
   options.solver = SolverKind::kIpopt;
   for (size_t s = 1; s < plan.steps.size(); ++s) {
     const PlanStep& prev = plan.steps[s - 1];
-    const WarmStart warm{prev.contact_force > 0.0, prev.contact_force};
+    const WarmStart warm{prev.contact_forces.size() > 0 && prev.contact_forces.maxCoeff() > 0.0,
+                         prev.contact_forces};
     const EquilibriumResult r = SolveWithIpopt(model, plan.steps[s].currents, prev.theta, options, warm);
     ASSERT_TRUE(r.is_success()) << "step " << s << ": " << r.message;
     EXPECT_LT((r.tip - plan.steps[s].tip).norm(), kReplayTip) << "step " << s;
