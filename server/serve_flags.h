@@ -20,6 +20,9 @@ inline void AddServeFlags(CLI::App* cmd, ServerOptions* o) {
   cmd->add_option("--max-steps", o->max_steps, "most steps a plan may take")->capture_default_str();
   cmd->add_option("--max-batch", o->max_batch, "most current vectors in one EquilibriumBatch")->capture_default_str();
   cmd->add_option("--max-mesh-triangles", o->max_mesh_triangles, "most triangles a model's surface mesh may have")->capture_default_str();
+  cmd->add_option("--max-contact-points", o->max_contact_points,
+                  "most contact points a model's surface may have (tip: 1; body: joints x (1 + link_samples))")
+      ->capture_default_str();
   cmd->add_option("--max-message-bytes", o->max_message_bytes, "largest message received or sent (bytes)")->capture_default_str();
   cmd->add_option("--max-models", o->max_models, "most models held (bundled and preloaded included)")->capture_default_str();
   cmd->add_option("--max-threads", o->max_threads, "gRPC thread quota: requests run in parallel on at most this many threads")->capture_default_str();

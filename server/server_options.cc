@@ -16,7 +16,8 @@ bool ServerOptions::IsValid(std::string* why) const {
       !positive(max_forces, "--max-forces") || !positive(max_via_points, "--max-via-points") ||
       !positive(max_steps, "--max-steps") || !positive(max_batch, "--max-batch") ||
       !positive(max_models, "--max-models") || !positive(plan_progress_every, "--plan-progress-every") ||
-      !positive(max_mesh_triangles, "--max-mesh-triangles")) {
+      !positive(max_mesh_triangles, "--max-mesh-triangles") ||
+      !positive(max_contact_points, "--max-contact-points")) {
     return false;
   }
   if (max_message_bytes < 1024) {
@@ -87,6 +88,16 @@ std::string ModelLimitError(const ServerOptions& o, const v1::Model& model, cons
     return over("actuators", model.actuators_size(), o.max_actuators, "--max-actuators");
   }
   if (model.forces_size() > o.max_forces) return over("forces", model.forces_size(), o.max_forces, "--max-forces");
+  if (model.surface().contacts() == "body") {
+    // contact.md: the tip, joints 2..n and link_samples points in every link 1..n.
+    const int64_t points = static_cast<int64_t>(model.joints_size()) * (1 + int64_t{model.surface().link_samples()});
+    if (points > o.max_contact_points) {
+      return field + ".surface has " + std::to_string(points) + " contact points (" +
+             std::to_string(model.joints_size()) + " joints x (1 + link_samples " +
+             std::to_string(model.surface().link_samples()) + ")), more than this server's limit of " +
+             std::to_string(o.max_contact_points) + " (--max-contact-points)";
+    }
+  }
   if (model.surface().has_mesh()) {
     const v1::Mesh& mesh = model.surface().mesh();
     const std::string at = field + ".surface.mesh.";

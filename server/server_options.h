@@ -33,6 +33,7 @@ struct ServerOptions {
   /// Triangles of a surface mesh (inline in a request, or a preloaded model's file): a mesh
   /// is rebuilt as a smooth surface every time a model is validated (README § Meshes).
   int max_mesh_triangles = 20000;
+  int max_contact_points = 2000;   // the surface's contact points: 1 (tip), or n (1 + link_samples) (body)
   int max_message_bytes = 16 << 20;  // received and sent, each message
 
   // Server-wide.

@@ -188,6 +188,19 @@ TEST_F(BadRequests, EachGetsItsStatusAndTheServerStillServes) {
                            }),
                            &id);
        }},
+      {"over-limit contact points: 100 joints x (1 + 20 samples) > 2000", "Equilibrium", StatusCode::INVALID_ARGUMENT,
+       "model.surface has 2100 contact points (100 joints x (1 + link_samples 20)), more than this server's limit of "
+       "2000 (--max-contact-points)",
+       [&] {
+         v1::Model m = Rod(100);
+         auto* plane = m.mutable_surface()->mutable_plane();
+         for (double v : {0.0, 0.0, -1.0}) plane->add_point(v);
+         for (double v : {0.0, 0.0, 1.0}) plane->add_normal(v);
+         for (double v : {1.0, 0.0, 0.0}) plane->add_axis(v);
+         m.mutable_surface()->set_contacts("body");
+         m.mutable_surface()->set_link_samples(20);
+         return c.Equilibrium(Inline(m, {0, 0, 0}), &eq);
+       }},
       {"an open mesh (a box less a face)", "PutModel", StatusCode::INVALID_ARGUMENT,
        "model.surface.mesh: 3 open edges (the mesh is not closed), e.g. between vertices 3 and 5",
        [&] {
@@ -327,6 +340,17 @@ TEST_F(BadRequests, RequestsAtTheLimitsAreServed) {
   status = t_.client->Equilibrium(Inline(Rod(limits.max_joints), {0, 0, 0}), &eq);
   ASSERT_TRUE(status.ok()) << status.error_message();
   EXPECT_EQ(eq.theta_size(), 3 * limits.max_joints);
+  // Exactly --max-contact-points contact points: 100 joints x (1 + 19 samples), stored.
+  v1::Model body = Rod(100);
+  auto* plane = body.mutable_surface()->mutable_plane();
+  for (double v : {0.0, 0.0, -1.0}) plane->add_point(v);
+  for (double v : {0.0, 0.0, 1.0}) plane->add_normal(v);
+  for (double v : {1.0, 0.0, 0.0}) plane->add_axis(v);
+  body.mutable_surface()->set_contacts("body");
+  body.mutable_surface()->set_link_samples(static_cast<uint32_t>(limits.max_contact_points / 100 - 1));
+  std::string id;
+  status = t_.client->PutModel(body, &id);
+  EXPECT_TRUE(status.ok()) << status.error_message();
 }
 
 TEST_F(BadRequests, ANumericalFailureIsAnAnswerNotAnError) {
