@@ -69,6 +69,16 @@ class PythonEndToEnd(unittest.TestCase):
         cls.free_model = os.path.join(cls.tmp, "free.json")
         with open(cls.free_model, "w") as f:
             json.dump(free, f)
+        # The contact layer's fields (contacts[], every multiplier, contact_force_gradients)
+        # through both clients: a mesh chamber, and the paper catheter with body contacts.
+        cls.chamber_model = os.path.join(SOURCE, "models", "chamber-catheter.json")
+        body = json.loads(json.dumps(catheter))
+        body["name"] = "body"
+        body["surface"]["contacts"] = "body"
+        body["surface"]["link_samples"] = 1
+        cls.body_model = os.path.join(cls.tmp, "body.json")
+        with open(cls.body_model, "w") as f:
+            json.dump(body, f)
         cls.via = os.path.join(cls.tmp, "via.csv")
         with open(cls.via, "w") as f:
             f.write("# y1,y2 (m)\n-0.017,0.018\n-0.019,0.020\n-0.021,0.018\n")
@@ -111,6 +121,10 @@ class PythonEndToEnd(unittest.TestCase):
                      ["equilibrium", "paper-catheter", "--currents=0.05,-0.05,0,0.05,-0.05,0.02", "--solver", "ipopt"],
                      ["jacobian", "paper-catheter", "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
                      ["jacobian", self.free_model],
+                     ["equilibrium", self.chamber_model, "--currents=-0.036,0.133,0.017,0.036,-0.149,-0.05"],
+                     ["jacobian", self.chamber_model, "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
+                     ["equilibrium", self.body_model, "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
+                     ["jacobian", self.body_model, "--currents=0.05,-0.05,0,0.05,-0.05,0.02"],
                      ["plan", "paper-catheter", "--trajectory", "circle"],
                      ["plan", "paper-catheter", "--trajectory", "rhomboid", "--step", "0.001"],
                      ["plan", "paper-catheter", "--via", self.via]):
@@ -118,6 +132,11 @@ class PythonEndToEnd(unittest.TestCase):
                 expected, got = self.cli(*args), self.py_cli(*args)
                 self.assertEqual(got.returncode, expected.returncode, got.stderr)
                 self.assertEqual(without_times(got.stdout), without_times(expected.stdout))
+                if args[1] in (self.chamber_model, self.body_model):
+                    answer = json.loads(got.stdout)
+                    eq = answer.get("equilibrium", answer)
+                    self.assertTrue(eq["contacts"], got.stdout[:400])
+                    self.assertEqual(eq["contacts"][0]["point"], "tip")
 
     def test_command_line_bad_input_exits_2_naming_it(self):
         for args, words in ((["equilibrium", "paper-catheter", "--currents=0.3,0,0"], "currents must have"),
