@@ -4,6 +4,9 @@ include(GoogleTest)
 
 add_library(cathplan_test_fixtures INTERFACE)
 target_include_directories(cathplan_test_fixtures INTERFACE ${PROJECT_SOURCE_DIR})
+# The planner's set-ups of our own (tests/planner/setups/setups.h).
+target_compile_definitions(cathplan_test_fixtures INTERFACE
+  CATHPLAN_PLANNER_SETUPS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/planner/setups")
 # Tests that read the repository's own files (models/chamber.obj) find them here.
 target_compile_definitions(cathplan_test_fixtures INTERFACE CATHPLAN_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
