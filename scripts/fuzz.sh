@@ -83,8 +83,21 @@ const std::vector<BundledModel>& BundledModels() {
 CC
   FLAGS=(-std=c++17 -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined
          -I"$ROOT" -I"$BUILD/gen" -isystem /usr/include/eigen3 -DNDEBUG)
-  "$CXX" "${FLAGS[@]}" "${SOURCES[@]/#/$ROOT/}" "$BUILD/gen/cathplan/v1/cathplan.pb.cc" \
-    "$BUILD/gen/bundled_models.cc" -lprotobuf -lassimp -lpthread -o "$BIN.tmp"
+  # One object a source, compiled in parallel (mesh_surface.cc, with CGAL, under ASan is
+  # the slow one), then linked.
+  mkdir -p "$BUILD/obj"
+  objects=()
+  pids=()
+  for src in "${SOURCES[@]/#/$ROOT/}" "$BUILD/gen/cathplan/v1/cathplan.pb.cc" "$BUILD/gen/bundled_models.cc"; do
+    obj="$BUILD/obj/$(basename "$src" .cc).o"
+    objects+=("$obj")
+    "$CXX" "${FLAGS[@]}" -c "$src" -o "$obj" &
+    pids+=($!)
+    # At most as many compilers as cores.
+    while [ "$(jobs -rp | wc -l)" -ge "$(nproc)" ]; do sleep 0.2; done
+  done
+  for pid in "${pids[@]}"; do wait "$pid"; done
+  "$CXX" "${FLAGS[@]}" "${objects[@]}" -lprotobuf -lassimp -lpthread -o "$BIN.tmp"
   mv "$BIN.tmp" "$BIN"
 fi
 

@@ -77,7 +77,8 @@ if(CATHPLAN_BUILD_TESTS)
   if(CATHPLAN_HAVE_LIBFUZZER)
     add_test(NAME model_fuzz COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/fuzz.sh
              --build-dir ${CMAKE_BINARY_DIR}/fuzz --time 10)
-    set_tests_properties(model_fuzz PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
+    # The first run builds the fuzzer (clang, ASan): minutes on a busy 2-core machine.
+    set_tests_properties(model_fuzz PROPERTIES TIMEOUT 1200 SKIP_RETURN_CODE 77)
   else()
     message(STATUS "clang++ with libFuzzer not found: no model_fuzz test (scripts/setup.sh installs clang)")
   endif()
