@@ -15,3 +15,8 @@ target_link_libraries(cathplan_bench_planner PRIVATE cathplan::planner benchmark
 add_executable(cathplan_bench_mesh mesh_bench.cc)
 cathplan_target(cathplan_bench_mesh)
 target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::benchmark)
+
+# Closed-loop tracking: a control step against a planner step, the receding-horizon solve.
+add_executable(cathplan_bench_tracking tracking_bench.cc)
+cathplan_target(cathplan_bench_tracking)
+target_link_libraries(cathplan_bench_tracking PRIVATE cathplan::tracking benchmark::benchmark)

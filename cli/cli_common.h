@@ -33,4 +33,7 @@ std::string ReadFile(const std::string& path);
 
 int ExitCodeFor(Status status);
 
+/// Via points from a CSV (the plan command's --via format), in the model's chart.
+std::vector<Eigen::Vector2d> ReadViaPoints(const std::string& path, const Model& model);
+
 }  // namespace cathplan::cli

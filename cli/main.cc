@@ -9,6 +9,7 @@
 
 #include "benchmarks/harness/bench_flags.h"
 #include "cli/cli_common.h"
+#include "cli/track_command.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
 #include "planner/plan_output.h"
@@ -221,6 +222,10 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
 
 }  // namespace
 
+std::vector<Eigen::Vector2d> ReadViaPoints(const std::string& path, const Model& model) {
+  return ReadViaCsv(path, model);
+}
+
 int Main(int argc, char** argv) {
   CLI::App app{"cathplan: equilibria, Jacobians and task-space plans for MRI-actuated catheters"};
   app.require_subcommand(1);
@@ -250,6 +255,8 @@ int Main(int argc, char** argv) {
   plan->add_option("--out", plan_args.out, "write the Plan JSON here instead of standard output");
   plan->add_option("--csv", plan_args.csv, "write the steps as CSV");
   plan->add_option("--plot", plan_args.plot, "draw the plan (.svg or .png, with gnuplot)");
+
+  CLI::App* track = AddTrackCommand(&app);
 
   bench::BenchOptions bench_options;
   CLI::App* bench_cmd = app.add_subcommand("bench", "every equilibrium backend on a suite of problems: table, JSON, CSV, plots");
@@ -283,6 +290,7 @@ int Main(int argc, char** argv) {
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);
+    if (track->parsed()) return RunTrackCommand();
     if (plan->parsed()) {
       if (plan_args.trajectory.empty() && plan_args.via.empty()) {
         throw BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv");

@@ -232,5 +232,20 @@ expect_bad_input "equilibrium without a model" "model"
 run equilibrium paper-catheter --no-such-flag
 expect_bad_input "unknown flag" "--no-such-flag"
 
+run track paper-catheter --trajectory circle
+expect_bad_input "track without --plant" "--plant"
+
+run track paper-catheter --plant paper-catheter
+expect_bad_input "track without a path" "--trajectory"
+
+run track paper-catheter --plant paper-catheter --trajectory circle --gain 7
+expect_bad_input "track --gain 7" "gain"
+
+run track paper-catheter --plant paper-catheter --trajectory circle --noise -1
+expect_bad_input "track --noise -1" "noise"
+
+run track paper-catheter --plant no-such-model.json --trajectory circle
+expect_bad_input "track --plant missing" "no-such-model"
+
 echo "$PASSED passed, $FAILED failed"
 [ "$FAILED" -eq 0 ]

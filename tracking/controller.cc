@@ -1,0 +1,322 @@
+#include "tracking/controller.h"
+
+#include <chrono>
+#include <cmath>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+
+#include "solver/backends.h"
+
+namespace cathplan {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Seconds(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+// W = I + gamma J_q^T P J_q of eq. (12), P the projector onto the internal motions.
+MatrixXd UpdateMetric(const Jacobians& J, double gamma) {
+  const Eigen::Matrix3d G = J.J_tip_theta * J.J_tip_theta.transpose();
+  const MatrixXd JkJq = J.J_tip_theta * J.dtheta_du;
+  const MatrixXd gram =
+      J.dtheta_du.transpose() * J.dtheta_du - JkJq.transpose() * G.ldlt().solve(JkJq);
+  return MatrixXd::Identity(gram.rows(), gram.cols()) + gamma * gram;
+}
+
+VectorXd ClampCurrents(const VectorXd& u, double max_current) {
+  if (!(max_current > 0.0)) return u;
+  return u.cwiseMax(-max_current).cwiseMin(max_current);
+}
+
+}  // namespace
+
+bool TrackingOptions::IsValid(std::string* why) const {
+  auto bad = [&](const std::string& s) {
+    *why = s;
+    return false;
+  };
+  if (!plan.IsValid(why)) return false;
+  if (!(gain >= 0.0 && gain <= 1.5)) return bad("gain must lie in [0, 1.5]");
+  if (delay < 0 || delay > 1000) return bad("delay must be a whole number of steps in [0, 1000]");
+  if (!(measurement_noise >= 0.0) || !std::isfinite(measurement_noise)) {
+    return bad("measurement_noise must be a finite number >= 0 (m)");
+  }
+  if (!(bias_walk >= 0.0) || !std::isfinite(bias_walk)) return bad("bias_walk must be a finite number >= 0 (m)");
+  if (!(bias_walk_per_motion >= 0.0) || !std::isfinite(bias_walk_per_motion)) {
+    return bad("bias_walk_per_motion must be a finite number >= 0");
+  }
+  if (!(max_correction >= 0.0) || !std::isfinite(max_correction)) {
+    return bad("max_correction must be a finite number >= 0 (m; 0: the plan's step)");
+  }
+  if (horizon < 0 || horizon > 100) return bad("horizon must be a whole number of steps in [0, 100]");
+  if (!(horizon_smoothing > 0.0) || !std::isfinite(horizon_smoothing)) {
+    return bad("horizon_smoothing must be a finite number > 0");
+  }
+  if (horizon_iterations < 1) return bad("horizon_iterations must be >= 1");
+  return true;
+}
+
+VectorXd SolveHorizon(const HorizonProblem& p, int* iterations) {
+  const int M = static_cast<int>(p.A.cols()), N = static_cast<int>(p.base.size());
+  *iterations = 0;
+  if (N == 0) return VectorXd();
+  // Scale-free weights: the smoothing and the force row against |A|^2.
+  const double a2 = std::max(p.A.squaredNorm(), 1e-300);
+  const double rho = p.smoothing * a2;
+  const bool force = p.force_row.size() == M && p.force_row.squaredNorm() > 0.0;
+  const double kappa = force ? p.force_weight * a2 / p.force_row.squaredNorm() : 0.0;
+  MatrixXd block = 2.0 * p.A.transpose() * p.A;
+  if (force) block += 2.0 * kappa * p.force_row * p.force_row.transpose();
+  MatrixXd H = MatrixXd::Zero(N * M, N * M);
+  VectorXd c(N * M);
+  const VectorXd Ae = -2.0 * p.A.transpose() * p.error;
+  for (int j = 0; j < N; ++j) {
+    H.block(j * M, j * M, M, M) = block + (j + 1 < N ? 4.0 : 2.0) * rho * p.W;
+    if (j + 1 < N) {
+      H.block(j * M, (j + 1) * M, M, M) = -2.0 * rho * p.W;
+      H.block((j + 1) * M, j * M, M, M) = -2.0 * rho * p.W;
+    }
+    c.segment(j * M, M) = Ae;
+  }
+  // minimise 1/2 x^T H x + c^T x.
+  const Eigen::LLT<MatrixXd> llt(H);
+  VectorXd x = llt.solve(-c);
+  if (!(p.max_current > 0.0)) return x;
+  VectorXd lo(N * M), hi(N * M);
+  for (int j = 0; j < N; ++j) {
+    for (int i = 0; i < M; ++i) {
+      const double b = p.base[j][i];
+      lo[j * M + i] = std::min(0.0, -p.max_current - b);
+      hi[j * M + i] = std::max(0.0, p.max_current - b);
+    }
+  }
+  auto project = [&](const VectorXd& v) { return v.cwiseMax(lo).cwiseMin(hi); };
+  if ((x - project(x)).lpNorm<Eigen::Infinity>() == 0.0) return x;
+  // Accelerated projected gradient (FISTA) with step 1/L, L the largest eigenvalue of H.
+  const double L = Eigen::SelfAdjointEigenSolver<MatrixXd>(H, Eigen::EigenvaluesOnly).eigenvalues().maxCoeff();
+  VectorXd xk = project(x), yk = xk;
+  double t = 1.0;
+  for (int it = 0; it < p.max_iterations; ++it) {
+    ++*iterations;
+    const VectorXd next = project(yk - (H * yk + c) / L);
+    const double t_next = 0.5 * (1.0 + std::sqrt(1.0 + 4.0 * t * t));
+    yk = next + ((t - 1.0) / t_next) * (next - xk);
+    const double moved = (next - xk).lpNorm<Eigen::Infinity>();
+    xk = next;
+    t = t_next;
+    if (moved <= 1e-12 * std::max(1.0, p.max_current)) break;
+  }
+  return xk;
+}
+
+bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
+                               const std::vector<Eigen::Vector2d>& via, const TrackingOptions& options,
+                               std::string* why, Status* status) {
+  *status = Status::kInvalidRequest;
+  if (!options.IsValid(why)) return false;
+  model_ = &nominal;
+  options_ = options;
+  via_ = via;
+  plan_ = PlanPath(nominal, u0, via, options.plan);
+  if (!plan_.is_success()) {
+    *status = plan_.status;
+    *why = "the nominal plan: " + std::string(StatusName(plan_.status)) + ": " + plan_.message;
+    return false;
+  }
+  ws_ = std::make_unique<NewtonWorkspace>(nominal, options.plan.backend);
+  data_ = std::make_unique<Data>(nominal);
+  kkt_ = std::make_unique<KktSystem>(nominal, options.plan.backend);
+  eq_ = EquilibriumResult();
+  eq_.theta = VectorXd::Zero(nominal.num_dofs());
+  have_jacobians_ = false;
+  k_ = 0;
+  u_ = u0;
+  y_nominal_.clear();
+  b_.setZero();
+  P_ = 0.0;
+  filter_started_ = false;
+  if (!SimulateNominal(u0, why)) {
+    *status = Status::kNotConverged;
+    return false;
+  }
+  y_nominal_.push_back(eq_.surface_coords);
+  *status = Status::kOk;
+  return true;
+}
+
+bool TrackingController::SimulateNominal(const VectorXd& u, std::string* why) {
+  EquilibriumResult r;
+  const VectorXd lambda = eq_.contacts.empty() ? VectorXd::Zero(model_->num_contacts()) : eq_.lambda();
+  if (have_jacobians_) {
+    // The first-order prediction from u_k, as the planner's re-solve.
+    const VectorXd du = u - u_;
+    VectorXd lam = lambda;
+    for (size_t c = 0; c < J_.active.size(); ++c) {
+      lam[J_.active[c]] = std::max(0.0, lam[J_.active[c]] + J_.dlambdas_du.row(c).dot(du));
+    }
+    r = SolveWithNewton(*model_, u, eq_.theta + J_.dtheta_du * du, lam, eq_options_, *ws_);
+  }
+  if (!r.is_success()) r = SolveWithNewton(*model_, u, eq_.theta, lambda, eq_options_, *ws_);
+  if (!r.is_success()) {
+    WarmStart warm{lambda.size() > 0 && lambda.maxCoeff() > 0.0, lambda};
+    r = SolveWithIpopt(*model_, u, eq_.theta, eq_options_, warm);
+  }
+  if (!r.is_success()) {
+    *why = "the nominal model's equilibrium at step " + std::to_string(k_ + 1) + ": " +
+           StatusName(r.status) + " (" + r.message + ")";
+    return false;
+  }
+  eq_ = std::move(r);
+  std::string fail;
+  have_jacobians_ = ComputeJacobians(*model_, u, eq_, *data_, *kkt_, &J_, &fail);
+  if (!have_jacobians_) {
+    *why = "the nominal model's Jacobians at step " + std::to_string(k_ + 1) + ": " + fail;
+    return false;
+  }
+  return true;
+}
+
+void TrackingController::EstimateBias(const Vec3& measured_tip) {
+  const int j = options_.compensate_delay ? std::max(0, k_ - options_.delay) : k_;
+  // Only measurements taken on the path (the plan in contact there): the approach's bias
+  // in free space is another.
+  if (plan_.steps[j].via_index < 0) return;
+  const Eigen::Vector2d z = model_->chart->Coordinates(measured_tip) - y_nominal_[j];
+  const double r2 = std::max(1e-12, options_.measurement_noise * options_.measurement_noise);
+  if (!filter_started_ || !options_.estimate_bias) {
+    b_ = z;
+    P_ = r2;
+    filter_started_ = true;
+    return;
+  }
+  const double motion = k_ > 0 ? (y_nominal_[k_] - y_nominal_[k_ - 1]).norm() : 0.0;
+  const double q = options_.bias_walk + options_.bias_walk_per_motion * motion;
+  P_ += q * q;
+  const double K = P_ / (P_ + r2);
+  b_ += K * (z - b_);
+  P_ *= 1.0 - K;
+}
+
+Eigen::Vector2d TrackingController::PathError(const Eigen::Vector2d& estimate, const PlanStep& now) const {
+  const Eigen::Vector2d to_plan = now.surface - estimate;
+  const int i = now.via_index;
+  if (i <= 0 || i >= static_cast<int>(via_.size())) return to_plan;
+  // The nearest point of the segments around via point i (not the whole polyline: a
+  // closed path passes near itself).
+  Eigen::Vector2d best = via_[i];
+  double best_d = (estimate - best).norm();
+  Eigen::Vector2d tangent = (via_[i] - via_[i - 1]).normalized();
+  for (int s = std::max(1, i - 1); s <= std::min(i + 1, static_cast<int>(via_.size()) - 1); ++s) {
+    const Eigen::Vector2d a = via_[s - 1], d = via_[s] - a;
+    const double len2 = d.squaredNorm();
+    if (!(len2 > 0.0)) continue;
+    const double t = std::clamp((estimate - a).dot(d) / len2, 0.0, 1.0);
+    const Eigen::Vector2d q = a + t * d;
+    if ((estimate - q).norm() < best_d) {
+      best_d = (estimate - q).norm();
+      best = q;
+      tangent = d.normalized();
+    }
+  }
+  // Across the path in full; along it (the plan's timing) by a share.
+  const Eigen::Vector2d across = (best - estimate) - tangent.dot(best - estimate) * tangent;
+  return across + options_.along_share * tangent.dot(to_plan) * tangent;
+}
+
+VectorXd TrackingController::OneStepCorrection(const Eigen::Vector2d& e, const VectorXd& base) {
+  const double sigma = options_.max_correction > 0.0 ? options_.max_correction : options_.plan.step;
+  Eigen::Vector2d dy = options_.gain * e;
+  if (dy.norm() > sigma) dy *= sigma / dy.norm();
+  const int M = static_cast<int>(u_.size());
+  VectorXd du = VectorXd::Zero(M);
+  double internal = 0.0;
+  std::string why;
+  const bool force = J_.contact_active && J_.dlambda_du.squaredNorm() > 0.0;
+  for (int attempt = 0; attempt < 6; ++attempt, dy *= 0.5) {
+    if (force) {
+      // Slide without pressing harder: dlambda/du du = 0 (the row scaled like A's).
+      MatrixXd task(3, M);
+      task.topRows(2) = J_.J_surface_u;
+      task.row(2) = J_.dlambda_du.transpose() * (J_.J_surface_u.norm() / J_.dlambda_du.norm());
+      VectorXd target = VectorXd::Zero(3);
+      target.head<2>() = dy;
+      if (ActuationUpdate(task, J_, target, base, options_.plan, &du, &internal, &why)) return du;
+    }
+    if (ActuationUpdate(J_.J_surface_u, J_, dy, base, options_.plan, &du, &internal, &why)) return du;
+  }
+  return VectorXd::Zero(M);
+}
+
+VectorXd TrackingController::HorizonCorrection(const Eigen::Vector2d& e) {
+  HorizonProblem p;
+  p.A = J_.J_surface_u;
+  p.W = UpdateMetric(J_, options_.plan.gamma);
+  if (J_.contact_active) p.force_row = J_.dlambda_du;
+  p.force_weight = 1.0;
+  p.error = options_.gain * e;
+  const VectorXd held = u_ - plan_.steps[k_].currents;  // C_k
+  const int last = num_steps();
+  for (int j = 1; j <= options_.horizon; ++j) {
+    p.base.push_back(plan_.steps[std::min(k_ + j, last)].currents + held);
+  }
+  p.max_current = options_.plan.max_current;
+  p.smoothing = options_.horizon_smoothing;
+  p.max_iterations = options_.horizon_iterations;
+  int iterations = 0;
+  const VectorXd D = SolveHorizon(p, &iterations);
+  return D.head(u_.size());
+}
+
+bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, std::string* why) {
+  if (model_ == nullptr) {
+    *why = "the controller has not started";
+    return false;
+  }
+  if (done()) {
+    *why = "the run is over: all " + std::to_string(num_steps()) + " steps were sent";
+    return false;
+  }
+  if (measured_tip && !measured_tip->allFinite()) {
+    *why = "the measured tip must be 3 finite numbers (m)";
+    return false;
+  }
+  const auto t0 = Clock::now();
+  if (measured_tip) EstimateBias(*measured_tip);
+  const Eigen::Vector2d estimate = y_nominal_[k_] + b_;
+  const PlanStep& now = plan_.steps[k_];
+  const PlanStep& next = plan_.steps[k_ + 1];
+  VectorXd u_next;
+  bool feedback = false;
+  if (options_.open_loop) {
+    u_next = next.currents;
+  } else {
+    const VectorXd du_ff = next.currents - now.currents;
+    VectorXd du_fb = VectorXd::Zero(u_.size());
+    feedback = now.via_index >= 0 && filter_started_ && options_.gain > 0.0;
+    if (feedback) {
+      // Relative to the plan's own point, so that an exact model feeds nothing back.
+      const Eigen::Vector2d e = PathError(estimate, now) - PathError(now.surface, now);
+      du_fb = options_.horizon > 0 ? HorizonCorrection(e) : OneStepCorrection(e, u_ + du_ff);
+    }
+    u_next = ClampCurrents(u_ + du_ff + du_fb, options_.plan.max_current);
+  }
+  out->update_seconds = Seconds(t0);
+  const auto t1 = Clock::now();
+  if (!SimulateNominal(u_next, why)) return false;
+  out->nominal_seconds = Seconds(t1);
+  u_ = u_next;
+  ++k_;
+  y_nominal_.push_back(eq_.surface_coords);
+  out->currents = u_;
+  out->step = k_;
+  out->desired = next.surface;
+  out->estimate = estimate;
+  out->bias = b_;
+  out->via_index = next.via_index;
+  out->feedback = feedback;
+  return true;
+}
+
+}  // namespace cathplan
