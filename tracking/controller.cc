@@ -137,6 +137,21 @@ bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
   b_.setZero();
   P_ = 0.0;
   filter_started_ = false;
+  // The surface Jacobian along the plan, A^plan_k: the feedforward's first-order motion
+  // where the plan was made (below).
+  plan_A_.clear();
+  for (size_t k = 0; k < plan_.steps.size(); ++k) {
+    if (!SimulateNominal(plan_.steps[k].currents, why)) {
+      *status = Status::kNotConverged;
+      return false;
+    }
+    u_ = plan_.steps[k].currents;
+    plan_A_.push_back(J_.J_surface_u);
+  }
+  eq_ = EquilibriumResult();
+  eq_.theta = VectorXd::Zero(nominal.num_dofs());
+  have_jacobians_ = false;
+  u_ = u0;
   if (!SimulateNominal(u0, why)) {
     *status = Status::kNotConverged;
     return false;
@@ -297,7 +312,10 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
     feedback = now.via_index >= 0 && filter_started_ && options_.gain > 0.0;
     if (feedback) {
       // Relative to the plan's own point, so that an exact model feeds nothing back.
-      const Eigen::Vector2d e = PathError(estimate, now) - PathError(now.surface, now);
+      // Relative to the plan's own point, so that an exact model feeds nothing back; and
+      // the feedforward's motion from u_k, not from where the plan made it: (A^plan_k - A_k) du^ff.
+      const Eigen::Vector2d e = PathError(estimate, now) - PathError(now.surface, now) +
+                                (plan_A_[k_] - J_.J_surface_u) * du_ff / std::max(options_.gain, 1e-3);
       du_fb = options_.horizon > 0 ? HorizonCorrection(e) : OneStepCorrection(e, u_ + du_ff);
     }
     u_next = ClampCurrents(u_ + du_ff + du_fb, options_.plan.max_current);

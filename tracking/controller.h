@@ -27,8 +27,10 @@
 // follows the offset where it changes and averages the noise where it does not.
 //
 // Feedback (eq. 12 on the nominal Jacobians at u_k): du^fb = the minimiser of
-// 1/2 du^T W du subject to A du = gain e_k, e_k the path error of y^_k (across the via
-// polyline, and a share along it towards d_k: along_share) (its length at most `max_correction`)
+// 1/2 du^T W du subject to A_k du = gain e_k + (A^plan_k - A_k) du^ff, e_k the path error
+// of y^_k (across the via polyline, and a share along it towards d_k: along_share) less the
+// plan's own, and the second term the feedforward's first-order motion where the plan made
+// it less its motion from u_k (both zero on an exact model: the plan is reproduced) (its length at most `max_correction`)
 // and dlambda/du du = 0 (the correction slides the tip without pressing harder, at first
 // order), within the current limits around u_k + du^ff.
 //
@@ -158,6 +160,7 @@ class TrackingController {
   bool have_jacobians_ = false;
   int k_ = 0;
   VectorXd u_;
+  std::vector<MatrixXd> plan_A_;           // A^plan_k along the plan
   std::vector<Eigen::Vector2d> y_nominal_;  // y_nom(u_j), j = 0..k
   Eigen::Vector2d b_ = Eigen::Vector2d::Zero();
   double P_ = 0.0;                // the filter's variance (isotropic: q, r are)

@@ -131,9 +131,9 @@ TEST_P(TrackingSetUpTest, ClosedLoopBeatsOpenLoopOnEveryMismatch) {
     const TrackResult closed = RunRig(nominal, truth, s, Options(2e-4, 1, false));
     ASSERT_TRUE(closed.is_success()) << s.name << " kind " << int(kind) << ": " << closed.message;
     // Open loop may lose the surface: then its error is at least where it stopped.
-    EXPECT_LT(closed.rms_error, 0.45e-3) << s.name << " kind " << int(kind);
+    EXPECT_LT(closed.rms_error, 0.3e-3) << s.name << " kind " << int(kind);
     if (open.is_success()) {
-      EXPECT_LT(2.0 * closed.rms_error, open.rms_error) << s.name << " kind " << int(kind)
+      EXPECT_LT(3.0 * closed.rms_error, open.rms_error) << s.name << " kind " << int(kind)
                                                         << ": open " << open.rms_error << " closed " << closed.rms_error;
     }
     std::printf("%s kind %d: open %s rms %.3f mm, closed rms %.3f mm max %.3f mm\n", s.name.c_str(), int(kind),
@@ -174,7 +174,7 @@ TEST_P(TrackingSetUpTest, BiasEstimateConvergesToARigidShift) {
     for (size_t k = run.steps.size() - 10; k < run.steps.size(); ++k) mean += run.steps[k].bias / 10.0;
     EXPECT_LT((mean - b_true).norm(), noise > 0 ? 1e-4 : 1e-8) << s.name << " noise " << noise;
     // The open loop's error is the shift across the path (up to 1.39 mm).
-    EXPECT_LT(run.rms_error, 0.4e-3) << s.name;
+    EXPECT_LT(run.rms_error, 0.3e-3) << s.name;
   }
 }
 
@@ -222,7 +222,7 @@ TEST_P(TrackingSetUpTest, StableAcrossNoiseAndDelay) {
       for (int k = a + third; k < a + 2 * third; ++k) middle = std::max(middle, run.steps[k].error);
       for (int k = a + 2 * third; k < n; ++k) last = std::max(last, run.steps[k].error);
       EXPECT_LT(last, 1.5 * middle + 2.0 * noise + 5e-5) << s.name << " noise " << noise << " delay " << delay;
-      EXPECT_LT(run.rms_error, 0.4e-3 + 1.2 * noise) << s.name << " noise " << noise << " delay " << delay;
+      EXPECT_LT(run.rms_error, 0.15e-3 + 0.6 * noise) << s.name << " noise " << noise << " delay " << delay;
       std::printf("%s noise %.1f mm delay %d: rms %.3f mm max %.3f mm\n", s.name.c_str(), 1e3 * noise, delay,
                   1e3 * run.rms_error, 1e3 * run.max_error);
     }
