@@ -5,8 +5,6 @@
 
 namespace cathplan::cli {
 
-struct TrackArgs;
-
 /// Adds the subcommand to `app`; RunTrackCommand() runs it once parsed.
 CLI::App* AddTrackCommand(CLI::App* app);
 int RunTrackCommand();
