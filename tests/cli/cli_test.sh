@@ -247,5 +247,29 @@ expect_bad_input "track --noise -1" "noise"
 run track paper-catheter --plant no-such-model.json --trajectory circle
 expect_bad_input "track --plant missing" "no-such-model"
 
+# track end to end: the plant shifted rigidly by (1.2, -0.7, 0) mm; RUN.json and the CSV
+# hold every step; the closed loop's true rms error is under a third of the open loop's.
+$PY - "$MODEL_JSON" "$TMP/shifted.json" <<'PYEOF'
+import json, sys
+m = json.load(open(sys.argv[1]))
+t = [0.0012, -0.0007, 0.0]
+m["base"]["position"] = [m["base"]["position"][i] + t[i] for i in range(3)]
+p = m["surface"]["plane"]
+p["point"] = [p["point"][i] + t[i] for i in range(3)]
+json.dump(m, open(sys.argv[2], "w"))
+PYEOF
+run track paper-catheter --plant "$TMP/shifted.json" --trajectory circle --out "$TMP/closed.json" --csv "$TMP/closed.csv"
+closed_rc=$RC
+run track paper-catheter --plant "$TMP/shifted.json" --trajectory circle --open-loop --out "$TMP/open.json"
+if [ "$closed_rc" -eq 0 ] && [ "$RC" -eq 0 ] && $PY - "$TMP/closed.json" "$TMP/open.json" "$TMP/closed.csv" <<'PYEOF'
+import json, sys
+c, o = json.load(open(sys.argv[1])), json.load(open(sys.argv[2]))
+rows = open(sys.argv[3]).read().strip().split("\n")
+assert c["status"] == "STATUS_OK" and len(c["steps"]) == len(rows) - 1, (c["status"], len(rows))
+assert all(len(s["measured_tip"]) == 3 and len(s["currents"]) == 6 for s in c["steps"])
+assert 3 * c["rms_error"] < o["rms_error"], (c["rms_error"], o["rms_error"])
+PYEOF
+then pass "track closed vs open loop"; else fail "track closed vs open loop" "RUN.json, CSV or errors wrong"; fi
+
 echo "$PASSED passed, $FAILED failed"
 [ "$FAILED" -eq 0 ]
