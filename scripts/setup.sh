@@ -13,6 +13,7 @@ PACKAGES=(
   python3-numpy python3-scipy python3-grpcio python3-protobuf grpc-proto protobuf-compiler-grpc
   clang libclang-rt-14-dev
   libssl-dev openssl
+  libceres-dev
 )
 
 missing=()

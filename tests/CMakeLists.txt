@@ -18,7 +18,7 @@ endfunction()
 file(GLOB_RECURSE _tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cc)
 foreach(src ${_tests})
   get_filename_component(_name ${src} NAME_WE)
-  cathplan_test(${_name} SOURCES ${src} LIBS cathplan::planner)
+  cathplan_test(${_name} SOURCES ${src} LIBS cathplan::planner cathplan::calibration)
 endforeach()
 
 # The command line, end to end: exit codes and messages (tests/cli/cli_test.sh).
