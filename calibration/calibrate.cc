@@ -69,10 +69,17 @@ double Weight(const std::string& loss, double a, double s) {
 class SimulationCache {
  public:
   SimulationCache(const CalibrationParameters& params, const std::vector<TipObservation>& obs,
-                  const EquilibriumOptions& options)
-      : params_(params), obs_(obs), options_(options) {}
+                  const EquilibriumOptions& options, const VectorXd& full, const std::vector<int>& free)
+      : params_(params), obs_(obs), options_(options), full_(full), free_(free) {}
+  /// The full parameter vector of the free ones in `p`.
+  VectorXd Full(const double* p) const {
+    VectorXd full = full_;
+    for (size_t k = 0; k < free_.size(); ++k) full[free_[k]] = p[k];
+    return full;
+  }
+  const std::vector<int>& free() const { return free_; }
   bool Ensure(const double* p) {
-    const Eigen::Map<const VectorXd> pv(p, params_.size());
+    const VectorXd pv = Full(p);
     if (valid_ && pv == p_) return ok_;
     p_ = pv;
     valid_ = true;
@@ -86,6 +93,8 @@ class SimulationCache {
   const CalibrationParameters& params_;
   const std::vector<TipObservation>& obs_;
   const EquilibriumOptions& options_;
+  VectorXd full_;
+  std::vector<int> free_;
   VectorXd p_;
   bool valid_ = false, ok_ = false;
   Simulation sim_;
@@ -93,10 +102,10 @@ class SimulationCache {
 
 class ObservationCost : public ceres::CostFunction {
  public:
-  ObservationCost(SimulationCache* cache, int index, int P, const TipObservation& obs)
-      : cache_(cache), index_(index), P_(P), obs_(obs) {
+  ObservationCost(SimulationCache* cache, int index, const TipObservation& obs)
+      : cache_(cache), index_(index), P_(static_cast<int>(cache->free().size())), obs_(obs) {
     set_num_residuals(3);
-    mutable_parameter_block_sizes()->push_back(P);
+    mutable_parameter_block_sizes()->push_back(P_);
   }
   bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
     if (!cache_->Ensure(parameters[0])) return false;
@@ -104,7 +113,8 @@ class ObservationCost : public ceres::CostFunction {
     Eigen::Map<Vec3> r(residuals);
     r = (s.tips[index_] - obs_.tip) / obs_.sigma;
     if (jacobians && jacobians[0]) {
-      Eigen::Map<RowMajor>(jacobians[0], 3, P_) = s.dtip_dp[index_] / obs_.sigma;
+      Eigen::Map<RowMajor> J(jacobians[0], 3, P_);
+      for (int k = 0; k < P_; ++k) J.col(k) = s.dtip_dp[index_].col(cache_->free()[k]) / obs_.sigma;
     }
     return true;
   }
@@ -117,21 +127,28 @@ class ObservationCost : public ceres::CostFunction {
 
 class PriorCost : public ceres::CostFunction {
  public:
-  explicit PriorCost(const CalibrationParameters& params) : params_(params) {
+  PriorCost(const CalibrationParameters& params, const SimulationCache& cache)
+      : params_(params), cache_(cache) {
     set_num_residuals(params.num_prior_residuals());
-    mutable_parameter_block_sizes()->push_back(params.size());
+    mutable_parameter_block_sizes()->push_back(static_cast<int>(cache.free().size()));
   }
   bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override {
     VectorXd r;
     MatrixXd J;
-    params_.PriorResiduals(Eigen::Map<const VectorXd>(parameters[0], params_.size()), &r, &J);
-    Eigen::Map<VectorXd>(residuals, r.size()) = r;
-    if (jacobians && jacobians[0]) Eigen::Map<RowMajor>(jacobians[0], J.rows(), J.cols()) = J;
+    params_.PriorResiduals(cache_.Full(parameters[0]), &r, &J);
+    Eigen::Map<VectorXd> rv(residuals, r.size());
+    rv = r;
+    if (jacobians && jacobians[0]) {
+      const std::vector<int>& free = cache_.free();
+      Eigen::Map<RowMajor> Jm(jacobians[0], J.rows(), free.size());
+      for (size_t k = 0; k < free.size(); ++k) Jm.col(k) = J.col(free[k]);
+    }
     return true;
   }
 
  private:
   const CalibrationParameters& params_;
+  const SimulationCache& cache_;
 };
 
 // Stacks the observations' rows (over sigma) and the prior's, in parameter scales.
@@ -380,44 +397,63 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
   RankTest(ScaledJacobian(params, sim, obs, all), params.info(), options.rank_tolerance,
            &res.identifiable, &res.unidentifiable);
 
+  // Fit the identifiable parameters; then repeat the rank test at the solution (the data
+  // may reach the surface only once the model has moved to it) and refit when the set of
+  // identifiable parameters changed.
   VectorXd p = params.initial();
-  std::vector<int> fixed;
-  for (int j = 0; j < P; ++j) {
-    if (!res.identifiable[j]) fixed.push_back(j);
-  }
-  SimulationCache cache(params, obs, options.equilibrium);
-  if (static_cast<int>(fixed.size()) < P) {
-    ceres::Problem problem;
-    problem.AddParameterBlock(p.data(), P);
-    ceres::LossFunction* loss = nullptr;
-    if (options.loss == "huber") loss = new ceres::HuberLoss(options.loss_scale);
-    if (options.loss == "cauchy") loss = new ceres::CauchyLoss(options.loss_scale);
-    for (size_t i = 0; i < obs.size(); ++i) {
-      problem.AddResidualBlock(new ObservationCost(&cache, static_cast<int>(i), P, obs[i]), loss, p.data());
-    }
-    if (params.num_prior_residuals() > 0) problem.AddResidualBlock(new PriorCost(params), nullptr, p.data());
-    if (!fixed.empty()) problem.SetManifold(p.data(), new ceres::SubsetManifold(P, fixed));
+  for (int round = 0; round < 3; ++round) {
+    std::vector<int> free;
     for (int j = 0; j < P; ++j) {
-      if (params.info()[j].lower > -1e300) problem.SetParameterLowerBound(p.data(), j, params.info()[j].lower);
-      if (params.info()[j].upper < 1e300) problem.SetParameterUpperBound(p.data(), j, params.info()[j].upper);
+      if (res.identifiable[j]) {
+        free.push_back(j);
+      } else {
+        p[j] = params.initial()[j];  // what the data cannot determine is held, not fitted
+      }
     }
-    ceres::Solver::Options so;
-    so.linear_solver_type = ceres::DENSE_QR;
-    so.max_num_iterations = options.max_iterations;
-    so.function_tolerance = 1e-12;
-    so.gradient_tolerance = 1e-14;
-    so.parameter_tolerance = 1e-12;
-    so.logging_type = ceres::SILENT;
-    so.num_threads = 1;
-    ceres::Solver::Summary summary;
-    ceres::Solve(so, &problem, &summary);
-    res.iterations = static_cast<int>(summary.iterations.size());
-    if (!summary.IsSolutionUsable()) {
-      return fail(Status::kNotConverged, "the least-squares solver failed: " + summary.message);
+    if (!free.empty()) {
+      SimulationCache cache(params, obs, options.equilibrium, p, free);
+      VectorXd x(free.size());
+      for (size_t k = 0; k < free.size(); ++k) x[k] = p[free[k]];
+      ceres::Problem problem;
+      problem.AddParameterBlock(x.data(), x.size());
+      ceres::LossFunction* loss = nullptr;
+      if (options.loss == "huber") loss = new ceres::HuberLoss(options.loss_scale);
+      if (options.loss == "cauchy") loss = new ceres::CauchyLoss(options.loss_scale);
+      for (size_t i = 0; i < obs.size(); ++i) {
+        problem.AddResidualBlock(new ObservationCost(&cache, static_cast<int>(i), obs[i]), loss, x.data());
+      }
+      if (params.num_prior_residuals() > 0) {
+        problem.AddResidualBlock(new PriorCost(params, cache), nullptr, x.data());
+      }
+      for (size_t k = 0; k < free.size(); ++k) {
+        const ParameterInfo& in = params.info()[free[k]];
+        if (in.lower > -1e300) problem.SetParameterLowerBound(x.data(), k, in.lower);
+        if (in.upper < 1e300) problem.SetParameterUpperBound(x.data(), k, in.upper);
+      }
+      ceres::Solver::Options so;
+      so.linear_solver_type = ceres::DENSE_QR;
+      so.max_num_iterations = options.max_iterations;
+      so.function_tolerance = 1e-12;
+      so.gradient_tolerance = 1e-14;
+      so.parameter_tolerance = 1e-12;
+      so.logging_type = ceres::SILENT;
+      so.num_threads = 1;
+      ceres::Solver::Summary summary;
+      ceres::Solve(so, &problem, &summary);
+      res.iterations += static_cast<int>(summary.iterations.size());
+      if (!summary.IsSolutionUsable()) {
+        return fail(Status::kNotConverged, "the least-squares solver failed: " + summary.message);
+      }
+      p = cache.Full(x.data());
     }
-  }
-  if (!Simulate(params, p, obs, true, options.equilibrium, &sim, &why)) {
-    return fail(Status::kNotConverged, "the fitted model: " + why);
+    if (!Simulate(params, p, obs, true, options.equilibrium, &sim, &why)) {
+      return fail(Status::kNotConverged, "the fitted model: " + why);
+    }
+    std::vector<bool> now;
+    RankTest(ScaledJacobian(params, sim, obs, all), params.info(), options.rank_tolerance, &now,
+             &res.unidentifiable);
+    if (now == res.identifiable) break;
+    res.identifiable = now;
   }
   res.value = p;
   res.residual_after.resize(obs.size());

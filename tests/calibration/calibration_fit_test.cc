@@ -1,0 +1,350 @@
+// Calibration on synthetic truth (issue #12): recovery within the reported standard errors,
+// held-out predictions, honest uncertainties over redraws, identifiability, outliers,
+// experiment design, and bad input.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "calibration/calibrate.h"
+#include "kkt/solve.h"
+#include "tests/calibration/calibration_fixtures.h"
+
+namespace cathplan {
+namespace {
+
+using testing::Pressing;
+
+constexpr double kNoise = 1e-4;
+
+// The true tips of a sequence (each from the previous equilibrium) plus Gaussian noise.
+std::vector<TipObservation> Observe(const v1::Model& truth, const std::vector<VectorXd>& currents,
+                                    double noise, std::mt19937& rng) {
+  const Model m = testing::Validated(truth);
+  std::normal_distribution<double> g(0.0, noise);
+  std::vector<TipObservation> obs;
+  VectorXd theta = VectorXd::Zero(m.num_dofs()), lambda;
+  for (const VectorXd& u : currents) {
+    const EquilibriumResult r = SolveEquilibrium(m, u, theta, EquilibriumOptions(), lambda);
+    EXPECT_TRUE(r.is_success()) << r.message;
+    theta = r.theta;
+    lambda = r.lambda();
+    TipObservation o;
+    o.u = u;
+    o.tip = r.tip + Vec3(g(rng), g(rng), g(rng));
+    obs.push_back(o);
+  }
+  return obs;
+}
+
+// Currents that sweep free space and press onto the surface: the pressing direction at
+// 0.2..1.4 of its size plus a random part on every coil.
+std::vector<VectorXd> Sweep(const Model& m, int count, double random_part, std::mt19937& rng,
+                           double sweep_max = 1.4) {
+  std::uniform_real_distribution<double> a(0.2, sweep_max), r(-random_part, random_part);
+  std::vector<VectorXd> us;
+  for (int i = 0; i < count; ++i) {
+    VectorXd u = Pressing(m, a(rng));
+    for (int k = 0; k < u.size(); ++k) u[k] += r(rng);
+    us.push_back(u);
+  }
+  return us;
+}
+
+// rms per axis of predicted - measured for the model `proto` on observations `obs`.
+double PredictionRms(const v1::Model& proto, const std::vector<TipObservation>& obs) {
+  const Model m = testing::Validated(proto);
+  CalibrationParameters none;
+  std::string why;
+  double s = 0.0;
+  VectorXd theta = VectorXd::Zero(m.num_dofs()), lambda;
+  for (const TipObservation& o : obs) {
+    const EquilibriumResult r = SolveEquilibrium(m, o.u, theta, EquilibriumOptions(), lambda);
+    EXPECT_TRUE(r.is_success());
+    theta = r.theta;
+    lambda = r.lambda();
+    s += (r.tip - o.tip).squaredNorm();
+  }
+  return std::sqrt(s / (3.0 * obs.size()));
+}
+
+struct Truth {
+  const char* name;
+  v1::Model nominal;
+  std::vector<std::string> groups;
+  std::vector<std::pair<std::string, double>> moves;  // parameter name -> true value
+  double random_part;                                 // A, on every coil
+  double sweep_max;                                   // of Pressing()
+};
+
+// The true model: the nominal one with the named parameters moved.
+v1::Model TrueModel(const Truth& t, CalibrationParameters* params, VectorXd* p_true) {
+  const Model m = testing::Validated(t.nominal);
+  std::string why;
+  EXPECT_TRUE(CalibrationParameters::Create(t.nominal, m, t.groups, params, &why)) << why;
+  *p_true = params->initial();
+  for (const auto& [name, value] : t.moves) {
+    bool found = false;
+    for (int j = 0; j < params->size(); ++j) {
+      if (params->info()[j].name == name) {
+        (*p_true)[j] = value;
+        found = true;
+      }
+    }
+    EXPECT_TRUE(found) << name;
+  }
+  return params->ApplyToProto(*p_true);
+}
+
+// Weight on the links: without gravity (or another load that does not scale with them)
+// scaling every stiffness and every moment together leaves each equilibrium unchanged, so
+// stiffness and moment could not both be determined.
+v1::Model Weighted(v1::Model m) {
+  for (int j = 0; j < m.links_size(); ++j) m.mutable_links(j)->set_mass(2e-5);
+  testing::SetVec(m.mutable_gravity(), {0, -9.81, 0});
+  return m;
+}
+
+std::vector<Truth> Truths() {
+  const double tilt = std::tan(3.0 * M_PI / 180.0);
+  return {
+      {"rod beside a tilted plane", testing::RodBesidePlane(),
+       {"rest-curvature", "surface", "stiffness", "moment"},
+       {{"rest-curvature.x", 0.6}, {"rest-curvature.y", -0.4}, {"surface.offset", 0.002},
+        {"surface.slope1", tilt}, {"stiffness.bending", 0.85}, {"moment[1]", 0.9}},
+       0.006, 1.4},
+      {"rod beside a sphere", Weighted(testing::RodBesideSphere()),
+       {"rest-curvature", "surface", "stiffness", "moment"},
+       {{"rest-curvature.x", -0.5}, {"surface.center.x", -0.002}, {"surface.center.z", 0.001},
+        {"stiffness.bending", 0.85}, {"moment[0]", 0.9}},
+       0.009, 1.6},
+      {"rod beside an ellipsoid", Weighted(testing::RodBesideEllipsoid()),
+       {"rest-curvature", "surface", "stiffness", "moment"},
+       {{"rest-curvature.y", 0.5}, {"surface.translation.x", -0.002},
+        {"surface.rotation.y", 3.0 * M_PI / 180.0}, {"stiffness.bending", 0.85}, {"moment[1]", 0.9}},
+       0.006, 1.0},
+  };
+}
+
+TEST(Calibration, RecoversSyntheticTruthOnSeveralCatheters) {
+  for (const Truth& t : Truths()) {
+    SCOPED_TRACE(t.name);
+    CalibrationParameters params;
+    VectorXd p_true;
+    const v1::Model truth = TrueModel(t, &params, &p_true);
+    const Model nominal = testing::Validated(t.nominal);
+    std::mt19937 rng(11);
+    const auto obs = Observe(truth, Sweep(nominal, 50, t.random_part, rng, t.sweep_max), kNoise, rng);
+    const auto held_out = Observe(truth, Sweep(nominal, 20, t.random_part, rng, t.sweep_max), kNoise, rng);
+    CalibrationOptions options;
+    options.groups = t.groups;
+    const CalibrationResult r = Calibrate(t.nominal, nominal, obs, options);
+    ASSERT_EQ(r.status, Status::kOk) << r.message;
+    const int contacts = std::count(r.in_contact.begin(), r.in_contact.end(), true);
+    EXPECT_GT(contacts, 5) << "the sweep must reach the surface";
+    EXPECT_LT(contacts, 45) << "and free space";
+    for (int j = 0; j < params.size(); ++j) {
+      if (!r.identifiable[j]) continue;
+      EXPECT_GT(r.standard_error[j], 0.0) << r.info[j].name;
+      EXPECT_LE(std::abs(r.value[j] - p_true[j]), 3.0 * r.standard_error[j])
+          << r.info[j].name << ": fitted " << r.value[j] << " +- " << r.standard_error[j] << ", true " << p_true[j];
+    }
+    const double nominal_rms = PredictionRms(t.nominal, held_out);
+    const double fitted_rms = PredictionRms(r.fitted, held_out);
+    std::printf("[ %s ] held-out rms: nominal %.3f mm, fitted %.4f mm (noise %.3f mm); fit rms %.4f mm, %d in contact, %.0f ms\n",
+                t.name, 1e3 * nominal_rms, 1e3 * fitted_rms, 1e3 * kNoise, 1e3 * r.rms_after, contacts, 1e3 * r.solve_seconds);
+    EXPECT_GT(nominal_rms, 1e-3) << "the nominal model should miss by millimetres";
+    EXPECT_LT(fitted_rms, 1.5 * kNoise);
+    EXPECT_LT(r.rms_after, 1.2 * kNoise);
+    EXPECT_GT(r.rms_before, 10 * r.rms_after);
+    EXPECT_TRUE(r.unidentifiable.empty()) << r.unidentifiable[0].description();
+  }
+}
+
+TEST(Calibration, StandardErrorsAgreeWithTheScatterOverRedraws) {
+  // 200 noisy redraws of one experiment: the spread of each estimate against the mean
+  // reported standard error.
+  const Truth& t = Truths()[0];
+  CalibrationParameters params;
+  VectorXd p_true;
+  const v1::Model truth = TrueModel(t, &params, &p_true);
+  const Model nominal = testing::Validated(t.nominal);
+  std::mt19937 rng(5);
+  const auto currents = Sweep(nominal, 20, t.random_part, rng, t.sweep_max);
+  const auto clean = Observe(truth, currents, 0.0, rng);
+  CalibrationOptions options;
+  options.groups = t.groups;
+  options.loss = "none";
+  const int R = 200, P = params.size();
+  MatrixXd est(R, P), se(R, P);
+  std::normal_distribution<double> g(0.0, kNoise);
+  for (int k = 0; k < R; ++k) {
+    auto obs = clean;
+    for (auto& o : obs) o.tip += Vec3(g(rng), g(rng), g(rng));
+    const CalibrationResult r = Calibrate(t.nominal, nominal, obs, options);
+    ASSERT_EQ(r.status, Status::kOk) << r.message;
+    est.row(k) = r.value.transpose();
+    se.row(k) = r.standard_error.transpose();
+  }
+  for (int j = 0; j < P; ++j) {
+    const double mean = est.col(j).mean();
+    const double spread = std::sqrt((est.col(j).array() - mean).square().sum() / (R - 1));
+    const double reported = se.col(j).mean();
+    std::printf("[ %s ] spread %.4g, mean reported SE %.4g, ratio %.3f\n", params.info()[j].name.c_str(), spread,
+                reported, spread / reported);
+    EXPECT_NEAR(spread / reported, 1.0, 0.2) << params.info()[j].name;
+  }
+}
+
+TEST(Calibration, FreeSpaceDataCannotDetermineTheSurface) {
+  for (const v1::Model& proto : {testing::RodBesidePlane(), testing::RodBesideSphere()}) {
+    const Model nominal = testing::Validated(proto);
+    std::mt19937 rng(3);
+    std::vector<VectorXd> us;
+    for (int i = 0; i < 15; ++i) us.push_back(Pressing(nominal, 0.1) + testing::RandomVector(nominal.num_currents(), 0.004, rng));
+    v1::Model truth = proto;
+    const auto obs = Observe(truth, us, kNoise, rng);
+    CalibrationOptions options;
+    options.groups = {"surface", "stiffness"};
+    const CalibrationResult r = Calibrate(proto, nominal, obs, options);
+    ASSERT_EQ(r.status, Status::kOk) << r.message;
+    ASSERT_EQ(std::count(r.in_contact.begin(), r.in_contact.end(), true), 0);
+    for (size_t j = 0; j < r.info.size(); ++j) {
+      const bool surface = r.info[j].group == "surface";
+      EXPECT_EQ(r.identifiable[j], !surface) << r.info[j].name;
+      if (surface) {
+        EXPECT_EQ(r.value[j], r.initial[j]) << "not fitted: " << r.info[j].name;
+        EXPECT_EQ(r.standard_error[j], 0.0);
+      }
+    }
+    // Every surface parameter is named in a reported direction.
+    int surface_params = 0, named = 0;
+    for (const auto& info : r.info) surface_params += info.group == "surface";
+    for (const auto& d : r.unidentifiable) {
+      for (const auto& name : d.parameters()) named += name.rfind("surface.", 0) == 0;
+      EXPECT_FALSE(d.description().empty());
+    }
+    EXPECT_EQ(static_cast<int>(r.unidentifiable.size()), surface_params);
+    EXPECT_GE(named, surface_params);
+  }
+}
+
+TEST(Calibration, OutliersAreDownWeightedAndNamed) {
+  const Truth& t = Truths()[0];
+  CalibrationParameters params;
+  VectorXd p_true;
+  const v1::Model truth = TrueModel(t, &params, &p_true);
+  const Model nominal = testing::Validated(t.nominal);
+  std::mt19937 rng(17);
+  auto obs = Observe(truth, Sweep(nominal, 60, t.random_part, rng), kNoise, rng);
+  const auto held_out = Observe(truth, Sweep(nominal, 20, t.random_part, rng, t.sweep_max), kNoise, rng);
+  // 5 % of the observations replaced by 5 mm errors in random directions.
+  const std::vector<int> outliers = {7, 29, 48};
+  std::normal_distribution<double> g;
+  for (int i : outliers) obs[i].tip += 5e-3 * Vec3(g(rng), g(rng), g(rng)).normalized();
+  CalibrationOptions options;
+  options.groups = t.groups;
+  const CalibrationResult r = Calibrate(t.nominal, nominal, obs, options);
+  ASSERT_EQ(r.status, Status::kOk) << r.message;
+  std::vector<int> named;
+  for (size_t i = 0; i < obs.size(); ++i) {
+    if (r.down_weighted[i]) named.push_back(static_cast<int>(i));
+  }
+  EXPECT_EQ(named, outliers);
+  const double robust = PredictionRms(r.fitted, held_out);
+  options.loss = "none";
+  const CalibrationResult plain = Calibrate(t.nominal, nominal, obs, options);
+  ASSERT_EQ(plain.status, Status::kOk) << plain.message;
+  const double least_squares = PredictionRms(plain.fitted, held_out);
+  std::printf("held-out rms with 5 %% outliers: robust %.4f mm, plain least squares %.4f mm\n", 1e3 * robust,
+              1e3 * least_squares);
+  EXPECT_LT(robust, 1.5 * kNoise);
+  EXPECT_GT(least_squares, robust);
+}
+
+TEST(ExperimentDesign, DesignedCurrentsBeatRandomOnes) {
+  for (const v1::Model& proto : {testing::RodBesidePlane(), testing::RodBesideSphere()}) {
+    const Model model = testing::Validated(proto);
+    DesignOptions options;
+    options.groups = {"rest-curvature", "surface", "stiffness", "moment"};
+    options.count = 12;
+    options.max_current = 0.03;
+    options.candidates = 200;
+    const ExperimentDesign d = DesignExperiment(proto, model, options);
+    ASSERT_EQ(d.status, Status::kOk) << d.message;
+    ASSERT_EQ(static_cast<int>(d.currents.size()), options.count);
+    for (const VectorXd& u : d.currents) EXPECT_LE(u.cwiseAbs().maxCoeff(), options.max_current);
+    const int contacts = std::count(d.in_contact.begin(), d.in_contact.end(), true);
+    EXPECT_GE(contacts, 1);
+    EXPECT_LT(contacts, options.count);
+    // Random designs of the same size within the same limits (those whose every equilibrium exists).
+    CalibrationParameters params;
+    std::string why;
+    ASSERT_TRUE(CalibrationParameters::Create(proto, model, options.groups, &params, &why));
+    std::mt19937 rng(99);
+    double log_ratio = 0.0;
+    int trials = 0;
+    for (int k = 0; k < 10; ++k) {
+      std::vector<VectorXd> us;
+      for (int i = 0; i < options.count; ++i) us.push_back(testing::RandomVector(model.num_currents(), options.max_current, rng));
+      VectorXd se;
+      std::vector<bool> ident;
+      double logdet;
+      if (!ExpectedStandardErrors(params, us, options.noise, options.equilibrium, &se, &ident, &logdet, &why)) continue;
+      double s = 0.0;
+      int counted = 0;
+      for (int j = 0; j < se.size(); ++j) {
+        if (!ident[j]) {
+          s += std::log(1e6);  // a parameter the random design cannot see at all
+        } else {
+          s += std::log(d.expected_standard_error[j] / se[j]);
+        }
+        ++counted;
+      }
+      log_ratio += s / counted;
+      ++trials;
+    }
+    ASSERT_GT(trials, 3);
+    const double ratio = std::exp(log_ratio / trials);
+    std::printf("[ %s ] designed / random standard errors (geometric mean): %.3f over %d random designs\n",
+                proto.name().c_str(), ratio, trials);
+    EXPECT_LT(ratio, 0.8);
+  }
+}
+
+TEST(Calibration, BadInputIsNamed) {
+  const v1::Model proto = testing::RodBesidePlane();
+  const Model model = testing::Validated(proto);
+  std::vector<TipObservation> obs;
+  std::string why;
+  EXPECT_FALSE(ParseObservationsCsv("u\n1,2,3\n", model.num_currents(), "obs.csv", &obs, &why));
+  EXPECT_NE(why.find("obs.csv:2"), std::string::npos) << why;
+  EXPECT_FALSE(ParseObservationsCsv("h\n0,0,0,0,0,0,0,0,x\n", 6, "obs.csv", &obs, &why));
+  EXPECT_NE(why.find("'x'"), std::string::npos) << why;
+  EXPECT_FALSE(ParseObservationsCsv("h\n0,0,0,0,0,0,0,0,0,-1\n", 6, "o", &obs, &why));
+  EXPECT_NE(why.find("sigma"), std::string::npos) << why;
+  EXPECT_FALSE(ParseObservationsCsv("", 6, "o", &obs, &why));
+  ASSERT_TRUE(ParseObservationsCsv("h\n0,0,0,0,0,0,0,0,0.1\n0,0,0,0,0,0,0,0,0.1,2e-4\n", 6, "o", &obs, &why)) << why;
+  EXPECT_EQ(obs.size(), 2u);
+  EXPECT_EQ(obs[1].sigma, 2e-4);
+  CalibrationOptions options;
+  options.groups = {"stifness"};
+  CalibrationResult r = Calibrate(proto, model, obs, options);
+  EXPECT_EQ(r.status, Status::kInvalidRequest);
+  EXPECT_NE(r.message.find("unknown group 'stifness'"), std::string::npos) << r.message;
+  options.groups = {"stiffness", "moment", "surface"};
+  r = Calibrate(proto, model, obs, options);
+  EXPECT_EQ(r.status, Status::kInvalidRequest);
+  EXPECT_NE(r.message.find("too few observations"), std::string::npos) << r.message;
+  options.groups = {"surface"};
+  const v1::Model free_space = testing::SteerableRod();
+  r = Calibrate(free_space, testing::Validated(free_space), obs, options);
+  EXPECT_NE(r.message.find("no surface"), std::string::npos) << r.message;
+  obs[0].u.resize(2);
+  options.groups = {"stiffness"};
+  r = Calibrate(proto, model, obs, options);
+  EXPECT_NE(r.message.find("observation 0"), std::string::npos) << r.message;
+}
+
+}  // namespace
+}  // namespace cathplan
