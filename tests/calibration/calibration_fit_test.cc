@@ -164,7 +164,7 @@ TEST(Calibration, RecoversSyntheticTruthOnSeveralCatheters) {
 TEST(Calibration, StandardErrorsAgreeWithTheScatterOverRedraws) {
   // 200 noisy redraws of one experiment: the spread of each estimate against the mean
   // reported standard error.
-  const Truth& t = Truths()[0];
+  const Truth t = Truths()[0];
   CalibrationParameters params;
   VectorXd p_true;
   const v1::Model truth = TrueModel(t, &params, &p_true);
@@ -201,7 +201,7 @@ TEST(Calibration, FreeSpaceDataCannotDetermineTheSurface) {
     const Model nominal = testing::Validated(proto);
     std::mt19937 rng(3);
     std::vector<VectorXd> us;
-    for (int i = 0; i < 15; ++i) us.push_back(Pressing(nominal, 0.1) + testing::RandomVector(nominal.num_currents(), 0.004, rng));
+    for (int i = 0; i < 15; ++i) us.push_back(Pressing(nominal, 0.05) + testing::RandomVector(nominal.num_currents(), 0.002, rng));
     v1::Model truth = proto;
     const auto obs = Observe(truth, us, kNoise, rng);
     CalibrationOptions options;
@@ -230,7 +230,7 @@ TEST(Calibration, FreeSpaceDataCannotDetermineTheSurface) {
 }
 
 TEST(Calibration, OutliersAreDownWeightedAndNamed) {
-  const Truth& t = Truths()[0];
+  const Truth t = Truths()[0];
   CalibrationParameters params;
   VectorXd p_true;
   const v1::Model truth = TrueModel(t, &params, &p_true);
@@ -263,7 +263,7 @@ TEST(Calibration, OutliersAreDownWeightedAndNamed) {
 }
 
 TEST(ExperimentDesign, DesignedCurrentsBeatRandomOnes) {
-  for (const v1::Model& proto : {testing::RodBesidePlane(), testing::RodBesideSphere()}) {
+  for (const v1::Model& proto : {testing::RodBesidePlane(), Weighted(testing::RodBesideSphere())}) {
     const Model model = testing::Validated(proto);
     DesignOptions options;
     options.groups = {"rest-curvature", "surface", "stiffness", "moment"};
@@ -283,7 +283,7 @@ TEST(ExperimentDesign, DesignedCurrentsBeatRandomOnes) {
     ASSERT_TRUE(CalibrationParameters::Create(proto, model, options.groups, &params, &why));
     std::mt19937 rng(99);
     double log_ratio = 0.0;
-    int trials = 0;
+    int trials = 0, blind = 0;
     for (int k = 0; k < 10; ++k) {
       std::vector<VectorXd> us;
       for (int i = 0; i < options.count; ++i) us.push_back(testing::RandomVector(model.num_currents(), options.max_current, rng));
@@ -295,19 +295,21 @@ TEST(ExperimentDesign, DesignedCurrentsBeatRandomOnes) {
       int counted = 0;
       for (int j = 0; j < se.size(); ++j) {
         if (!ident[j]) {
-          s += std::log(1e6);  // a parameter the random design cannot see at all
-        } else {
+          ++blind;  // a parameter this random design cannot determine at all
+        } else if (d.identifiable[j]) {
           s += std::log(d.expected_standard_error[j] / se[j]);
+          ++counted;
         }
-        ++counted;
       }
+      if (counted == 0) continue;
       log_ratio += s / counted;
       ++trials;
     }
     ASSERT_GT(trials, 3);
     const double ratio = std::exp(log_ratio / trials);
-    std::printf("[ %s ] designed / random standard errors (geometric mean): %.3f over %d random designs\n",
-                proto.name().c_str(), ratio, trials);
+    std::printf("[ %s ] designed / random standard errors (geometric mean over the parameters both determine): %.3f over %d random designs; %d parameters undetermined by the random ones\n",
+                proto.name().c_str(), ratio, trials, blind);
+    for (bool ok : d.identifiable) EXPECT_TRUE(ok) << "the design determines every parameter";
     EXPECT_LT(ratio, 0.8);
   }
 }
