@@ -8,6 +8,7 @@
 #include <CLI/CLI.hpp>
 
 #include "benchmarks/harness/bench_flags.h"
+#include "cli/calibrate_cmd.h"
 #include "cli/cli_common.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
@@ -254,6 +255,8 @@ int Main(int argc, char** argv) {
   bench::BenchOptions bench_options;
   CLI::App* bench_cmd = app.add_subcommand("bench", "every equilibrium backend on a suite of problems: table, JSON, CSV, plots");
   bench::AddBenchFlags(bench_cmd, &bench_options);
+  CalibrationCommands calibration;
+  AddCalibrationCommands(&app, &calibration);
   server::ServerOptions serve_options;
   CLI::App* serve = app.add_subcommand("serve", "the gRPC service cathplan.v1.CatheterPlanner, with health checking and reflection");
   server::AddServeFlags(serve, &serve_options);
@@ -283,6 +286,7 @@ int Main(int argc, char** argv) {
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);
+    if (const int rc = RunCalibrationCommands(calibration); rc >= 0) return rc;
     if (plan->parsed()) {
       if (plan_args.trajectory.empty() && plan_args.via.empty()) {
         throw BadInput("plan: give --trajectory circle|rectangle|rhomboid or --via FILE.csv");

@@ -232,5 +232,53 @@ expect_bad_input "equilibrium without a model" "model"
 run equilibrium paper-catheter --no-such-flag
 expect_bad_input "unknown flag" "--no-such-flag"
 
+
+# --- Calibration (calibration.md) ----------------------------------------------------------
+# A true catheter (plane 1 mm off, bending stiffness 15 % low) observed with 0.1 mm noise
+# at a designed sequence of currents, each from the previous equilibrium; the fit recovers it.
+run design-experiment paper-catheter --fit rest-curvature,surface,stiffness --count 24 --out "$TMP/plan.csv"
+if [ "$RC" -eq 0 ] && [ "$(wc -l <"$TMP/plan.csv")" -eq 25 ]; then pass "design-experiment writes 24 current vectors"; else fail "design-experiment" "exit $RC, $(wc -l <"$TMP/plan.csv") lines"; fi
+derive_model "$TMP/true.json" "
+pl = m['surface']['plane']
+pl['point'] = [p + 0.001 * n for p, n in zip(pl['point'], pl['normal'])]
+for j in m['joints']: j['stiffness'] = [0.85 * j['stiffness'][0], 0.85 * j['stiffness'][1], j['stiffness'][2]]"
+{
+  echo "u1,u2,u3,u4,u5,u6,x,y,z"
+  prev=""
+  tail -n +2 "$TMP/plan.csv" | while IFS= read -r u; do
+    if [ -n "$prev" ]; then "$CATHPLAN" equilibrium "$TMP/true.json" "--currents=$u" --start "$TMP/prev.json" >"$TMP/eq.json"
+    else "$CATHPLAN" equilibrium "$TMP/true.json" "--currents=$u" >"$TMP/eq.json"; fi
+    cp "$TMP/eq.json" "$TMP/prev.json"; prev=1
+    "$PY" -c "
+import json, random, sys
+random.seed(sys.argv[2])
+t = json.load(open(sys.argv[1]))['tip']
+print(sys.argv[3] + ',' + ','.join(repr(x + random.gauss(0, 1e-4)) for x in t))" "$TMP/eq.json" "$u" "$u"
+  done
+} >"$TMP/obs.csv"
+run calibrate paper-catheter --observations "$TMP/obs.csv" --fit rest-curvature,surface,stiffness --out "$TMP/fitted.json" --report "$TMP/report.json"
+cp "$TMP/report.json" "$OUT" 2>/dev/null
+expect_ok "calibrate recovers a plane 1 mm off and stiffness 15 % low" "
+p = {q['name']: q for q in d['parameters']}
+b = p['stiffness.bending']; o = p['surface.offset']
+assert d['rms_after'] < 1.5e-4 and d['rms_before'] > 3 * d['rms_after'], (d['rms_before'], d['rms_after'])
+assert abs(b['value'] - 0.85) < 3 * b['standard_error'], b
+assert abs(o['value'] - 0.001) < 3 * o['standard_error'], o
+assert d['observations'] == 24"
+run equilibrium "$TMP/fitted.json" --currents=0.05,-0.05,0,0.05,-0.05,0.02
+expect_ok "the fitted model is a complete model file" "assert d['status'] == 'STATUS_OK'"
+run calibrate paper-catheter --observations "$TMP/obs.csv" --fit stifness
+expect_bad_input "calibrate: unknown group" "unknown group 'stifness'"
+printf 'u1,u2,u3,u4,u5,u6,x,y,z\n0,0,0,0,0,0,0.1,0.2\n' >"$TMP/short.csv"
+run calibrate paper-catheter --observations "$TMP/short.csv"
+expect_bad_input "calibrate: a line with the wrong count" "short.csv:2" "6 currents"
+head -3 "$TMP/obs.csv" >"$TMP/few.csv"
+run calibrate paper-catheter --observations "$TMP/few.csv" --fit rest-curvature,surface,stiffness
+expect_bad_input "calibrate: too few observations" "too few observations"
+run calibrate paper-catheter --observations "$TMP/obs.csv" --noise -1
+expect_bad_input "calibrate: negative noise" "--noise"
+run design-experiment paper-catheter --fit surface --count 0
+expect_bad_input "design-experiment: count 0" "--count"
+
 echo "$PASSED passed, $FAILED failed"
 [ "$FAILED" -eq 0 ]
