@@ -186,6 +186,22 @@ void Stats(const std::vector<Vec3>& r, double* rms, double* max) {
 
 }  // namespace
 
+std::vector<std::string> DefaultCalibrationGroups(const Model& model) {
+  std::vector<std::string> groups = {"rest-curvature", "stiffness"};
+  if (model.has_surface()) groups.push_back("surface");
+  return groups;
+}
+
+std::vector<std::string> SplitGroups(const std::string& comma_separated, const Model& model) {
+  std::vector<std::string> groups;
+  std::istringstream in(comma_separated);
+  std::string g;
+  while (std::getline(in, g, ',')) {
+    if (!g.empty()) groups.push_back(g);
+  }
+  return groups.empty() ? DefaultCalibrationGroups(model) : groups;
+}
+
 bool ParseObservationsCsv(const std::string& text, int num_currents, const std::string& name,
                           std::vector<TipObservation>* out, std::string* why) {
   out->clear();

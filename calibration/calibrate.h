@@ -21,6 +21,11 @@ struct TipObservation {
   int line = 0;  // the CSV line it came from (0: not from a file)
 };
 
+/// The groups fitted when none are named: rest-curvature and stiffness, and surface when
+/// the model has one. "a,b,c" -> groups (empty: the default).
+std::vector<std::string> DefaultCalibrationGroups(const Model& model);
+std::vector<std::string> SplitGroups(const std::string& comma_separated, const Model& model);
+
 /// Parses OBS.csv (calibration.md § Observations) for a model with `num_currents` currents.
 /// False with *why naming the line that does not parse or has the wrong count.
 bool ParseObservationsCsv(const std::string& text, int num_currents, const std::string& name,

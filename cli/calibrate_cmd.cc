@@ -15,18 +15,7 @@ namespace cathplan::cli {
 namespace {
 
 std::vector<std::string> Groups(const std::string& fit, const Model& model) {
-  std::vector<std::string> groups;
-  if (fit.empty()) {
-    groups = {"rest-curvature", "stiffness"};
-    if (model.has_surface()) groups.push_back("surface");
-    return groups;
-  }
-  std::istringstream in(fit);
-  std::string g;
-  while (std::getline(in, g, ',')) {
-    if (!g.empty()) groups.push_back(g);
-  }
-  return groups;
+  return SplitGroups(fit, model);
 }
 
 void WriteOrThrow(const std::string& path, const std::string& text, const std::string& flag) {

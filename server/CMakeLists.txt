@@ -6,7 +6,7 @@ add_library(cathplan_server server.cc service.cc model_store.cc server_options.c
             tls.cc)
 add_library(cathplan::server ALIAS cathplan_server)
 cathplan_target(cathplan_server)
-target_link_libraries(cathplan_server PUBLIC cathplan::planner gRPC::grpc++
+target_link_libraries(cathplan_server PUBLIC cathplan::planner cathplan::calibration gRPC::grpc++
                       PRIVATE gRPC::grpc++_reflection OpenSSL::Crypto)
 
 # The server as a program of its own (the same as `cathplan serve`), for tests and benchmarks.
@@ -27,7 +27,7 @@ if(CATHPLAN_BUILD_TESTS)
   find_package(GTest REQUIRED)
   include(GoogleTest)
   set(_tests ${PROJECT_SOURCE_DIR}/tests/server)
-  foreach(name server_e2e server_bad_requests server_concurrency server_security)
+  foreach(name server_e2e server_bad_requests server_concurrency server_security server_calibrate)
     add_executable(${name}_tests ${_tests}/${name}.cc)
     cathplan_target(${name}_tests)
     target_link_libraries(${name}_tests PRIVATE cathplan::server cathplan::client cathplan_grpc_health

@@ -10,6 +10,7 @@
 #include <thread>
 #include <vector>
 
+#include "calibration/calibrate.h"
 #include "kkt/jacobians.h"
 #include "kkt/newton.h"
 #include "kkt/solve.h"
@@ -534,6 +535,58 @@ grpc::Status CatheterPlannerService::EquilibriumBatch(grpc::ServerContext* conte
     return CheckAnswerSize(response->ByteSizeLong(), options_.max_message_bytes,
                            "send fewer current vectors per batch");
   });
+}
+
+grpc::Status CatheterPlannerService::Calibrate(grpc::ServerContext* context,
+                                               const v1::CalibrateRequest* request,
+                                               v1::CalibrateResponse* response) {
+  Call call(this, context, "Calibrate", *request);
+  return call.Run([&]() -> grpc::Status {
+    std::shared_ptr<const Model> model;
+    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    if (!s.ok()) return s;
+    v1::Model proto = request->model();
+    if (!request->has_model()) {
+      const std::shared_ptr<const StoredModel> stored = models_->Find(request->model_id());
+      if (!stored) return {grpc::StatusCode::NOT_FOUND, "model_id is no longer held"};
+      proto = stored->proto;
+    }
+    const int count = request->observations_size();
+    if (count == 0) return Invalid("observations must not be empty");
+    if (count > options_.max_batch) {
+      return Invalid(OverLimit("observations", count, options_.max_batch, "--max-batch"));
+    }
+    std::vector<TipObservation> obs(count);
+    std::string why;
+    for (int i = 0; i < count; ++i) {
+      const v1::Observation& o = request->observations(i);
+      const std::string field = "observations[" + std::to_string(i) + "]";
+      VectorXd tip;
+      if (!VectorOrZeros(o.currents(), model->num_currents(), field + ".currents", &obs[i].u, &why)) return Invalid(why);
+      if (o.tip_size() != 3 || !CheckVector(o.tip(), 3, field + ".tip", &why)) {
+        return Invalid(why.empty() ? field + ".tip must have 3 numbers (m)" : why);
+      }
+      obs[i].tip = Vec3(o.tip(0), o.tip(1), o.tip(2));
+      if (!(o.sigma() >= 0.0) || !std::isfinite(o.sigma())) return Invalid(field + ".sigma must be >= 0 (m)");
+      obs[i].sigma = o.sigma();
+    }
+    CalibrationOptions options;
+    for (const std::string& g : request->fit()) options.groups.push_back(g);
+    if (options.groups.empty()) options.groups = DefaultCalibrationGroups(*model);
+    if (request->noise() != 0.0) options.noise = request->noise();
+    if (!request->loss().empty()) options.loss = request->loss();
+    options.equilibrium = RequestOptions(v1::SOLVER_UNSPECIFIED, call.SecondsLeft());
+    const CalibrationResult r = cathplan::Calibrate(proto, *model, obs, options);
+    if (r.status == Status::kInvalidRequest) return Invalid(r.message);
+    if (call.Expired()) return call.StoppedStatus("the calibration");
+    response->set_status(ToProto(r.status));
+    response->set_message(r.message);
+    if (r.status == Status::kOk) {
+      *response->mutable_model() = r.fitted;
+      ToProto(r, response->mutable_report());
+    }
+    return grpc::Status::OK;
+  }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
 }
 
 }  // namespace cathplan::server

@@ -46,6 +46,8 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
   grpc::Status EquilibriumBatch(grpc::ServerContext* context,
                                 const v1::EquilibriumBatchRequest* request,
                                 v1::EquilibriumBatch* response) override;
+  grpc::Status Calibrate(grpc::ServerContext* context, const v1::CalibrateRequest* request,
+                         v1::CalibrateResponse* response) override;
 
   /// Requests running now.
   int in_flight() const;

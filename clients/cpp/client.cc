@@ -210,6 +210,13 @@ grpc::Status Client::EquilibriumBatch(const v1::EquilibriumBatchRequest& request
   return stub_->EquilibriumBatch(&context, request, out);
 }
 
+grpc::Status Client::Calibrate(const v1::CalibrateRequest& request, v1::CalibrateResponse* out,
+                               const CallOptions& options) {
+  grpc::ClientContext context;
+  Configure(&context, options);
+  return stub_->Calibrate(&context, request, out);
+}
+
 grpc::Status Client::Health(const std::string& service, bool* serving, const CallOptions& options) {
   grpc::ClientContext context;
   Configure(&context, options);

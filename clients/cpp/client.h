@@ -143,6 +143,11 @@ class Client {
   grpc::Status EquilibriumBatch(const v1::EquilibriumBatchRequest& request,
                                 v1::EquilibriumBatch* out, const CallOptions& options = {});
 
+  /// Calibrate: the observations in the request; the fitted model and the report in *out
+  /// (calibration.md). Needs the admin role on a server with tokens.
+  grpc::Status Calibrate(const v1::CalibrateRequest& request, v1::CalibrateResponse* out,
+                         const CallOptions& options = {});
+
   /// grpc.health.v1.Health/Check of `service` ("" for the whole server): *serving is true
   /// for SERVING, false for anything else.
   grpc::Status Health(const std::string& service, bool* serving, const CallOptions& options = {});

@@ -222,6 +222,50 @@ def run_plan(client, args):
     return print_status(plan.status, plan.message)
 
 
+def read_observations(path):
+    """OBS.csv as (currents, tip[, sigma]) tuples; the number of currents is checked by the server."""
+    try:
+        lines = [l.strip() for l in open(path) if l.strip() and not l.startswith("#")]
+    except OSError:
+        raise BadInput("--observations %s: cannot read the file" % path)
+    if len(lines) < 2:
+        raise BadInput("--observations %s: expected a header line, then one observation a line" % path)
+    width = len(lines[0].split(","))
+    has_sigma = lines[0].split(",")[-1].strip() == "sigma"
+    obs = []
+    for i, line in enumerate(lines[1:], start=2):
+        try:
+            v = [float(x) for x in line.split(",")]
+        except ValueError:
+            raise BadInput("--observations %s:%d: not a list of numbers" % (path, i))
+        if len(v) != width or len(v) < 4:
+            raise BadInput("--observations %s:%d: %d numbers, the header has %d" % (path, i, len(v), width))
+        if has_sigma:
+            obs.append((v[:-4], v[-4:-1], v[-1]))
+        else:
+            obs.append((v[:-3], v[-3:]))
+    return obs
+
+
+def run_calibrate(client, args):
+    model = read_model(args.model)
+    fit = [g for g in args.fit.split(",") if g]
+    r = client.calibrate(model, read_observations(args.observations), fit=fit, noise=args.noise, loss=args.loss)
+    if r.status != pb.STATUS_OK:
+        print("cathplan_client: %s: %s" % (pb.Status.Name(r.status), r.message), file=sys.stderr)
+        return EXIT_NOT_OK
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(to_json(r.model) + "\n")
+    if args.report:
+        with open(args.report, "w") as f:
+            f.write(to_json(r.report) + "\n")
+    elif not args.out:
+        print(to_json(r.report))
+    print("cathplan_client calibrate: " + r.message, file=sys.stderr)
+    return EXIT_OK
+
+
 def parser():
     p = argparse.ArgumentParser(prog="python3 -m cathplan_client",
                                 description="cathplan's command line, answered by a cathplan server")
@@ -255,6 +299,14 @@ def parser():
     pl.add_argument("--center", help="trajectory centre y1,y2 (m)")
     pl.add_argument("--size", type=float, default=DEFAULT_SIZE, help="circle radius / polygon half-width (m)")
     pl.add_argument("--out", help="write the Plan JSON here instead of standard output")
+    cal = sub.add_parser("calibrate", help="fit model parameters to observed tips (calibration.md)")
+    cal.add_argument("model")
+    cal.add_argument("--observations", required=True, help="OBS.csv: a header, then u1..u3m,x,y,z[,sigma] a line")
+    cal.add_argument("--fit", default="", help="groups: rest,rest-curvature,surface,stiffness,moment,field,base")
+    cal.add_argument("--noise", type=float, default=0.0, help="default sigma (m); 0: the server's 1e-4")
+    cal.add_argument("--loss", default="", choices=["", "huber", "cauchy", "none"])
+    cal.add_argument("--out", help="write the fitted model (JSON) here")
+    cal.add_argument("--report", help="write the CalibrationReport (JSON) here (default: standard output)")
     put = sub.add_parser("put-model", help="store a model on the server; prints its model_id")
     put.add_argument("model")
     get = sub.add_parser("get-model", help="print a model the server holds")
@@ -284,6 +336,8 @@ def main(argv=None):
                 return run_equilibrium(client, args, args.command == "jacobian")
             if args.command == "plan":
                 return run_plan(client, args)
+            if args.command == "calibrate":
+                return run_calibrate(client, args)
             if args.command == "put-model":
                 model = read_model(args.model)
                 if isinstance(model, str):

@@ -166,6 +166,17 @@ class Client:
         _set_model(request, model)
         return list(self.stub.EquilibriumBatch(request, timeout=self._timeout(timeout), metadata=self.metadata).results)
 
+    def calibrate(self, model, observations, fit=(), noise=0.0, loss="", timeout=None):
+        """Calibrate (calibration.md): observations are (currents, tip) or (currents, tip, sigma)
+        tuples, in order; returns the CalibrateResponse (fitted model and report)."""
+        obs = []
+        for o in observations:
+            sigma = o[2] if len(o) > 2 else 0.0
+            obs.append(pb.Observation(currents=list(o[0]), tip=list(o[1]), sigma=sigma))
+        request = pb.CalibrateRequest(observations=obs, fit=list(fit), noise=noise, loss=loss)
+        _set_model(request, model)
+        return self.stub.Calibrate(request, timeout=self._timeout(timeout), metadata=self.metadata)
+
     def health(self, service="", timeout=None):
         """grpc.health.v1 status name of `service` ("" for the whole server): "SERVING", ..."""
         stub = health_pb2_grpc.HealthStub(self.channel)
