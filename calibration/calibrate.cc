@@ -495,6 +495,12 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
     if (res.identifiable[j]) free.push_back(j);
   }
   const int F = static_cast<int>(free.size());
+  if (3 * n_in + params.num_prior_residuals() <= F) {
+    // Nearly everything down-weighted: the covariance of all observations, and say so.
+    std::fill(inlier.begin(), inlier.end(), true);
+    n_in = static_cast<int>(obs.size());
+    res.message = "most observations are down-weighted: the model does not fit these data; ";
+  }
   const MatrixXd Js = ScaledJacobian(params, sim, obs, inlier);
   MatrixXd Jf(Js.rows(), F);
   for (int k = 0; k < F; ++k) Jf.col(k) = Js.col(free[k]);
@@ -511,7 +517,7 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
   res.residual_scale = dof > 0 ? std::sqrt(chi2 / dof) : 1.0;
   res.standard_error = VectorXd::Zero(P);
   res.correlation = MatrixXd::Identity(F, F);
-  if (F > 0) {
+  if (F > 0 && Jf.rows() > 0) {
     Eigen::JacobiSVD<MatrixXd> svd(Jf, Eigen::ComputeThinV);
     const VectorXd s = svd.singularValues();
     VectorXd inv = VectorXd::Zero(s.size());
@@ -533,7 +539,7 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
   int down = 0;
   for (bool d : res.down_weighted) down += d;
   std::ostringstream msg;
-  msg << "fitted " << F << " of " << P << " parameters to " << obs.size() << " observations ("
+  msg << res.message << "fitted " << F << " of " << P << " parameters to " << obs.size() << " observations ("
       << std::count(sim.in_contact.begin(), sim.in_contact.end(), true) << " in contact); " << down
       << " down-weighted; " << (P - F) << " not identifiable";
   res.message = msg.str();

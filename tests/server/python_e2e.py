@@ -10,6 +10,7 @@ from scripts/make-certs.sh).
 
 import argparse
 import json
+import math
 import os
 import shutil
 import signal
@@ -128,6 +129,34 @@ class PythonEndToEnd(unittest.TestCase):
                 self.assertEqual(got.returncode, 2, got.stderr)
                 self.assertEqual(self.cli(*args).returncode, 2)
                 self.assertIn(words, got.stderr)
+
+    def test_calibrate_answers_as_cathplan(self):
+        plan = os.path.join(self.tmp, "plan.csv")
+        self.assertEqual(self.cli("design-experiment", "paper-catheter", "--fit", "surface,stiffness",
+                                  "--count", "10", "--out", plan).returncode, 0)
+        with open(plan) as f:
+            currents = [[float(x) for x in line.split(",")] for line in f.read().split()[1:]]
+        # The nominal catheter's own tips, offset by a millimetre along z.
+        results = self.client.equilibrium_batch("paper-catheter", currents, warm_start=True)
+        obs = os.path.join(self.tmp, "obs.csv")
+        with open(obs, "w") as f:
+            f.write("u1,u2,u3,u4,u5,u6,x,y,z\n")
+            for u, r in zip(currents, results):
+                tip = list(r.tip)
+                tip[2] += 1e-3 + 1e-5 * math.sin(len(f.name) + sum(u))
+                f.write(",".join(repr(v) for v in u + tip) + "\n")
+        args = ["calibrate", "paper-catheter", "--observations", obs, "--fit", "surface,stiffness"]
+        expected, got = self.cli(*args), self.py_cli(*args)
+        self.assertEqual(expected.returncode, 0, expected.stderr)
+        self.assertEqual(got.returncode, 0, got.stderr)
+        e, g = json.loads(expected.stdout), json.loads(got.stdout)
+        for pe, pg in zip(e["parameters"], g["parameters"]):
+            self.assertEqual(pe["name"], pg["name"])
+            self.assertAlmostEqual(pe["value"], pg["value"], delta=1e-9 * (1 + abs(pe["value"])))
+        self.assertLess(g["rms_after"], g["rms_before"])
+        bad = self.py_cli("calibrate", "paper-catheter", "--observations", obs, "--fit", "stifness")
+        self.assertEqual(bad.returncode, 2, bad.stderr)
+        self.assertIn("unknown group 'stifness'", bad.stderr)
 
     def test_every_rpc(self):
         c = self.client
