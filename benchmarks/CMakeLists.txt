@@ -15,3 +15,8 @@ target_link_libraries(cathplan_bench_planner PRIVATE cathplan::planner benchmark
 add_executable(cathplan_bench_mesh mesh_bench.cc)
 cathplan_target(cathplan_bench_mesh)
 target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::benchmark)
+
+# Calibration: a fit at n = 9 from 50 observations; the IFT derivatives' cost.
+add_executable(cathplan_bench_calibration calibration_bench.cc)
+cathplan_target(cathplan_bench_calibration)
+target_link_libraries(cathplan_bench_calibration PRIVATE cathplan::calibration benchmark::benchmark)
