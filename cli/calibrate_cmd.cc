@@ -33,16 +33,17 @@ bool PlotResiduals(const CalibrationResult& r, const std::string& path, std::str
         << (r.down_weighted[i] ? 1e3 * r.residual_after[i].norm() : -1.0) << "\n";
     }
   }
+  const std::string data = (dir / "res.dat").string();
   const bool png = path.size() > 4 && path.substr(path.size() - 4) == ".png";
   std::ostringstream s;
-  s << "set terminal " << (png ? "pngcairo size 900,500" : "svg size 900,500") << "\n"
+  s << "set terminal " << (png ? "png size 900,500 noenhanced" : "svg size 900,500 noenhanced background rgb 'white'") << "\n"
     << "set output '" << path << "'\n"
     << "set title 'calibration residuals |predicted - measured| (rms " << 1e3 * r.rms_before << " mm before, "
     << 1e3 * r.rms_after << " mm after)'\n"
     << "set xlabel 'observation'\nset ylabel 'mm'\nset logscale y\nset key top right\n"
-    << "plot 'res.dat' using 1:2 with points pt 7 ps 0.6 title 'nominal model', "
-    << "'res.dat' using 1:3 with points pt 7 ps 0.6 title 'fitted model', "
-    << "'res.dat' using 1:($4 > 0 ? $4 : 1/0) with points pt 6 ps 1.5 lc rgb 'red' title 'down-weighted'\n";
+    << "plot '" << data << "' using 1:2 with points pt 7 ps 0.6 title 'nominal model', "
+    << "'" << data << "' using 1:3 with points pt 7 ps 0.6 title 'fitted model', "
+    << "'" << data << "' using 1:($4 > 0 ? $4 : 1/0) with points pt 6 ps 1.5 lc rgb 'red' title 'down-weighted'\n";
   return RunGnuplot(dir, s.str(), why);
 }
 

@@ -265,6 +265,8 @@ assert d['rms_after'] < 1.5e-4 and d['rms_before'] > 3 * d['rms_after'], (d['rms
 assert abs(b['value'] - 0.85) < 3 * b['standard_error'], b
 assert abs(o['value'] - 0.001) < 3 * o['standard_error'], o
 assert d['observations'] == 24"
+run calibrate paper-catheter --observations "$TMP/obs.csv" --fit surface --out "$TMP/fitted2.json" --plot "$TMP/res.svg"
+if [ "$RC" -eq 0 ] && grep -q "<svg" "$TMP/res.svg" && grep -q "fitted model" "$TMP/res.svg"; then pass "calibrate --plot draws the residuals"; else fail "calibrate --plot" "exit $RC or no SVG"; fi
 run equilibrium "$TMP/fitted.json" --currents=0.05,-0.05,0,0.05,-0.05,0.02
 expect_ok "the fitted model is a complete model file" "assert d['status'] == 'STATUS_OK'"
 run calibrate paper-catheter --observations "$TMP/obs.csv" --fit stifness
