@@ -376,6 +376,12 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   v1::EquilibriumBatch batch;
   v1::EquilibriumBatchRequest batch_request;
   batch_request.set_model_id("paper-catheter");
+  v1::CalibrateRequest calibrate_request;
+  calibrate_request.set_model_id("paper-catheter");
+  v1::Observation* observation = calibrate_request.add_observations();
+  for (double u : PressedCurrents()) observation->add_currents(u);
+  for (int k = 0; k < 3; ++k) observation->add_tip(0.0);
+  v1::CalibrateResponse calibrated;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
       admin->Jacobian(client::ModelRef::Id("paper-catheter"), PressedCurrents(), &jacobians, kCall),
@@ -383,8 +389,9 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->PutModel(CatheterVariant(2), &id, kCall),
       admin->GetModel("paper-catheter", &model, kCall),
       admin->EquilibriumBatch(batch_request, &batch, kCall),
+      admin->Calibrate(calibrate_request, &calibrated, kCall),
   };
-  ASSERT_EQ(service->method_count(), 6) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 7) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();
