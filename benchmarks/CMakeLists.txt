@@ -20,3 +20,8 @@ target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::bench
 add_executable(cathplan_bench_calibration calibration_bench.cc)
 cathplan_target(cathplan_bench_calibration)
 target_link_libraries(cathplan_bench_calibration PRIVATE cathplan::calibration benchmark::benchmark)
+
+# Closed-loop tracking: a control step against a planner step, the receding-horizon solve.
+add_executable(cathplan_bench_tracking tracking_bench.cc)
+cathplan_target(cathplan_bench_tracking)
+target_link_libraries(cathplan_bench_tracking PRIVATE cathplan::tracking benchmark::benchmark)
