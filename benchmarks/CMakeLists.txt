@@ -16,6 +16,11 @@ add_executable(cathplan_bench_mesh mesh_bench.cc)
 cathplan_target(cathplan_bench_mesh)
 target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::benchmark)
 
+# Calibration: a fit at n = 9 from 50 observations; the IFT derivatives' cost.
+add_executable(cathplan_bench_calibration calibration_bench.cc)
+cathplan_target(cathplan_bench_calibration)
+target_link_libraries(cathplan_bench_calibration PRIVATE cathplan::calibration benchmark::benchmark)
+
 # Closed-loop tracking: a control step against a planner step, the receding-horizon solve.
 add_executable(cathplan_bench_tracking tracking_bench.cc)
 cathplan_target(cathplan_bench_tracking)
