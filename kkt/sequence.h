@@ -32,6 +32,7 @@
 // has no history) or from set_state() (an earlier answer, `--previous`).
 #pragma once
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -90,6 +91,7 @@ struct StepStats {
   int inner_iterations = 0;     // Newton / Ipopt iterations summed
   int inner_solves = 0;
   int mode_rounds = 0;          // stick test -> slip step rounds
+  int pinned_iterations = 0;    // Newton iterations of the pinned stick test (0: not used)
   double seconds = 0.0;
 };
 
@@ -124,7 +126,7 @@ class SequenceSolver {
   SequenceOptions options_;
   SequenceState state_;
   StepStats stats_;
-  Impl* impl_;
+  std::unique_ptr<Impl> impl_;
 };
 
 /// The sticking/sliding of a result in words, for messages: "tip sticks (ratio 0.12)".

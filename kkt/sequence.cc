@@ -1,0 +1,550 @@
+#include "kkt/sequence.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <iostream>
+#include <sstream>
+
+#include <Eigen/LU>
+
+#include "solver/backends.h"
+
+namespace cathplan {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using Tangent = Eigen::Matrix<double, 3, 2>;
+
+enum class Mode { kFree, kStick, kSlip };
+
+// An orthonormal tangent basis [t1 t2] of the surface at x (t1 x t2 = free normal): t1 from
+// the chart's first axis when there is one, else the coordinate axis most nearly tangent.
+Tangent TangentBasis(const Model& model, const Vec3& x) {
+  const Vec3 n = model.surface->FreeNormal(x);
+  Vec3 e;
+  if (model.chart) {
+    e = model.chart->e1;
+  } else {
+    int i = 0;
+    n.cwiseAbs().minCoeff(&i);
+    e = Vec3::Unit(i);
+  }
+  Vec3 t1 = e - n * n.dot(e);
+  if (t1.norm() < 1e-6) {  // the chart axis is along the normal here
+    int i = 0;
+    n.cwiseAbs().minCoeff(&i);
+    t1 = Vec3::Unit(i) - n * n(i);
+  }
+  t1.normalize();
+  Tangent T;
+  T.col(0) = t1;
+  T.col(1) = n.cross(t1);
+  return T;
+}
+
+// The tangent basis at x transported from T at x_prev by the least rotation taking one
+// normal to the other: the direction of slip measured in T_prev is applied along T.
+Tangent Transport(const Model& model, const Tangent& T_prev, const Vec3& x) {
+  const Vec3 n0 = T_prev.col(0).cross(T_prev.col(1));
+  const Vec3 n1 = model.surface->FreeNormal(x);
+  const Eigen::Quaterniond q = Eigen::Quaterniond::FromTwoVectors(n0, n1);
+  return q.toRotationMatrix() * T_prev;
+}
+
+// The stick test by Newton on the pinned problem (dense KKT): every contact of `pinned`
+// held at its point x (three equalities; its multiplier nu is the whole contact force, the
+// force on the catheter -nu), every contact of `held` on the surface (h = 0, multiplier
+// lambda). From theta, where the pinned points are at x. The Hessian of nu^T q is that of
+// a point force -nu at q (kinematics.h), so the Lagrangian's is Hessian() of the model with
+// those forces. Returns the number of iterations, or -1 when it does not converge.
+int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
+                const std::vector<Vec3>& x, const std::vector<int>& held, VectorXd& theta,
+                std::vector<Vec3>* force, VectorXd* lambda_held) {
+  const int N = model.num_dofs(), p = static_cast<int>(pinned.size());
+  const int h = static_cast<int>(held.size()), c = 3 * p + h;
+  Model m = model;
+  const int base = static_cast<int>(m.forces.size());
+  for (int k : pinned) {
+    PointForce pf;
+    pf.link = model.contacts[k].link;
+    pf.distance = model.contacts[k].distance;
+    m.forces.push_back(pf);
+  }
+  Data data(m);
+  VectorXd nu = VectorXd::Zero(3 * p), lam = VectorXd::Zero(h), g(N), r(N + c);
+  VectorXd lambda_full = VectorXd::Zero(m.num_contacts());
+  MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A;
+  double first = -1.0;
+  for (int it = 0; it < 30; ++it) {
+    for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
+    for (int j = 0; j < h; ++j) lambda_full[held[j]] = lam[j];
+    ForwardKinematics(m, theta, data);
+    ComputeLagrangianLoads(m, u, lambda_full, data);
+    Gradient(m, data, g);
+    Hessian(m, data, H);
+    ContactGradients(m, data, held, &A);
+    for (int i = 0; i < p; ++i) {
+      ContactPointJacobian(m, data, pinned[i], Jq);
+      C.middleCols(3 * i, 3) = Jq.transpose();
+      r.segment<3>(N + 3 * i) = data.contact_point[pinned[i]] - x[i];
+    }
+    if (h > 0) C.rightCols(h) = A;
+    for (int j = 0; j < h; ++j) r[N + 3 * p + j] = ContactFunction(m, data, held[j]);
+    r.head(N) = g;
+    const double size = r.norm();
+    if (first < 0.0) first = size;
+    K.setZero();
+    K.topLeftCorner(N, N) = H;
+    K.topRightCorner(N, c) = C;
+    K.bottomLeftCorner(c, N) = C.transpose();
+    const Eigen::PartialPivLU<MatrixXd> lu(K);
+    VectorXd d = lu.solve(-r);
+    if (!d.allFinite()) return -1;
+    const double dn = d.head(N).norm();
+    if (dn > 0.3) d *= 0.3 / dn;  // a trust region on the angles (rad)
+    theta += d.head(N);
+    nu += d.segment(N, 3 * p);
+    lam += d.tail(h);
+    if (dn <= 1e-13 * (1.0 + theta.norm())) {
+      force->resize(p);
+      for (int i = 0; i < p; ++i) (*force)[i] = -nu.segment<3>(3 * i);
+      *lambda_held = lam;
+      return it + 1;
+    }
+  }
+  return -1;
+}
+
+}  // namespace
+
+struct SequenceSolver::Impl {
+  Impl(const Model& model, KktBackend backend)
+      : work(model), ws(model, backend), kkt(model, backend), data(model) {}
+  Model work;  // the model with one point force per frictional contact appended
+  NewtonWorkspace ws;
+  KktSystem kkt;
+  Data data;
+};
+
+SequenceSolver::SequenceSolver(const Model& model, const SequenceOptions& options)
+    : model_(model), options_(options), impl_(std::make_unique<Impl>(model, options.kkt)) {}
+
+SequenceSolver::~SequenceSolver() = default;
+
+SequenceState SequenceSolver::StateFromResult(const EquilibriumResult& r) {
+  SequenceState s;
+  s.theta = r.theta;
+  s.lambda = r.lambda();
+  s.contacts.resize(r.contacts.size());
+  for (size_t k = 0; k < r.contacts.size(); ++k) {
+    const ContactState& c = r.contacts[k];
+    ContactHistory& h = s.contacts[k];
+    h.in_contact = c.in_contact;
+    h.point = c.position;
+    h.force = c.force;
+    h.tangential = c.tangential;
+    h.sticking = c.sticking;
+  }
+  return s;
+}
+
+namespace {
+
+// The inner solve of every step: the planner's order of warm starts (the first-order guess
+// by Newton, Newton from the previous point, Ipopt from it), or Ipopt alone.
+EquilibriumResult InnerSolve(const Model& model, const VectorXd& u, const VectorXd& theta0,
+                             const VectorXd& lambda0, const StepGuess* guess,
+                             const SequenceOptions& options, NewtonWorkspace& ws, int* solves) {
+  EquilibriumOptions eq = options.equilibrium;
+  const WarmStart warm{lambda0.size() > 0 && lambda0.maxCoeff() > 0.0, lambda0};
+  if (options.backend == SequenceBackend::kIpopt) {
+    ++*solves;
+    eq.solver = SolverKind::kIpopt;
+    return SolveWithIpopt(model, u, theta0, eq, warm);
+  }
+  EquilibriumResult r;
+  if (guess) {
+    ++*solves;
+    r = SolveWithNewton(model, u, guess->theta, guess->lambda, eq, ws);
+  }
+  if (!r.is_success()) {
+    ++*solves;
+    r = SolveWithNewton(model, u, theta0, lambda0, eq, ws);
+  }
+  if (!r.is_success()) {
+    ++*solves;
+    r = SolveWithIpopt(model, u, theta0, eq, warm);
+  }
+  return r;
+}
+
+}  // namespace
+
+EquilibriumResult SequenceSolver::Start(const VectorXd& u, const VectorXd& start) {
+  const auto t0 = Clock::now();
+  stats_ = StepStats();
+  const VectorXd theta0 = start.size() > 0 ? start : VectorXd::Zero(model_.num_dofs());
+  EquilibriumResult r;
+  std::string why;
+  if (!options_.equilibrium.IsValid(&why) || !CheckEquilibriumInput(model_, u, theta0, &why)) {
+    r.status = Status::kInvalidRequest;
+    r.message = why;
+    return r;
+  }
+  r = InnerSolve(model_, u, theta0, VectorXd::Zero(model_.num_contacts()), nullptr, options_,
+                 impl_->ws, &stats_.inner_solves);
+  stats_.inner_iterations = r.iterations;
+  if (r.is_success()) state_ = StateFromResult(r);
+  stats_.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  return r;
+}
+
+EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess) {
+  if (state_.empty()) return Start(u);
+  const auto t0 = Clock::now();
+  stats_ = StepStats();
+  const Model& model = model_;
+  const int m = model.num_contacts();
+  const int N = model.num_dofs();
+  EquilibriumResult r;
+  std::string why;
+  if (!options_.equilibrium.IsValid(&why) || !CheckEquilibriumInput(model, u, state_.theta, &why)) {
+    r.status = Status::kInvalidRequest;
+    r.message = why;
+    return r;
+  }
+  if (guess && (guess->theta.size() != N || !guess->theta.allFinite())) guess = nullptr;
+  const VectorXd lambda_prev =
+      state_.lambda.size() == m ? state_.lambda : VectorXd::Zero(m);
+
+  // The contacts with history.
+  std::vector<int> F;
+  if (model.friction.enabled() && model.has_surface() &&
+      static_cast<int>(state_.contacts.size()) == m) {
+    for (int k = 0; k < m; ++k) {
+      if (state_.contacts[k].in_contact && model.contacts[k].link > 0) F.push_back(k);
+    }
+  }
+  auto finish = [&](EquilibriumResult res) {
+    stats_.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    if (res.is_success()) state_ = StateFromResult(res);
+    return res;
+  };
+  if (F.empty()) {
+    // Frictionless: exactly today's solve.
+    r = InnerSolve(model, u, state_.theta, lambda_prev, guess, options_, impl_->ws,
+                   &stats_.inner_solves);
+    stats_.inner_iterations = r.iterations;
+    return finish(r);
+  }
+  stats_.frictional = true;
+
+  const int f = static_cast<int>(F.size());
+  const double mu_s = model.friction.mu_s, mu_k = model.friction.mu_k;
+  const double L = model.length();
+  const double eps = 1e-12 * L;
+  std::vector<Mode> mode(f, Mode::kStick);
+  std::vector<Tangent> T_prev(f);
+  std::vector<Vec3> x_prev(f);
+  VectorXd z = VectorXd::Zero(2 * f);  // tangential forces in T_prev's coordinates
+  for (int c = 0; c < f; ++c) {
+    x_prev[c] = state_.contacts[F[c]].point;
+    T_prev[c] = TangentBasis(model, x_prev[c]);
+    z.segment<2>(2 * c) = T_prev[c].transpose() * state_.contacts[F[c]].tangential;
+  }
+  // The model may change between steps (a tracking run's loads): copied at every step.
+  Model& work = impl_->work;
+  work = model;
+  const int base_forces = static_cast<int>(model.forces.size());
+  for (int c = 0; c < f; ++c) {
+    PointForce pf;
+    pf.link = model.contacts[F[c]].link;
+    pf.distance = model.contacts[F[c]].distance;
+    work.forces.push_back(pf);
+  }
+  std::vector<Tangent> T_now = T_prev;
+  VectorXd theta_warm = state_.theta, lambda_warm = lambda_prev;
+
+  // One inner solve at friction coordinates zz; the residual of the friction conditions.
+  EquilibriumResult inner;
+  auto solve_at = [&](const VectorXd& zz, const StepGuess* g) {
+    for (int c = 0; c < f; ++c) {
+      work.forces[base_forces + c].force =
+          mode[c] == Mode::kFree ? Vec3::Zero() : Vec3(T_now[c] * zz.segment<2>(2 * c));
+    }
+    inner = InnerSolve(work, u, theta_warm, lambda_warm, g, options_, impl_->ws,
+                       &stats_.inner_solves);
+    stats_.inner_iterations += inner.iterations;
+    return inner.is_success();
+  };
+  auto residual = [&](const EquilibriumResult& res, const VectorXd& zz, VectorXd* out) {
+    out->setZero(2 * f);
+    for (int c = 0; c < f; ++c) {
+      const ContactState& st = res.contacts[F[c]];
+      const Eigen::Vector2d d = T_prev[c].transpose() * (st.position - x_prev[c]);
+      if (mode[c] == Mode::kStick) {
+        out->segment<2>(2 * c) = d;
+      } else if (mode[c] == Mode::kSlip) {
+        out->segment<2>(2 * c) =
+            zz.segment<2>(2 * c) + mu_k * st.force * d / std::sqrt(d.squaredNorm() + eps * eps);
+      } else {
+        out->segment<2>(2 * c) = zz.segment<2>(2 * c);
+      }
+    }
+  };
+  // (A loose test, 1e3 times the tolerance, accepts a point where the inner solver's
+  // accuracy stops the iteration: Ipopt's.)
+  auto converged = [&](const EquilibriumResult& res, const VectorXd& res_vec, double loose = 1.0) {
+    for (int c = 0; c < f; ++c) {
+      const double rn = res_vec.segment<2>(2 * c).norm();
+      if (mode[c] == Mode::kStick && rn > loose * options_.friction_tolerance * L) return false;
+      if (mode[c] == Mode::kSlip &&
+          rn > loose * options_.friction_tolerance * std::max(1e-300, mu_k * res.contacts[F[c]].force) * 1e2)
+        return false;
+    }
+    return true;
+  };
+  // d residual / dz from the KKT system at the inner solution.
+  auto jacobian = [&](const EquilibriumResult& res, MatrixXd* Jz) {
+    Data& data = impl_->data;
+    ForwardKinematics(work, res.theta, data);
+    const std::vector<int> act = IndependentContacts(work, data, res.active_contacts());
+    const int a = static_cast<int>(act.size());
+    ComputeLagrangianLoads(work, u, res.lambda(), data);
+    if (!impl_->kkt.Factorize(work, data, act)) return false;
+    MatrixXd rhs = MatrixXd::Zero(N + a, 2 * f);
+    std::vector<MatrixXd> Jq(f, MatrixXd(3, N));
+    for (int c = 0; c < f; ++c) {
+      ContactPointJacobian(work, data, F[c], Jq[c]);
+      rhs.block(0, 2 * c, N, 2) = Jq[c].transpose() * T_now[c];
+    }
+    MatrixXd sol;
+    impl_->kkt.Solve(rhs, &sol);
+    Jz->setZero(2 * f, 2 * f);
+    for (int c = 0; c < f; ++c) {
+      const ContactState& st = res.contacts[F[c]];
+      const MatrixXd dd = T_prev[c].transpose() * Jq[c] * sol.topRows(N);  // 2 x 2f
+      if (mode[c] == Mode::kStick) {
+        Jz->middleRows(2 * c, 2) = dd;
+      } else if (mode[c] == Mode::kSlip) {
+        const Eigen::Vector2d d = T_prev[c].transpose() * (st.position - x_prev[c]);
+        const double s2 = d.squaredNorm() + eps * eps, s = std::sqrt(s2);
+        const Eigen::Matrix2d Ds = (Eigen::Matrix2d::Identity() * s2 - d * d.transpose()) / (s2 * s);
+        Eigen::RowVectorXd dlam = Eigen::RowVectorXd::Zero(2 * f);
+        const auto it = std::find(act.begin(), act.end(), F[c]);
+        if (it != act.end()) dlam = sol.row(N + (it - act.begin()));
+        Jz->middleRows(2 * c, 2) = mu_k * (d / s) * dlam + mu_k * st.force * Ds * dd;
+        Jz->block(2 * c, 2 * c, 2, 2) += Eigen::Matrix2d::Identity();
+      } else {
+        Jz->block(2 * c, 2 * c, 2, 2) = Eigen::Matrix2d::Identity();
+      }
+    }
+    return true;
+  };
+
+  // The outer Newton iteration for the current modes.
+  auto solve_modes = [&](std::string* fail) {
+    VectorXd res_vec, step, res_trial;
+    MatrixXd Jz;
+    if (!solve_at(z, guess)) {
+      *fail = "the equilibrium with the friction forces failed: " + inner.message;
+      return false;
+    }
+    for (int iter = 0;; ++iter) {
+      // The friction forces act along the tangent plane at the point reached: where it
+      // has turned, the same z is re-solved along it (so that the residual is of one map).
+      double turned = 0.0;
+      for (int c = 0; c < f; ++c) {
+        const Tangent Tn = Transport(model, T_prev[c], inner.contacts[F[c]].position);
+        turned = std::max(turned, (Tn - T_now[c]).norm());
+        T_now[c] = Tn;
+      }
+      if (turned > 1e-9) {
+        theta_warm = inner.theta;
+        lambda_warm = inner.lambda();
+        if (!solve_at(z, nullptr)) {
+          *fail = "the equilibrium with the friction forces failed: " + inner.message;
+          return false;
+        }
+      }
+      residual(inner, z, &res_vec);
+      if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) {
+        std::cerr << "friction iter " << iter << " |r| " << res_vec.norm() << " z " << z.transpose()
+                  << " inner it " << inner.iterations << "\n";
+      }
+      if (converged(inner, res_vec)) return true;
+      if (iter >= options_.max_friction_iterations) {
+        *fail = "the friction iteration did not converge in " +
+                std::to_string(options_.max_friction_iterations) + " iterations";
+        return false;
+      }
+      ++stats_.friction_iterations;
+      if (!jacobian(inner, &Jz)) {
+        *fail = "singular KKT matrix in the friction iteration";
+        return false;
+      }
+      const Eigen::PartialPivLU<MatrixXd> lu(Jz);
+      step = -lu.solve(res_vec);
+      if (!step.allFinite()) {
+        *fail = "singular friction Jacobian";
+        return false;
+      }
+      // Natural monotonicity (Deuflhard): accept the first step along which the Newton
+      // correction of the old Jacobian shrinks.
+      const double size0 = step.norm();
+      theta_warm = inner.theta;
+      lambda_warm = inner.lambda();
+      const EquilibriumResult before = inner;
+      double alpha = 1.0;
+      bool accepted = false;
+      for (int h = 0; h < 12; ++h, alpha *= 0.5) {
+        const VectorXd zt = z + alpha * step;
+        if (solve_at(zt, nullptr)) {
+          residual(inner, zt, &res_trial);
+          const double size1 = lu.solve(res_trial).norm();
+          if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) {
+            std::cerr << "  alpha " << alpha << " size0 " << size0 << " size1 " << size1 << " |r| "
+                      << res_trial.norm() << "\n";
+          }
+          if (size1 <= (1.0 - 0.25 * alpha) * size0 || size0 <= 1e-14 * (z.norm() + 1e-300) ||
+              converged(inner, res_trial)) {
+            z = zt;
+            accepted = true;
+            break;
+          }
+        }
+      }
+      if (!accepted) {
+        inner = before;
+        // Round-off floor: the step is below what the residual can resolve.
+        residual(inner, z, &res_vec);
+        if (converged(inner, res_vec, 1e3)) return true;
+        *fail = "the friction iteration stalled (no step reduces the residual)";
+        return false;
+      }
+      theta_warm = inner.theta;
+      lambda_warm = inner.lambda();
+    }
+  };
+
+  // Stick test, then slip steps for the contacts outside the cone; contacts that lift off
+  // drop out.
+  std::string fail;
+  bool ok = false;
+  // The stick test first by Newton on the pinned problem, the contacts without friction
+  // held on the surface; when it converges to a point that the contacts admit (forces
+  // pressing, nothing penetrating), its reactions decide stick or slip and start the
+  // outer iteration where the stuck contacts already balance. Otherwise the outer
+  // iteration does the stick test itself.
+  bool pinned_start = false;
+  {
+    std::vector<int> held;
+    for (int k = 0; k < m; ++k) {
+      if (state_.contacts.size() == static_cast<size_t>(m) && state_.contacts[k].in_contact &&
+          model.contacts[k].link > 0 && std::find(F.begin(), F.end(), k) == F.end()) {
+        held.push_back(k);
+      }
+    }
+    VectorXd theta_pin = state_.theta, lambda_held;
+    std::vector<Vec3> reaction;
+    const int its = PinnedSolve(model, u, F, x_prev, held, theta_pin, &reaction, &lambda_held);
+    if (its >= 0 && (lambda_held.size() == 0 || lambda_held.minCoeff() >= 0.0)) {
+      stats_.pinned_iterations = its;
+      Data& data = impl_->data;
+      ForwardKinematics(model, theta_pin, data);
+      bool admissible = true;
+      for (int k = 0; k < m && admissible; ++k) {
+        if (std::find(F.begin(), F.end(), k) == F.end() &&
+            std::find(held.begin(), held.end(), k) == held.end() &&
+            ContactFunction(model, data, k) > kContactTolerance) {
+          admissible = false;
+        }
+      }
+      if (admissible) {
+        pinned_start = true;
+        theta_warm = theta_pin;
+        lambda_warm = VectorXd::Zero(m);
+        for (size_t j = 0; j < held.size(); ++j) lambda_warm[held[j]] = lambda_held[j];
+        for (int c = 0; c < f; ++c) {
+          const Vec3 n = model.surface->FreeNormal(x_prev[c]);
+          const double fn = n.dot(reaction[c]);
+          const Vec3 ft = reaction[c] - n * fn;
+          z.segment<2>(2 * c) = T_prev[c].transpose() * ft;
+          lambda_warm[F[c]] = std::max(0.0, fn);
+          if (fn <= 0.0) {
+            mode[c] = Mode::kFree;
+            z.segment<2>(2 * c).setZero();
+          } else if (ft.norm() > mu_s * fn) {
+            mode[c] = Mode::kSlip;
+            z.segment<2>(2 * c) *= mu_k * fn / ft.norm();
+          }
+        }
+      }
+    }
+  }
+  for (int round = 0; round < 2 * f + 2; ++round) {
+    ++stats_.mode_rounds;
+    if (!(pinned_start && round == 0)) {
+      theta_warm = state_.theta;
+      lambda_warm = lambda_prev;
+    }
+    ok = solve_modes(&fail);
+    if (!ok) break;
+    bool changed = false;
+    for (int c = 0; c < f; ++c) {
+      const ContactState& st = inner.contacts[F[c]];
+      const double ft = z.segment<2>(2 * c).norm();
+      if (mode[c] != Mode::kFree && (!st.in_contact || st.force <= 0.0)) {
+        mode[c] = Mode::kFree;
+        z.segment<2>(2 * c).setZero();
+        changed = true;
+      } else if (mode[c] == Mode::kStick && ft > mu_s * st.force) {
+        mode[c] = Mode::kSlip;
+        // Start the slip step at the kinetic cone along the stuck force.
+        z.segment<2>(2 * c) *= mu_k * st.force / ft;
+        changed = true;
+      }
+    }
+    if (!changed) break;
+  }
+  if (!ok) {
+    r = inner;
+    if (r.is_success()) r.status = Status::kNotConverged;
+    r.message = "friction: " + fail;
+    stats_.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    return r;
+  }
+  r = inner;
+  // What the result reports is of the catheter: the energy without the friction forces'
+  // potential; every contact's tangential force and whether it sticks.
+  ForwardKinematics(model, r.theta, impl_->data);
+  r.energy = Energy(model, u, impl_->data);
+  for (int c = 0; c < f; ++c) {
+    ContactState& st = r.contacts[F[c]];
+    if (mode[c] == Mode::kFree) continue;
+    st.tangential = T_now[c] * z.segment<2>(2 * c);
+    st.sticking = mode[c] == Mode::kStick;
+    if (st.sticking) {
+      ++stats_.stick_contacts;
+    } else {
+      ++stats_.slip_contacts;
+    }
+  }
+  return finish(r);
+}
+
+std::string DescribeFriction(const Model& model, const EquilibriumResult& result) {
+  std::ostringstream os;
+  for (size_t k = 0; k < result.contacts.size(); ++k) {
+    const ContactState& c = result.contacts[k];
+    if (!c.in_contact) continue;
+    const double ratio = c.force > 0.0 ? c.tangential.norm() / c.force : 0.0;
+    if (os.tellp() > 0) os << ", ";
+    os << model.contacts[k].name << (c.sticking ? " sticks" : " slides") << " (ratio " << ratio << ")";
+  }
+  return os.str();
+}
+
+}  // namespace cathplan
