@@ -1,4 +1,4 @@
 # The `cathplan` command line.
-add_executable(cathplan main.cc cli_common.cc)
+add_executable(cathplan main.cc cli_common.cc replay_command.cc)
 cathplan_target(cathplan)
 target_link_libraries(cathplan PRIVATE cathplan::planner cathplan::bench_harness cathplan::server CLI11::CLI11)

@@ -9,10 +9,12 @@
 
 #include "benchmarks/harness/bench_flags.h"
 #include "cli/cli_common.h"
+#include "cli/replay_command.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
 #include "planner/plan_output.h"
 #include "planner/planner.h"
+#include "planner/replay.h"
 #include "proto/json.h"
 #include "server/serve_flags.h"
 #include "server/server.h"
@@ -27,6 +29,7 @@ struct EquilibriumArgs {
   bool currents_given = false;
   std::string start;
   std::string solver = "default";
+  std::string previous;  // equilibrium only: an earlier answer's contact state
 };
 
 void AddEquilibriumFlags(CLI::App* cmd, EquilibriumArgs* a) {
@@ -63,7 +66,16 @@ Problem ReadProblem(const EquilibriumArgs& a, const CLI::App* cmd) {
 
 int RunEquilibrium(const EquilibriumArgs& a, const CLI::App* cmd) {
   Problem p = ReadProblem(a, cmd);
-  const EquilibriumResult r = SolveEquilibrium(p.model, p.u, p.start, p.options);
+  EquilibriumResult r;
+  if (!a.previous.empty()) {
+    // A step of a sequence: friction acts (contact.md § Friction).
+    r = EquilibriumAfter(p.model, p.u, ReadPrevious(a.previous, p.model),
+                         SequenceOptionsFor(p.options.solver));
+    if (r.status == Status::kInvalidRequest) throw BadInput("--previous: " + r.message);
+  } else {
+    r = SolveEquilibrium(p.model, p.u, p.start, p.options);
+    NoteFrictionless(p.model, &r);
+  }
   v1::Equilibrium out;
   ToProto(p.model, r, &out);
   std::cout << proto::PrintJson(out) << std::endl;
@@ -227,6 +239,8 @@ int Main(int argc, char** argv) {
   EquilibriumArgs eq_args;
   CLI::App* eq = app.add_subcommand("equilibrium", "quasistatic equilibrium of eq. (3)");
   AddEquilibriumFlags(eq, &eq_args);
+  eq->add_option("--previous", eq_args.previous,
+                 "an earlier Equilibrium JSON answer: continue its contact state (friction acts; its theta is the start)");
 
   EquilibriumArgs jac_args;
   CLI::App* jac = app.add_subcommand("jacobian", "the Jacobians J_k, J_q, tip and surface at the equilibrium");
@@ -250,6 +264,9 @@ int Main(int argc, char** argv) {
   plan->add_option("--out", plan_args.out, "write the Plan JSON here instead of standard output");
   plan->add_option("--csv", plan_args.csv, "write the steps as CSV");
   plan->add_option("--plot", plan_args.plot, "draw the plan (.svg or .png, with gnuplot)");
+
+  ReplayArgs replay_args;
+  CLI::App* replay = AddReplayCommand(&app, &replay_args);
 
   bench::BenchOptions bench_options;
   CLI::App* bench_cmd = app.add_subcommand("bench", "every equilibrium backend on a suite of problems: table, JSON, CSV, plots");
@@ -282,6 +299,7 @@ int Main(int argc, char** argv) {
     if (serve->parsed()) return server::RunServer(serve_options);
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
+    if (replay->parsed()) return RunReplay(replay_args);
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);
     if (plan->parsed()) {
       if (plan_args.trajectory.empty() && plan_args.via.empty()) {

@@ -7,7 +7,10 @@
 #include <iostream>
 #include <sstream>
 
+#include <Eigen/Eigenvalues>
 #include <Eigen/LU>
+#include <Eigen/QR>
+#include <limits>
 
 #include "solver/backends.h"
 
@@ -267,6 +270,11 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   std::vector<Tangent> T_now = T_prev;
   VectorXd theta_warm = state_.theta, lambda_warm = lambda_prev;
 
+  // The friction forces are dead loads to the inner solve, so its stability (on the
+  // surface's tangent space) is not the frictional equilibrium's: the inner solves skip it,
+  // and the result is checked below with the stuck points held.
+  SequenceOptions inner_options = options_;
+  inner_options.equilibrium.check_stability = false;
   // One inner solve at friction coordinates zz; the residual of the friction conditions.
   EquilibriumResult inner;
   auto solve_at = [&](const VectorXd& zz, const StepGuess* g) {
@@ -274,7 +282,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       work.forces[base_forces + c].force =
           mode[c] == Mode::kFree ? Vec3::Zero() : Vec3(T_now[c] * zz.segment<2>(2 * c));
     }
-    inner = InnerSolve(work, u, theta_warm, lambda_warm, g, options_, impl_->ws,
+    inner = InnerSolve(work, u, theta_warm, lambda_warm, g, inner_options, impl_->ws,
                        &stats_.inner_solves);
     stats_.inner_iterations += inner.iterations;
     return inner.is_success();
@@ -517,10 +525,55 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     return r;
   }
   r = inner;
+  r.frictional = true;
   // What the result reports is of the catheter: the energy without the friction forces'
   // potential; every contact's tangential force and whether it sticks.
   ForwardKinematics(model, r.theta, impl_->data);
   r.energy = Energy(model, u, impl_->data);
+  if (options_.equilibrium.check_stability) {
+    // Stability with the stuck points held: the Hessian of the Lagrangian (friction forces
+    // included) on the tangent space of every active contact and of the stuck points'
+    // tangential constraints.
+    Data& data = impl_->data;
+    ForwardKinematics(work, r.theta, data);
+    ComputeLagrangianLoads(work, u, r.lambda(), data);
+    MatrixXd H(N, N), A, Jq(3, N);
+    Hessian(work, data, H);
+    ContactGradients(work, data, r.active_contacts(), &A);
+    std::vector<VectorXd> cols;
+    for (int j = 0; j < A.cols(); ++j) cols.push_back(A.col(j));
+    for (int c = 0; c < f; ++c) {
+      if (mode[c] != Mode::kStick) continue;
+      ContactPointJacobian(work, data, F[c], Jq);
+      for (int e = 0; e < 2; ++e) cols.push_back(Jq.transpose() * T_now[c].col(e));
+    }
+    MatrixXd C(N, cols.size());
+    for (size_t j = 0; j < cols.size(); ++j) C.col(j) = cols[j];
+    double min_eig;
+    if (C.cols() == 0) {
+      min_eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(H, Eigen::EigenvaluesOnly).eigenvalues().minCoeff();
+    } else {
+      Eigen::ColPivHouseholderQR<MatrixXd> qr(C);
+      qr.setThreshold(1e-10);
+      const int rank = static_cast<int>(qr.rank());
+      if (rank >= N) {
+        min_eig = std::numeric_limits<double>::infinity();
+      } else {
+        const MatrixXd Q = qr.householderQ();
+        const MatrixXd Z = Q.rightCols(N - rank);
+        min_eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(Z.transpose() * H * Z, Eigen::EigenvaluesOnly)
+                      .eigenvalues()
+                      .minCoeff();
+      }
+    }
+    double k_min = std::numeric_limits<double>::infinity();
+    for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
+    r.stable = min_eig > 1e-10 * k_min;
+    if (!r.stable && r.status == Status::kOk) {
+      r.status = Status::kUnstable;
+      r.message = "friction: a stationary point that is not a minimum with the stuck points held (a saddle)";
+    }
+  }
   for (int c = 0; c < f; ++c) {
     ContactState& st = r.contacts[F[c]];
     if (mode[c] == Mode::kFree) continue;

@@ -12,6 +12,26 @@
 
 namespace cathplan {
 
+namespace {
+
+// As ToProto(Model, k, ContactState) but without the model: the name and the chart
+// coordinates come from the plan (names of the model's contact points are "tip" first).
+void ContactToProto(const PlanResult& plan, int k, const ContactState& c, v1::Contact* out) {
+  out->set_point(k < static_cast<int>(plan.contact_names.size()) ? plan.contact_names[k] : (k == 0 ? "tip" : "contact " + std::to_string(k)));
+  out->set_in_contact(c.in_contact);
+  out->set_force(c.force);
+  for (int i = 0; i < 3; ++i) out->add_tangential(c.tangential[i]);
+  out->set_sticking(c.sticking);
+  const double ft = c.tangential.norm();
+  out->set_ratio(c.force > 0.0 ? ft / c.force : 0.0);
+  out->set_slip_margin(plan.friction.mu_s * c.force - ft);
+  for (int i = 0; i < 3; ++i) out->add_position(c.position[i]);
+  out->set_gap(c.gap);
+  out->set_degenerate(c.degenerate);
+}
+
+}  // namespace
+
 void ToProto(const PlanResult& plan, v1::Plan* out) {
   out->Clear();
   out->set_status(ToProto(plan.status));
@@ -25,6 +45,9 @@ void ToProto(const PlanResult& plan, v1::Plan* out) {
     p->mutable_surface()->set_y2(s.surface[1]);
     // The approach phase heads for via point 0.
     p->set_via_index(static_cast<uint32_t>(std::max(0, s.via_index)));
+    for (size_t k = 0; k < s.contacts.size(); ++k) {
+      if (s.contacts[k].in_contact) ContactToProto(plan, static_cast<int>(k), s.contacts[k], p->add_contacts());
+    }
   }
   out->set_rms_error(plan.rms_error);
   out->set_max_error(plan.max_error);
@@ -37,12 +60,23 @@ std::string PlanCsv(const PlanResult& plan) {
   const int m = plan.steps.empty() ? 0 : static_cast<int>(plan.steps[0].currents.size());
   os << "step,via_index,in_contact,contact_force,y1,y2,tip_x,tip_y,tip_z";
   for (int k = 0; k < m; ++k) os << ",u_" << k + 1;
-  os << "\n";
+  os << ",sticking,ratio,slip_margin,tangential_x,tangential_y,tangential_z,contacts,sliding\n";
   for (size_t s = 0; s < plan.steps.size(); ++s) {
     const PlanStep& p = plan.steps[s];
     os << s << "," << p.via_index << "," << (p.in_contact ? 1 : 0) << "," << p.contact_force << ","
        << p.surface[0] << "," << p.surface[1] << "," << p.tip[0] << "," << p.tip[1] << "," << p.tip[2];
     for (int k = 0; k < m; ++k) os << "," << p.currents[k];
+    // The tip's friction, and how many contact points touch and how many of them slide.
+    const ContactState tip = p.contacts.empty() ? ContactState() : p.contacts[0];
+    const double ft = tip.tangential.norm();
+    int touching = 0, sliding = 0;
+    for (const ContactState& c : p.contacts) {
+      touching += c.in_contact;
+      sliding += c.in_contact && !c.sticking && c.tangential.squaredNorm() > 0.0;
+    }
+    os << "," << (tip.sticking ? 1 : 0) << "," << (tip.force > 0.0 ? ft / tip.force : 0.0) << ","
+       << (tip.in_contact ? plan.friction.mu_s * tip.force - ft : 0.0) << "," << tip.tangential[0]
+       << "," << tip.tangential[1] << "," << tip.tangential[2] << "," << touching << "," << sliding;
     os << "\n";
   }
   return os.str();

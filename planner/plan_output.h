@@ -11,7 +11,8 @@ namespace cathplan {
 
 void ToProto(const PlanResult& plan, v1::Plan* out);
 
-/// step,via_index,in_contact,contact_force,y1,y2,tip_x,tip_y,tip_z,u_1..u_3m
+/// step,via_index,in_contact,contact_force,y1,y2,tip_x,tip_y,tip_z,u_1..u_3m, then the tip's
+/// friction: sticking,ratio,slip_margin,tangential_x..z, and contacts (touching), sliding.
 std::string PlanCsv(const PlanResult& plan);
 
 /// Draws the desired path (the via polyline) against the simulated tip path on the

@@ -7,6 +7,7 @@
 #include <Eigen/LU>
 #include <Eigen/SVD>
 
+#include "kkt/sequence.h"
 #include "solver/backends.h"
 
 namespace cathplan {
@@ -199,6 +200,8 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                     const PlanCallback& callback) {
   const auto t0 = Clock::now();
   PlanResult plan;
+  plan.friction = model.friction;
+  for (const ContactPoint& c : model.contacts) plan.contact_names.push_back(c.name);
   auto finish = [&](Status status, const std::string& message) {
     plan.status = status;
     plan.message = message;
@@ -247,25 +250,31 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   KktSystem kkt(model, options.backend);
   Data data(model);
 
-  // simulate: the equilibrium at u, warm-started from the first-order prediction, then
-  // from the previous equilibrium, then Ipopt from it.
+  // simulate: a step of the sequence solver (kkt/sequence.h) from the previous
+  // equilibrium's contact state, warm-started from the first-order prediction, then from
+  // the previous equilibrium, then Ipopt from it (frictionless: exactly those solves).
+  SequenceOptions sequence_options;
+  sequence_options.equilibrium = eq_options;
+  sequence_options.kkt = options.backend;
+  SequenceSolver sequence(model, sequence_options);
   auto simulate = [&](const EquilibriumResult& prev, const Jacobians* J, const VectorXd& du,
                       const VectorXd& u) {
     const auto ts = Clock::now();
     EquilibriumResult r;
-    const VectorXd prev_lambda = prev.contacts.empty() ? VectorXd::Zero(model.num_contacts()) : prev.lambda();
-    if (J) {
-      const VectorXd predicted = prev.theta + J->dtheta_du * du;
-      VectorXd lambda = prev_lambda;
-      for (size_t c = 0; c < J->active.size(); ++c) {
-        lambda[J->active[c]] = std::max(0.0, lambda[J->active[c]] + J->dlambdas_du.row(c).dot(du));
+    if (prev.contacts.empty()) {
+      r = sequence.Start(u, prev.theta);
+    } else {
+      sequence.set_state(SequenceSolver::StateFromResult(prev));
+      StepGuess guess;
+      if (J) {
+        guess.theta = prev.theta + J->dtheta_du * du;
+        guess.lambda = prev.lambda();
+        for (size_t c = 0; c < J->active.size(); ++c) {
+          guess.lambda[J->active[c]] =
+              std::max(0.0, guess.lambda[J->active[c]] + J->dlambdas_du.row(c).dot(du));
+        }
       }
-      r = SolveWithNewton(model, u, predicted, lambda, eq_options, ws);
-    }
-    if (!r.is_success()) r = SolveWithNewton(model, u, prev.theta, prev_lambda, eq_options, ws);
-    if (!r.is_success()) {
-      WarmStart warm{prev_lambda.size() > 0 && prev_lambda.maxCoeff() > 0.0, prev_lambda};
-      r = SolveWithIpopt(model, u, prev.theta, eq_options, warm);
+      r = sequence.Step(u, J ? &guess : nullptr);
     }
     plan.simulate_seconds += Seconds(ts);
     return r;
@@ -292,6 +301,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     s.in_contact = eq.in_contact;
     s.contact_force = eq.contact_force;
     s.internal_motion = internal;
+    s.contacts = eq.contacts;
     plan.steps.push_back(std::move(s));
     if (callback) {
       PlanProgress p{static_cast<int>(plan.steps.size()) - 1, std::max(0, via_index),

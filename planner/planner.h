@@ -50,6 +50,8 @@ struct PlanStep {
   bool in_contact = false;
   double contact_force = 0.002;   // N
   double internal_motion = 0.0; // |dv| of the update that led here (rad)
+  /// Every contact point's state (model.contacts order): force, friction, sticking.
+  std::vector<ContactState> contacts;
 };
 
 struct PlanProgress {
@@ -70,6 +72,9 @@ struct PlanResult {
   double update_seconds = 0.0;    // total in the actuation update (Jacobians + eq. 12)
   double simulate_seconds = 0.0;  // total in the equilibrium re-solves
   int updates = 0;
+  /// The model's friction and contact names: the steps' slip margins mu_s f_n - |f_t| are read with it.
+  Friction friction;
+  std::vector<std::string> contact_names;  // model.contacts' names
 
   bool is_success() const { return status == Status::kOk; }
 };

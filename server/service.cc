@@ -16,6 +16,7 @@
 #include "model/model_io.h"
 #include "planner/plan_output.h"
 #include "planner/planner.h"
+#include "planner/replay.h"
 #include "solver/proto_conversions.h"
 
 namespace cathplan::server {
@@ -338,7 +339,27 @@ grpc::Status CatheterPlannerService::Equilibrium(grpc::ServerContext* context,
     std::shared_ptr<const Model> model;
     VectorXd u;
     EquilibriumResult r;
+    if (request->has_previous()) {
+      // A step of a sequence from an earlier answer's contact state: friction acts.
+      grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+      if (!s.ok()) return s;
+      if (!(s = CheckSolver(request->solver())).ok()) return s;
+      std::string why;
+      EquilibriumResult previous;
+      if (!VectorOrZeros(request->currents(), model->num_currents(), "currents", &u, &why) ||
+          !ResultFromProto(*model, request->previous(), &previous, &why)) {
+        return Invalid(why);
+      }
+      SequenceOptions options = SequenceOptionsFor(FromProto(request->solver()));
+      options.equilibrium = RequestOptions(request->solver(), call.SecondsLeft());
+      r = EquilibriumAfter(*model, u, previous, options);
+      if (r.status == Status::kInvalidRequest) return Invalid(r.message);
+      if (call.Expired()) return call.StoppedStatus("the equilibrium");
+      ToProto(*model, r, response);
+      return grpc::Status::OK;
+    }
     const grpc::Status s = call.SolveRequested(*request, &model, &u, &r);
+    NoteFrictionless(*model, &r);
     if (s.ok()) ToProto(*model, r, response);
     return s;
   }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
@@ -534,6 +555,31 @@ grpc::Status CatheterPlannerService::EquilibriumBatch(grpc::ServerContext* conte
     return CheckAnswerSize(response->ByteSizeLong(), options_.max_message_bytes,
                            "send fewer current vectors per batch");
   });
+}
+
+grpc::Status CatheterPlannerService::Replay(grpc::ServerContext* context,
+                                            const v1::ReplayRequest* request, v1::Plan* response) {
+  Call call(this, context, "Replay", *request);
+  return call.Run([&]() -> grpc::Status {
+    std::shared_ptr<const Model> model;
+    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    if (!s.ok()) return s;
+    if (!(s = CheckSolver(request->solver())).ok()) return s;
+    if (request->plan().steps_size() > options_.max_steps) {
+      return Invalid(OverLimit("plan.steps", request->plan().steps_size(), options_.max_steps, "--max-steps"));
+    }
+    std::vector<PlanStep> steps;
+    std::string why;
+    if (!PlanStepsFromProto(*model, request->plan(), &steps, &why)) return Invalid(why);
+    SequenceOptions options = SequenceOptionsFor(FromProto(request->solver()));
+    options.equilibrium = RequestOptions(request->solver(), call.SecondsLeft());
+    const PlanResult replay = ReplayPlan(*model, steps, options, call.cancel_flag());
+    if (call.Stopped()) return call.StoppedStatus("the replay (after " + std::to_string(replay.steps.size()) + " steps)");
+    if (replay.status == Status::kInvalidRequest) return Invalid(replay.message);
+    ToProto(replay, response);
+    return CheckAnswerSize(response->ByteSizeLong(), options_.max_message_bytes,
+                           "the replay has " + std::to_string(replay.steps.size()) + " steps; send fewer");
+  }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
 }
 
 }  // namespace cathplan::server

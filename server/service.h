@@ -46,6 +46,9 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
   grpc::Status EquilibriumBatch(grpc::ServerContext* context,
                                 const v1::EquilibriumBatchRequest* request,
                                 v1::EquilibriumBatch* response) override;
+  /// A plan's currents executed in order on a model (planner/replay.h), as `cathplan replay`.
+  grpc::Status Replay(grpc::ServerContext* context, const v1::ReplayRequest* request,
+                      v1::Plan* response) override;
 
   /// Requests running now.
   int in_flight() const;

@@ -69,6 +69,8 @@ struct EquilibriumResult {
   int iterations = 0;
   double solve_seconds = 0.0;
   SolverKind solver = SolverKind::kDefault;
+  /// Friction acted: a step of a sequence with contact history (kkt/sequence.h).
+  bool frictional = false;
 
   bool is_success() const { return status == Status::kOk; }
   /// The multipliers lambda_k of every contact point (N), num_contacts entries.

@@ -64,6 +64,7 @@ void ToProto(const Model& model, const EquilibriumResult& r, v1::Equilibrium* ou
   out->set_iterations(static_cast<uint32_t>(r.iterations));
   out->set_solve_seconds(r.solve_seconds);
   out->set_solver(ToProto(r.solver));
+  out->set_frictional(r.frictional);
   for (int k = 0; k < static_cast<int>(r.contacts.size()); ++k) {
     if (r.contacts[k].in_contact) ToProto(model, k, r.contacts[k], out->add_contacts());
   }

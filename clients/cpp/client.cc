@@ -210,6 +210,29 @@ grpc::Status Client::EquilibriumBatch(const v1::EquilibriumBatchRequest& request
   return stub_->EquilibriumBatch(&context, request, out);
 }
 
+grpc::Status Client::Replay(const v1::ReplayRequest& request, v1::Plan* out,
+                            const CallOptions& options) {
+  grpc::ClientContext context;
+  Configure(&context, options);
+  return stub_->Replay(&context, request, out);
+}
+
+grpc::Status Client::Replay(const ModelRef& model, const v1::Plan& plan, v1::Plan* out,
+                            const CallOptions& options) {
+  v1::ReplayRequest request;
+  model.SetOn(&request);
+  *request.mutable_plan() = plan;
+  return Replay(request, out, options);
+}
+
+grpc::Status Client::EquilibriumAfter(const ModelRef& model, const std::vector<double>& currents,
+                                      const v1::Equilibrium& previous, v1::Equilibrium* out,
+                                      const CallOptions& options) {
+  v1::EquilibriumRequest request = WithCurrents<v1::EquilibriumRequest>(model, currents);
+  *request.mutable_previous() = previous;
+  return Equilibrium(request, out, options);
+}
+
 grpc::Status Client::Health(const std::string& service, bool* serving, const CallOptions& options) {
   grpc::ClientContext context;
   Configure(&context, options);

@@ -143,6 +143,16 @@ class Client {
   grpc::Status EquilibriumBatch(const v1::EquilibriumBatchRequest& request,
                                 v1::EquilibriumBatch* out, const CallOptions& options = {});
 
+  /// A plan's currents executed in order on a model (friction included): the same Plan
+  /// with the tips that result (their distances from the plan's in rms/max_error).
+  grpc::Status Replay(const v1::ReplayRequest& request, v1::Plan* out, const CallOptions& options = {});
+  grpc::Status Replay(const ModelRef& model, const v1::Plan& plan, v1::Plan* out,
+                      const CallOptions& options = {});
+  /// One equilibrium continuing the contact state of `previous` (an earlier answer).
+  grpc::Status EquilibriumAfter(const ModelRef& model, const std::vector<double>& currents,
+                                const v1::Equilibrium& previous, v1::Equilibrium* out,
+                                const CallOptions& options = {});
+
   /// grpc.health.v1.Health/Check of `service` ("" for the whole server): *serving is true
   /// for SERVING, false for anything else.
   grpc::Status Health(const std::string& service, bool* serving, const CallOptions& options = {});

@@ -121,9 +121,13 @@ class Client:
     def _timeout(self, timeout):
         return self.timeout if timeout is None else timeout
 
-    def equilibrium(self, model, currents=(), start_theta=(), solver=pb.SOLVER_UNSPECIFIED, timeout=None):
-        """The Equilibrium for currents u (A); empty currents read as zeros."""
+    def equilibrium(self, model, currents=(), start_theta=(), solver=pb.SOLVER_UNSPECIFIED, timeout=None,
+                    previous=None):
+        """The Equilibrium for currents u (A); empty currents read as zeros. previous: an
+        earlier Equilibrium whose contact state this one continues (friction acts)."""
         request = pb.EquilibriumRequest(currents=list(currents), start_theta=list(start_theta), solver=solver)
+        if previous is not None:
+            request.previous.CopyFrom(previous)
         _set_model(request, model)
         return self.stub.Equilibrium(request, timeout=self._timeout(timeout), metadata=self.metadata)
 
@@ -165,6 +169,13 @@ class Client:
             solver=solver, warm_start=warm_start)
         _set_model(request, model)
         return list(self.stub.EquilibriumBatch(request, timeout=self._timeout(timeout), metadata=self.metadata).results)
+
+    def replay(self, model, plan, solver=pb.SOLVER_UNSPECIFIED, timeout=None):
+        """A Plan's currents executed in order on a model: the same Plan with the tips that
+        result (rms_error / max_error: their distances from the plan's tips)."""
+        request = pb.ReplayRequest(plan=plan, solver=solver)
+        _set_model(request, model)
+        return self.stub.Replay(request, timeout=self._timeout(timeout), metadata=self.metadata)
 
     def health(self, service="", timeout=None):
         """grpc.health.v1 status name of `service` ("" for the whole server): "SERVING", ..."""
