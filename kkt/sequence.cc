@@ -64,7 +64,8 @@ Tangent Transport(const Model& model, const Tangent& T_prev, const Vec3& x) {
 // those forces. Returns the number of iterations, or -1 when it does not converge.
 int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
                 const std::vector<Vec3>& x, const std::vector<int>& held, VectorXd& theta,
-                std::vector<Vec3>* force, VectorXd* lambda_held) {
+                std::vector<Vec3>* force, VectorXd* lambda_held, MatrixXd* stiffness = nullptr,
+                double* energy = nullptr) {
   const int N = model.num_dofs(), p = static_cast<int>(pinned.size());
   const int h = static_cast<int>(held.size()), c = 3 * p + h;
   Model m = model;
@@ -114,6 +115,16 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
       force->resize(p);
       for (int i = 0; i < p; ++i) (*force)[i] = -nu.segment<3>(3 * i);
       *lambda_held = lam;
+      if (stiffness) {
+        // -d(force)/dx = dnu/dx: the pins' rows of the KKT inverse (at the last iterate).
+        MatrixXd rhs = MatrixXd::Zero(N + c, 3 * p);
+        rhs.block(N, 0, 3 * p, 3 * p).setIdentity();
+        *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
+      }
+      if (energy) {
+        ForwardKinematics(model, theta, data);
+        *energy = Energy(model, u, data);
+      }
       return it + 1;
     }
   }
@@ -481,8 +492,9 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
           const Vec3 ft = reaction[c] - n * fn;
           z.segment<2>(2 * c) = T_prev[c].transpose() * ft;
           lambda_warm[F[c]] = std::max(0.0, fn);
+          // A pin that pulls (fn <= 0) cannot stick: the point slides (or lifts off).
           if (fn <= 0.0) {
-            mode[c] = Mode::kFree;
+            mode[c] = Mode::kSlip;
             z.segment<2>(2 * c).setZero();
           } else if (ft.norm() > mu_s * fn) {
             mode[c] = Mode::kSlip;
@@ -492,6 +504,154 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       }
     }
   }
+  // The slip step as a minimisation in the slipping points' displacements delta_c (2 a
+  // point, in T_prev): each delta pins the point at the surface point reached from
+  // x_prev + T_prev delta (the stuck ones at x_prev), the pinned solve gives the reduced
+  // energy E(delta) = U and its gradient T_prev^T f_t, and Newton minimises the
+  // incremental potential Phi = E + sum_c mu_k f_n,c |delta_c|_eps with f_n lagged from
+  // the previous iterate and iterated to agreement. Phi is convex near a stable state
+  // (its Hessian is the pinned stiffness plus mu_k f_n (I - s s^T) / |delta|). Its
+  // solution starts the outer iteration below, which then only polishes.
+  std::vector<int> slipping;
+  for (int c = 0; c < f; ++c)
+    if (mode[c] == Mode::kSlip) slipping.push_back(c);
+  if (pinned_start && !slipping.empty()) {
+    std::vector<int> held;
+    for (int k = 0; k < m; ++k) {
+      if (state_.contacts[k].in_contact && model.contacts[k].link > 0 &&
+          std::find(F.begin(), F.end(), k) == F.end()) {
+        held.push_back(k);
+      }
+    }
+    std::vector<int> pins;  // contacts of F pinned (stuck or slipping), in F's order
+    std::vector<int> pin_of(f, -1);
+    for (int c = 0; c < f; ++c) {
+      if (mode[c] == Mode::kFree) continue;
+      pin_of[c] = static_cast<int>(pins.size());
+      pins.push_back(F[c]);
+    }
+    const int sN = static_cast<int>(slipping.size());
+    VectorXd delta = VectorXd::Zero(2 * sN), fn_lag(sN);
+    VectorXd theta_s = theta_warm, lh;
+    std::vector<Vec3> R, targets(pins.size());
+    MatrixXd S;
+    double U = 0.0;
+    auto targets_at = [&](const VectorXd& dl) {
+      for (int c = 0; c < f; ++c)
+        if (pin_of[c] >= 0) targets[pin_of[c]] = x_prev[c];
+      for (int i = 0; i < sN; ++i) {
+        const int c = slipping[i];
+        Vec3 y = x_prev[c] + T_prev[c] * dl.segment<2>(2 * i);
+        Vec3 on;
+        if (model.surface->Project(y, &on)) y = on;
+        targets[pin_of[c]] = y;
+      }
+    };
+    auto pinned_at = [&](const VectorXd& dl, VectorXd& th) {
+      targets_at(dl);
+      const int its = PinnedSolve(model, u, pins, targets, held, th, &R, &lh, &S, &U);
+      if (its > 0) stats_.pinned_iterations += its;
+      return its > 0;
+    };
+    bool ok_slip = pinned_at(delta, theta_s);
+    // Newton on the stationarity of Phi, g(delta) = T^T f_t + mu_k f_n s(delta) = 0 (dE/dy
+    // is the pin's force on the catheter; S = dnu/dx = -d(force)/dx), with the normal
+    // force's own derivative df_n/ddelta = -n^T S T included: the agreement of
+    // the lagged normal force is then reached at Newton's rate, not a fixed point's.
+    auto gradient = [&](const VectorXd& dl, VectorXd* g, MatrixXd* Jg) {
+      g->resize(2 * sN);
+      if (Jg) Jg->setZero(2 * sN, 2 * sN);
+      for (int i = 0; i < sN; ++i) {
+        const int c = slipping[i], pc = pin_of[c];
+        const Vec3 n = model.surface->FreeNormal(targets[pc]);
+        fn_lag[i] = n.dot(R[pc]);
+        const Vec3 ft = R[pc] - n * fn_lag[i];
+        const Eigen::Vector2d d = dl.segment<2>(2 * i);
+        const double s2 = d.squaredNorm() + eps * eps, sn = std::sqrt(s2);
+        g->segment<2>(2 * i) = T_prev[c].transpose() * ft + mu_k * fn_lag[i] * d / sn;
+        if (!Jg) continue;
+        const Mat3 P = Mat3::Identity() - n * n.transpose();
+        for (int j = 0; j < sN; ++j) {
+          const int cj = slipping[j], pj = pin_of[cj];
+          const Mat3 Sij = S.block(3 * pc, 3 * pj, 3, 3);
+          Jg->block(2 * i, 2 * j, 2, 2) = -T_prev[c].transpose() * P * Sij * T_prev[cj] -
+                                          mu_k * (d / sn) * (n.transpose() * Sij * T_prev[cj]);
+        }
+        // (At delta ~ 0, a cone's tip, the norm's curvature ~1/eps is left out: the first
+        // step is the stiffness's, scaled below.)
+        if (dl.norm() > 1e3 * eps) Jg->block(2 * i, 2 * i, 2, 2) +=
+            mu_k * std::max(0.0, fn_lag[i]) * (Eigen::Matrix2d::Identity() * s2 - d * d.transpose()) / (s2 * sn);
+      }
+    };
+    for (int iter = 0; ok_slip && iter < options_.max_friction_iterations; ++iter) {
+      VectorXd g;
+      MatrixXd Jg;
+      gradient(delta, &g, &Jg);
+      if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) {
+        std::cerr << "slip iter " << iter << " |g| " << g.norm() << " delta " << delta.transpose()
+                  << " fn " << fn_lag.transpose() << "\n";
+      }
+      bool done = true;
+      for (int i = 0; i < sN; ++i) {
+        done = done && g.segment<2>(2 * i).norm() <=
+                           options_.friction_tolerance * 1e2 * std::max(1e-300, mu_k * std::abs(fn_lag[i]));
+      }
+      if (done) break;
+      ++stats_.friction_iterations;
+      VectorXd step = -Jg.partialPivLu().solve(g);
+      if (!step.allFinite()) {
+        ok_slip = false;
+        break;
+      }
+      if (delta.norm() <= 1e3 * eps) {
+        // From delta = 0 (a cone's tip) the stiffness alone relaxes all of f_t: keep the
+        // part beyond the kinetic cone.
+        for (int i = 0; i < sN; ++i) {
+          const double ft = (g.segment<2>(2 * i)).norm();
+          if (ft > 0.0) step.segment<2>(2 * i) *= std::max(0.05, 1.0 - mu_k * std::max(0.0, fn_lag[i]) / ft);
+        }
+      }
+      const double g0 = g.norm();
+      const VectorXd theta0 = theta_s, delta0 = delta;
+      bool accepted = false;
+      for (double alpha = 1.0; alpha > 1e-3; alpha *= 0.5) {
+        delta = delta0 + alpha * step;
+        theta_s = theta0;
+        if (!pinned_at(delta, theta_s)) continue;
+        VectorXd gt;
+        gradient(delta, &gt, nullptr);
+        if (gt.norm() <= (1.0 - 1e-4 * alpha) * g0) {
+          accepted = true;
+          break;
+        }
+      }
+      if (!accepted) {
+        delta = delta0;
+        theta_s = theta0;
+        ok_slip = false;
+        break;
+      }
+    }
+    // Slipping means moving: a solution with f_n <= 0 has lifted off (the outer
+    // iteration then decides), as has one where the minimisation did not converge.
+    for (int i = 0; ok_slip && i < sN; ++i) ok_slip = fn_lag[i] > 0.0;
+    if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) std::cerr << "slip minimisation ok " << ok_slip << "\n";
+    if (ok_slip) {
+      theta_warm = theta_s;
+      lambda_warm = VectorXd::Zero(m);
+      for (size_t j = 0; j < held.size(); ++j) lambda_warm[held[j]] = lh[j];
+      for (int c = 0; c < f; ++c) {
+        if (pin_of[c] < 0) continue;
+        const Vec3& y = targets[pin_of[c]];
+        const Vec3 n = model.surface->FreeNormal(y);
+        const Vec3 ft = R[pin_of[c]] - n * n.dot(R[pin_of[c]]);
+        lambda_warm[F[c]] = std::max(0.0, n.dot(R[pin_of[c]]));
+        T_now[c] = Transport(model, T_prev[c], y);
+        z.segment<2>(2 * c) = T_now[c].transpose() * ft;
+      }
+    }
+  }
+
   for (int round = 0; round < 2 * f + 2; ++round) {
     ++stats_.mode_rounds;
     if (!(pinned_start && round == 0)) {
