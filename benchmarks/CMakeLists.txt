@@ -15,3 +15,8 @@ target_link_libraries(cathplan_bench_planner PRIVATE cathplan::planner benchmark
 add_executable(cathplan_bench_mesh mesh_bench.cc)
 cathplan_target(cathplan_bench_mesh)
 target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::benchmark)
+
+# Friction: a stuck and a sliding step of the sequence solver against one warm re-solve.
+add_executable(cathplan_bench_friction friction_bench.cc)
+cathplan_target(cathplan_bench_friction)
+target_link_libraries(cathplan_bench_friction PRIVATE cathplan::planner benchmark::benchmark)

@@ -3,8 +3,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdlib>
-#include <iostream>
 #include <sstream>
 
 #include <Eigen/Eigenvalues>
@@ -389,10 +387,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
         }
       }
       residual(inner, z, &res_vec);
-      if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) {
-        std::cerr << "friction iter " << iter << " |r| " << res_vec.norm() << " z " << z.transpose()
-                  << " inner it " << inner.iterations << "\n";
-      }
       if (converged(inner, res_vec)) return true;
       if (iter >= options_.max_friction_iterations) {
         *fail = "the friction iteration did not converge in " +
@@ -423,10 +417,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
         if (solve_at(zt, nullptr)) {
           residual(inner, zt, &res_trial);
           const double size1 = lu.solve(res_trial).norm();
-          if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) {
-            std::cerr << "  alpha " << alpha << " size0 " << size0 << " size1 " << size1 << " |r| "
-                      << res_trial.norm() << "\n";
-          }
           if (size1 <= (1.0 - 0.25 * alpha) * size0 || size0 <= 1e-14 * (z.norm() + 1e-300) ||
               converged(inner, res_trial)) {
             z = zt;
@@ -587,10 +577,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       VectorXd g;
       MatrixXd Jg;
       gradient(delta, &g, &Jg);
-      if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) {
-        std::cerr << "slip iter " << iter << " |g| " << g.norm() << " delta " << delta.transpose()
-                  << " fn " << fn_lag.transpose() << "\n";
-      }
       bool done = true;
       for (int i = 0; i < sN; ++i) {
         done = done && g.segment<2>(2 * i).norm() <=
@@ -635,7 +621,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     // Slipping means moving: a solution with f_n <= 0 has lifted off (the outer
     // iteration then decides), as has one where the minimisation did not converge.
     for (int i = 0; ok_slip && i < sN; ++i) ok_slip = fn_lag[i] > 0.0;
-    if (std::getenv("CATHPLAN_FRICTION_VERBOSE")) std::cerr << "slip minimisation ok " << ok_slip << "\n";
     if (ok_slip) {
       theta_warm = theta_s;
       lambda_warm = VectorXd::Zero(m);

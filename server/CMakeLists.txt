@@ -27,7 +27,7 @@ if(CATHPLAN_BUILD_TESTS)
   find_package(GTest REQUIRED)
   include(GoogleTest)
   set(_tests ${PROJECT_SOURCE_DIR}/tests/server)
-  foreach(name server_e2e server_bad_requests server_concurrency server_security)
+  foreach(name server_e2e server_bad_requests server_concurrency server_security server_replay)
     add_executable(${name}_tests ${_tests}/${name}.cc)
     cathplan_target(${name}_tests)
     target_link_libraries(${name}_tests PRIVATE cathplan::server cathplan::client cathplan_grpc_health

@@ -220,6 +220,41 @@ expect_bad_input "--currents=abc" "--currents"
 run equilibrium paper-catheter --solver foo
 expect_bad_input "--solver foo" "foo"
 
+# --- Friction: replay and --previous (contact.md § Friction) ---------------------------------
+run plan paper-catheter --trajectory rectangle --out "$TMP/plan.json"
+run replay paper-catheter "$TMP/plan.json"
+expect_ok "replay of a frictionless plan reproduces its tips" "
+assert d['status'] == 'STATUS_OK', d['status']
+assert d['max_error'] <= 1e-6, d['max_error']
+assert len(d['steps']) == len(json.load(open('$TMP/plan.json'))['steps'])"
+
+derive_model "$TMP/friction.json" "m['surface']['friction'] = {'static': 0.3, 'kinetic': 0.2}"
+run replay "$TMP/friction.json" "$TMP/plan.json" --csv "$TMP/replay.csv"
+expect_ok "replay with friction drifts and reports the contacts" "
+assert d['status'] == 'STATUS_OK', d['status']
+assert d['max_error'] > 1e-4, d['max_error']
+c = [s['contacts'][0] for s in d['steps'] if s['contacts']]
+assert any(x['sticking'] for x in c) and any(not x['sticking'] for x in c)
+assert all(x['ratio'] <= 0.3 * (1 + 1e-9) for x in c)
+assert 'slip_margin' in open('$TMP/replay.csv').readline()"
+
+run equilibrium "$TMP/friction.json" --currents 0.05,-0.05,0,0.05,-0.05,0.02
+cp "$OUT" "$TMP/eq.json"
+expect_ok "one equilibrium from nothing is frictionless and says so" "
+assert not d['frictional'] and 'frictionless' in d['message'], d['message']"
+run equilibrium "$TMP/friction.json" --currents 0.05,-0.048,0,0.05,-0.05,0.02 --previous "$TMP/eq.json"
+expect_ok "--previous continues the contact state: friction acts" "
+assert d['frictional'] and d['contacts'][0]['ratio'] > 0"
+
+echo '{"theta": [1, 2]}' >"$TMP/bad_eq.json"
+run equilibrium "$TMP/friction.json" --previous "$TMP/bad_eq.json"
+expect_bad_input "--previous with the wrong theta" "--previous" "previous.theta"
+echo '{"steps": []}' >"$TMP/empty_plan.json"
+run replay paper-catheter "$TMP/empty_plan.json"
+expect_bad_input "replay of an empty plan" "plan.steps"
+run replay paper-catheter "$TMP/no_such_plan.json"
+expect_bad_input "replay of a missing file" "no_such_plan.json"
+
 run frobnicate paper-catheter
 expect_bad_input "unknown subcommand" "frobnicate"
 
