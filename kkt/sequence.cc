@@ -168,7 +168,8 @@ namespace {
 // by Newton, Newton from the previous point, Ipopt from it), or Ipopt alone.
 EquilibriumResult InnerSolve(const Model& model, const VectorXd& u, const VectorXd& theta0,
                              const VectorXd& lambda0, const StepGuess* guess,
-                             const SequenceOptions& options, NewtonWorkspace& ws, int* solves) {
+                             const SequenceOptions& options, NewtonWorkspace& ws, int* solves,
+                             int* newton_iterations) {
   EquilibriumOptions eq = options.equilibrium;
   const WarmStart warm{lambda0.size() > 0 && lambda0.maxCoeff() > 0.0, lambda0};
   if (options.backend == SequenceBackend::kIpopt) {
@@ -180,10 +181,12 @@ EquilibriumResult InnerSolve(const Model& model, const VectorXd& u, const Vector
   if (guess) {
     ++*solves;
     r = SolveWithNewton(model, u, guess->theta, guess->lambda, eq, ws);
+    *newton_iterations += r.iterations;
   }
   if (!r.is_success()) {
     ++*solves;
     r = SolveWithNewton(model, u, theta0, lambda0, eq, ws);
+    *newton_iterations += r.iterations;
   }
   if (!r.is_success()) {
     ++*solves;
@@ -206,7 +209,7 @@ EquilibriumResult SequenceSolver::Start(const VectorXd& u, const VectorXd& start
     return r;
   }
   r = InnerSolve(model_, u, theta0, VectorXd::Zero(model_.num_contacts()), nullptr, options_,
-                 impl_->ws, &stats_.inner_solves);
+                 impl_->ws, &stats_.inner_solves, &stats_.newton_iterations);
   stats_.inner_iterations = r.iterations;
   if (r.is_success()) state_ = StateFromResult(r);
   stats_.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -247,7 +250,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   if (F.empty()) {
     // Frictionless: exactly today's solve.
     r = InnerSolve(model, u, state_.theta, lambda_prev, guess, options_, impl_->ws,
-                   &stats_.inner_solves);
+                   &stats_.inner_solves, &stats_.newton_iterations);
     stats_.inner_iterations = r.iterations;
     return finish(r);
   }
@@ -292,7 +295,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
           mode[c] == Mode::kFree ? Vec3::Zero() : Vec3(T_now[c] * zz.segment<2>(2 * c));
     }
     inner = InnerSolve(work, u, theta_warm, lambda_warm, g, inner_options, impl_->ws,
-                       &stats_.inner_solves);
+                       &stats_.inner_solves, &stats_.newton_iterations);
     stats_.inner_iterations += inner.iterations;
     return inner.is_success();
   };

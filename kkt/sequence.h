@@ -90,6 +90,7 @@ struct StepStats {
   int friction_iterations = 0;  // outer iterations, stick test and slip step together
   int inner_iterations = 0;     // Newton / Ipopt iterations summed
   int inner_solves = 0;
+  int newton_iterations = 0;    // of the inner Newton solves alone
   int mode_rounds = 0;          // stick test -> slip step rounds
   int pinned_iterations = 0;    // Newton iterations of the pinned stick test (0: not used)
   double seconds = 0.0;

@@ -60,6 +60,7 @@ bool PlanStepsFromProto(const Model& model, const v1::Plan& plan, std::vector<Pl
       }
     }
     step.via_index = static_cast<int>(p.via_index());
+    step.desired = Eigen::Vector2d(p.desired().y1(), p.desired().y2());
     steps->push_back(std::move(step));
   }
   return true;
@@ -108,6 +109,7 @@ PlanResult ReplayPlan(const Model& model, const std::vector<PlanStep>& planned,
     step.tip = r.tip;
     step.surface = r.surface_coords;
     step.via_index = planned[s].via_index;
+    step.desired = planned[s].desired;
     step.in_contact = r.in_contact;
     step.contact_force = r.contact_force;
     step.contacts = r.contacts;

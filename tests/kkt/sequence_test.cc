@@ -185,7 +185,9 @@ TEST_P(SequenceTest, SlidingDissipatesMuKFnTimesDistance) {
     expected += e;
   }
   ASSERT_GT(slips, 3);
-  if (c.shape == Shape::kPlane) EXPECT_NEAR(work, expected, 1e-6 * expected);
+  if (c.shape == Shape::kPlane) {
+    EXPECT_NEAR(work, expected, 1e-6 * expected);
+  }
 }
 
 // Ipopt and Newton as inner backends of the same sequence reach the same states.
