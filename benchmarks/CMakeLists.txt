@@ -20,3 +20,8 @@ target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::bench
 add_executable(cathplan_bench_friction friction_bench.cc)
 cathplan_target(cathplan_bench_friction)
 target_link_libraries(cathplan_bench_friction PRIVATE cathplan::planner benchmark::benchmark)
+
+# Closed-loop tracking: a control step against a planner step, the receding-horizon solve.
+add_executable(cathplan_bench_tracking tracking_bench.cc)
+cathplan_target(cathplan_bench_tracking)
+target_link_libraries(cathplan_bench_tracking PRIVATE cathplan::tracking benchmark::benchmark)

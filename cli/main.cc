@@ -10,6 +10,7 @@
 #include "benchmarks/harness/bench_flags.h"
 #include "cli/cli_common.h"
 #include "cli/replay_command.h"
+#include "cli/track_command.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
 #include "planner/plan_output.h"
@@ -265,6 +266,10 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
 
 }  // namespace
 
+std::vector<Eigen::Vector2d> ReadViaPoints(const std::string& path, const Model& model) {
+  return ReadViaCsv(path, model);
+}
+
 int Main(int argc, char** argv) {
   CLI::App app{"cathplan: equilibria, Jacobians and task-space plans for MRI-actuated catheters"};
   app.require_subcommand(1);
@@ -323,6 +328,7 @@ int Main(int argc, char** argv) {
 
   ReplayArgs replay_args;
   CLI::App* replay = AddReplayCommand(&app, &replay_args);
+  CLI::App* track = AddTrackCommand(&app);
 
   bench::BenchOptions bench_options;
   CLI::App* bench_cmd = app.add_subcommand("bench", "every equilibrium backend on a suite of problems: table, JSON, CSV, plots");
@@ -357,6 +363,7 @@ int Main(int argc, char** argv) {
     if (jac->parsed()) return RunJacobian(jac_args, jac);
     if (replay->parsed()) return RunReplay(replay_args);
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);
+    if (track->parsed()) return RunTrackCommand();
     if (plan->parsed()) {
       if (plan_args.trajectory.empty() && plan_args.via.empty()) {
         throw BadInput("plan: give --trajectory circle|rectangle|rhomboid|star|figure-eight or --via FILE.csv");

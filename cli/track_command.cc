@@ -1,0 +1,150 @@
+#include "cli/track_command.h"
+
+#include <fstream>
+#include <iostream>
+
+#include "cli/cli_common.h"
+#include "proto/json.h"
+#include "tracking/track.h"
+
+namespace cathplan::cli {
+
+struct TrackArgs {
+  std::string nominal, plant, trajectory, via, out, csv, plot;
+  std::vector<double> start_currents, center;
+  double size = kDefaultTrajectorySize;
+  double step = PlanOptions().step, max_current = 0.0;
+  double noise = TrackRunOptions().noise;
+  int delay = TrackingOptions().delay, period_steps = 1, horizon = 0;
+  double gain = TrackingOptions().gain, bias_walk = TrackingOptions().bias_walk;
+  bool open_loop = false, no_delay_compensation = false, no_bias_filter = false;
+  uint64_t seed = 1;
+  CLI::App* cmd = nullptr;
+};
+
+namespace {
+TrackArgs args;
+}  // namespace
+
+CLI::App* AddTrackCommand(CLI::App* app) {
+  TrackArgs& a = args;
+  CLI::App* t = app->add_subcommand("track", "closed loop on a simulated catheter that is not the model (calibration.md)");
+  a.cmd = t;
+  t->add_option("nominal", a.nominal, "the controller's model (JSON file or bundled name)")->required();
+  t->add_option("--plant", a.plant, "the simulated true catheter (JSON file or bundled name); the controller never reads it")->required();
+  auto* traj = t->add_option("--trajectory", a.trajectory, "circle|rectangle|rhomboid")
+                   ->check(CLI::IsMember({"circle", "rectangle", "rhomboid"}));
+  auto* via = t->add_option("--via", a.via, "CSV of via points in the NOMINAL chart ('y1,y2') or in space ('x,y,z')");
+  traj->excludes(via);
+  t->add_option("--center", a.center, "trajectory centre y1,y2 (m)")->delimiter(',');
+  t->add_option("--size", a.size, "circle radius / polygon half-width (m)")->capture_default_str();
+  t->add_option("--step", a.step, "the plan's sigma (m)")->capture_default_str();
+  t->add_option("--start-currents", a.start_currents, "currents at the start (A)")->delimiter(',');
+  t->add_option("--noise", a.noise, "measurement noise per axis (m)")->capture_default_str();
+  t->add_option("--delay", a.delay, "measurement delay (control steps)")->capture_default_str();
+  t->add_option("--period-steps", a.period_steps, "a measurement every this many control steps")->capture_default_str();
+  t->add_option("--gain", a.gain, "feedback gain in [0, 1.5]")->capture_default_str();
+  t->add_option("--bias-walk", a.bias_walk, "the bias filter's random walk per step (m)")->capture_default_str();
+  t->add_option("--horizon", a.horizon, "receding horizon of N steps (0: the one-step law)")->capture_default_str();
+  t->add_flag("--no-delay-compensation", a.no_delay_compensation, "read the delayed measurement as the present one");
+  t->add_flag("--no-bias-filter", a.no_bias_filter, "use each measurement's offset unfiltered");
+  t->add_flag("--open-loop", a.open_loop, "replay the nominal plan's currents (the paper's experiment)");
+  t->add_option("--seed", a.seed, "the noise's seed")->capture_default_str();
+  t->add_option("--max-current", a.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
+  t->add_option("--out", a.out, "write the TrackRun JSON here instead of standard output");
+  t->add_option("--csv", a.csv, "write the steps as CSV");
+  t->add_option("--plot", a.plot, "draw the run, and the open loop beside it (.svg or .png, gnuplot)");
+  return t;
+}
+
+int RunTrackCommand() {
+  const TrackArgs& a = args;
+  if (a.trajectory.empty() && a.via.empty()) {
+    throw BadInput("track: give --trajectory circle|rectangle|rhomboid or --via FILE.csv");
+  }
+  v1::Model nominal_proto, plant_proto;
+  Model nominal, plant;
+  LoadModelOrThrow(a.nominal, &nominal_proto, &nominal);
+  LoadModelOrThrow(a.plant, &plant_proto, &plant);
+  if (!nominal.has_surface() || !nominal.chart) {
+    throw BadInput(a.nominal + ": the nominal model needs a surface with a chart to track on");
+  }
+  std::string why;
+  if (!SameLayout(nominal, plant, &why)) throw BadInput("--plant " + a.plant + ": " + why);
+  const VectorXd u0 = a.cmd->count("--start-currents")
+                          ? CheckedList(a.start_currents, nominal.num_currents(), "--start-currents")
+                          : VectorXd::Zero(nominal.num_currents());
+  std::vector<Eigen::Vector2d> via;
+  std::string title;
+  if (!a.via.empty()) {
+    via = ReadViaPoints(a.via, nominal);
+    title = "tracking via points from " + a.via;
+  } else {
+    Eigen::Vector2d center = DefaultTrajectoryCenter();
+    if (a.cmd->count("--center")) center = CheckedList(a.center, 2, "--center");
+    if (!(a.size > 0.0) || !std::isfinite(a.size)) throw BadInput("--size must be a number > 0 (m)");
+    via = Trajectory(a.trajectory, center, a.size, 2.0 * a.step);
+    title = a.trajectory + ": " + nominal.name + " controlling " + plant.name;
+  }
+  TrackRunOptions options;
+  options.noise = a.noise;
+  options.seed = a.seed;
+  options.period_steps = a.period_steps;
+  TrackingOptions& c = options.controller;
+  c.plan.step = a.step;
+  c.plan.max_current = a.max_current;
+  c.gain = a.gain;
+  c.delay = a.delay;
+  c.compensate_delay = !a.no_delay_compensation;
+  c.measurement_noise = a.noise;
+  c.bias_walk = a.bias_walk;
+  c.estimate_bias = !a.no_bias_filter;
+  c.open_loop = a.open_loop;
+  c.horizon = a.horizon;
+  if (!c.IsValid(&why)) throw BadInput(why);
+  if (!(a.noise >= 0.0) || !std::isfinite(a.noise)) throw BadInput("--noise must be a finite number >= 0 (m)");
+  if (a.period_steps < 1) throw BadInput("--period-steps must be >= 1");
+
+  const TrackResult run = RunTrack(nominal, plant, u0, via, options);
+  if (run.status == Status::kInvalidRequest) throw BadInput(run.message);
+  v1::TrackRun out;
+  ToProto(run, &out);
+  const std::string json = proto::PrintJson(out);
+  if (a.out.empty()) {
+    std::cout << json << std::endl;
+  } else {
+    std::ofstream f(a.out);
+    if (!(f << json << "\n")) throw BadInput("--out: cannot write '" + a.out + "'");
+  }
+  if (!a.csv.empty()) {
+    std::ofstream f(a.csv);
+    if (!(f << TrackCsv(run))) throw BadInput("--csv: cannot write '" + a.csv + "'");
+  }
+  const int n = std::max(1, run.control_steps);
+  std::fprintf(stderr,
+               "cathplan track: %s (%s), %zu steps, true rms error %.3f mm, max %.3f mm; "
+               "%.1f us per control step, %.1f us per plant step, %.1f us per plan step\n",
+               StatusName(run.status), a.open_loop ? "open loop" : "closed loop", run.steps.size(),
+               1e3 * run.rms_error, 1e3 * run.max_error, 1e6 * run.control_seconds / n,
+               1e6 * run.plant_seconds / n, 1e6 * run.plan_step_seconds);
+  if (!run.message.empty()) std::fprintf(stderr, "cathplan track: %s\n", run.message.c_str());
+  if (!a.plot.empty()) {
+    TrackResult open;
+    const bool overlay = !a.open_loop;
+    if (overlay) {
+      TrackRunOptions o = options;
+      o.controller.open_loop = true;
+      open = RunTrack(nominal, plant, u0, via, o);
+      std::fprintf(stderr, "cathplan track: open loop for the plot: %s, true rms error %.3f mm, max %.3f mm\n",
+                   StatusName(open.status), 1e3 * open.rms_error, 1e3 * open.max_error);
+    }
+    if (!PlotTrack(run, overlay ? &open : nullptr, via, *nominal.chart, title, a.plot, &why)) {
+      std::cerr << "cathplan: " << why << "\n";
+      return kExitNotOk;
+    }
+    std::fprintf(stderr, "cathplan track: wrote %s\n", a.plot.c_str());
+  }
+  return ExitCodeFor(run.status);
+}
+
+}  // namespace cathplan::cli
