@@ -20,6 +20,10 @@ target_link_libraries(cathplan_bench_mesh PRIVATE cathplan::kkt benchmark::bench
 add_executable(cathplan_bench_calibration calibration_bench.cc)
 cathplan_target(cathplan_bench_calibration)
 target_link_libraries(cathplan_bench_calibration PRIVATE cathplan::calibration benchmark::benchmark)
+# Friction: a stuck and a sliding step of the sequence solver against one warm re-solve.
+add_executable(cathplan_bench_friction friction_bench.cc)
+cathplan_target(cathplan_bench_friction)
+target_link_libraries(cathplan_bench_friction PRIVATE cathplan::planner benchmark::benchmark)
 
 # Closed-loop tracking: a control step against a planner step, the receding-horizon solve.
 add_executable(cathplan_bench_tracking tracking_bench.cc)

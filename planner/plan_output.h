@@ -18,7 +18,8 @@ void ToProto(const PlanResult& plan, v1::Plan* out);
 bool FromProto(const v1::PlanRequest& request, PlanOptions* options, std::string* why);
 
 /// step,via_index,in_contact,contact_force (N),y1,y2 (m),tip_x,tip_y,tip_z (m),
-/// internal_motion (rad),desired_y1,desired_y2 (m),u_1..u_3m (A)
+/// internal_motion (rad),desired_y1,desired_y2 (m),u_1..u_3m (A), then the tip's friction:
+/// sticking,ratio,slip_margin,tangential_x..z (N), and contacts (touching), sliding.
 std::string PlanCsv(const PlanResult& plan);
 
 /// Draws the desired path (the via polyline) against the simulated tip path on the

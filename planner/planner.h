@@ -109,6 +109,8 @@ struct PlanStep {
   /// surface.
   VectorXd contact_forces;
   double internal_motion = 0.0; // |dv| of the update that led here (rad)
+  /// Every contact point's state (model.contacts order): force, friction, sticking.
+  std::vector<ContactState> contacts;
 };
 
 struct PlanProgress {
@@ -134,6 +136,9 @@ struct PlanResult {
   int simulates = 0;
   int newton_iterations = 0;      // over every re-solve
   int force_rows_dropped = 0;     // updates whose force rows could not be met (eq. 12 ran)
+  /// The model's friction and contact names: the steps' slip margins mu_s f_n - |f_t| are read with it.
+  Friction friction;
+  std::vector<std::string> contact_names;  // model.contacts' names
 
   bool is_success() const { return status == Status::kOk; }
 };

@@ -48,6 +48,9 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
                                 v1::EquilibriumBatch* response) override;
   grpc::Status Calibrate(grpc::ServerContext* context, const v1::CalibrateRequest* request,
                          v1::CalibrateResponse* response) override;
+  /// A plan's currents executed in order on a model (planner/replay.h), as `cathplan replay`.
+  grpc::Status Replay(grpc::ServerContext* context, const v1::ReplayRequest* request,
+                      v1::Plan* response) override;
 
   /// Requests running now.
   int in_flight() const;
