@@ -360,8 +360,9 @@ grpc::Status CatheterPlannerService::Equilibrium(grpc::ServerContext* context,
       return grpc::Status::OK;
     }
     const grpc::Status s = call.SolveRequested(*request, &model, &u, &r);
+    if (!s.ok()) return s;  // a refused request has no model
     NoteFrictionless(*model, &r);
-    if (s.ok()) ToProto(*model, r, response);
+    ToProto(*model, r, response);
     return s;
   }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
 }

@@ -208,7 +208,10 @@ TEST_P(SequenceTest, IpoptAgreesWithNewton) {
     ASSERT_TRUE(a.is_success()) << a.message;
     ASSERT_TRUE(b.is_success()) << b.message;
     EXPECT_EQ(a.contacts[0].sticking, b.contacts[0].sticking) << "step " << step;
-    EXPECT_LE((a.tip - b.tip).norm(), 1e-8) << "step " << step;
+    // Each step's solve agrees to about 1e-9 m (tests/solver/ipopt_test.cc); a stuck point
+    // carries the previous step's difference forward, so it can add up over a sequence
+    // (measured up to 2.0e-8 m, the lifted Ipopt on the cylinder, n = 12).
+    EXPECT_LE((a.tip - b.tip).norm(), 1e-7) << "step " << step;
     EXPECT_LE((a.contacts[0].tangential - b.contacts[0].tangential).norm(),
               1e-5 * a.contacts[0].tangential.norm() + 1e-12);
     slips += !a.contacts[0].sticking;

@@ -382,6 +382,7 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   for (double u : PressedCurrents()) observation->add_currents(u);
   for (int k = 0; k < 3; ++k) observation->add_tip(0.0);
   v1::CalibrateResponse calibrated;
+  v1::Plan replayed;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
       admin->Jacobian(client::ModelRef::Id("paper-catheter"), PressedCurrents(), &jacobians, kCall),
@@ -390,8 +391,9 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->GetModel("paper-catheter", &model, kCall),
       admin->EquilibriumBatch(batch_request, &batch, kCall),
       admin->Calibrate(calibrate_request, &calibrated, kCall),
+      admin->Replay(client::ModelRef::Id("paper-catheter"), plan, &replayed, kCall),
   };
-  ASSERT_EQ(service->method_count(), 7) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 8) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();
