@@ -18,11 +18,6 @@ std::vector<std::string> Groups(const std::string& fit, const Model& model) {
   return SplitGroups(fit, model);
 }
 
-void WriteOrThrow(const std::string& path, const std::string& text, const std::string& flag) {
-  std::ofstream f(path);
-  if (!(f << text)) throw BadInput(flag + ": cannot write '" + path + "'");
-}
-
 // Residual norms before and after, one point per observation (mm).
 bool PlotResiduals(const CalibrationResult& r, const std::string& path, std::string* why) {
   const auto dir = MakePlotDirectory("calibrate");
@@ -68,9 +63,9 @@ int RunCalibrate(const CalibrationCommands& c) {
   }
   v1::CalibrationReport report;
   ToProto(r, &report);
-  if (!c.out.empty()) WriteOrThrow(c.out, proto::PrintJson(r.fitted) + "\n", "--out");
+  if (!c.out.empty()) WriteFileOrThrow(c.out, proto::PrintJson(r.fitted) + "\n", "--out");
   if (!c.report.empty()) {
-    WriteOrThrow(c.report, proto::PrintJson(report) + "\n", "--report");
+    WriteFileOrThrow(c.report, proto::PrintJson(report) + "\n", "--report");
   } else if (c.out.empty()) {
     std::cout << proto::PrintJson(report) << std::endl;
   }
@@ -132,7 +127,7 @@ int RunDesign(const CalibrationCommands& c) {
   if (c.out.empty()) {
     std::cout << csv.str();
   } else {
-    WriteOrThrow(c.out, csv.str(), "--out");
+    WriteFileOrThrow(c.out, csv.str(), "--out");
   }
   const int contacts = std::count(d.in_contact.begin(), d.in_contact.end(), true);
   std::fprintf(stderr, "cathplan design-experiment: %s; %d in contact, %zu in free space\n", d.message.c_str(),

@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <iostream>
 #include <sstream>
 
 #include <google/protobuf/struct.pb.h>
@@ -77,6 +78,22 @@ int ExitCodeFor(Status status) {
     case Status::kInvalidRequest: return kExitBadInput;
     default: return kExitNotOk;
   }
+}
+
+void WriteFileOrThrow(const std::string& path, const std::string& text, const std::string& flag) {
+  std::ofstream f(path);
+  if (!(f << text)) throw BadInput(flag + ": cannot write '" + path + "'");
+}
+
+void WriteResult(const google::protobuf::Message& result, const std::string& out_path,
+                 const std::string& csv_path, const std::string& csv_text) {
+  const std::string json = proto::PrintJson(result);
+  if (out_path.empty()) {
+    std::cout << json << std::endl;
+  } else {
+    WriteFileOrThrow(out_path, json + "\n", "--out");
+  }
+  if (!csv_path.empty()) WriteFileOrThrow(csv_path, csv_text, "--csv");
 }
 
 }  // namespace cathplan::cli

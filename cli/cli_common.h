@@ -34,6 +34,14 @@ std::string ReadFile(const std::string& path);
 int ExitCodeFor(Status status);
 
 /// Via points from a CSV (the plan command's --via format), in the model's chart.
+/// Writes `text` to `path`; BadInput naming `flag` when it cannot.
+void WriteFileOrThrow(const std::string& path, const std::string& text, const std::string& flag);
+
+/// A result message as JSON to `out_path` (standard output when empty) and, when `csv_path`
+/// is given, `csv_text` there: the --out / --csv pair of plan, replay and track.
+void WriteResult(const google::protobuf::Message& result, const std::string& out_path,
+                 const std::string& csv_path, const std::string& csv_text);
+
 std::vector<Eigen::Vector2d> ReadViaPoints(const std::string& path, const Model& model);
 
 }  // namespace cathplan::cli

@@ -235,17 +235,7 @@ int RunPlan(const PlanArgs& a, const CLI::App* cmd) {
 
   v1::Plan out;
   ToProto(plan, &out);
-  const std::string json = proto::PrintJson(out);
-  if (a.out.empty()) {
-    std::cout << json << std::endl;
-  } else {
-    std::ofstream f(a.out);
-    if (!(f << json << "\n")) throw BadInput("--out: cannot write '" + a.out + "'");
-  }
-  if (!a.csv.empty()) {
-    std::ofstream f(a.csv);
-    if (!(f << PlanCsv(plan))) throw BadInput("--csv: cannot write '" + a.csv + "'");
-  }
+  WriteResult(out, a.out, a.csv, a.csv.empty() ? std::string() : PlanCsv(plan));
   std::fprintf(stderr,
                "cathplan plan: %s, %zu steps (%d updates), rms error %.3f mm, max error %.3f mm, "
                "%.2f ms (%.1f us per update, %.1f us per simulate)\n",

@@ -40,17 +40,7 @@ int RunReplay(const ReplayArgs& a) {
   if (replay.status == Status::kInvalidRequest) throw BadInput(a.plan + ": " + replay.message);
   v1::Plan out;
   ToProto(replay, &out);
-  const std::string json = proto::PrintJson(out);
-  if (a.out.empty()) {
-    std::cout << json << std::endl;
-  } else {
-    std::ofstream f(a.out);
-    if (!(f << json << "\n")) throw BadInput("--out: cannot write '" + a.out + "'");
-  }
-  if (!a.csv.empty()) {
-    std::ofstream f(a.csv);
-    if (!(f << PlanCsv(replay))) throw BadInput("--csv: cannot write '" + a.csv + "'");
-  }
+  WriteResult(out, a.out, a.csv, a.csv.empty() ? std::string() : PlanCsv(replay));
   std::fprintf(stderr, "cathplan replay: %s, %zu of %zu steps, tips from the plan's: rms %.6f mm, max %.6f mm, %.2f ms\n",
                StatusName(replay.status), replay.steps.size(), steps.size(), 1e3 * replay.rms_error,
                1e3 * replay.max_error, 1e3 * replay.solve_seconds);

@@ -109,17 +109,7 @@ int RunTrackCommand() {
   if (run.status == Status::kInvalidRequest) throw BadInput(run.message);
   v1::TrackRun out;
   ToProto(run, &out);
-  const std::string json = proto::PrintJson(out);
-  if (a.out.empty()) {
-    std::cout << json << std::endl;
-  } else {
-    std::ofstream f(a.out);
-    if (!(f << json << "\n")) throw BadInput("--out: cannot write '" + a.out + "'");
-  }
-  if (!a.csv.empty()) {
-    std::ofstream f(a.csv);
-    if (!(f << TrackCsv(run))) throw BadInput("--csv: cannot write '" + a.csv + "'");
-  }
+  WriteResult(out, a.out, a.csv, a.csv.empty() ? std::string() : TrackCsv(run));
   const int n = std::max(1, run.control_steps);
   std::fprintf(stderr,
                "cathplan track: %s (%s), %zu steps, true rms error %.3f mm, max %.3f mm; "
