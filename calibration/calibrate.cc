@@ -151,11 +151,14 @@ class PriorCost : public ceres::CostFunction {
   const SimulationCache& cache_;
 };
 
-// Stacks the observations' rows (over sigma) and the prior's, in parameter scales.
+// Stacks the observations' rows (over sigma) and, `with_prior`, the prior's, in parameter
+// scales. The rank test sees the observations' rows alone (what the data determine); the
+// covariance sees both (the fit's).
 MatrixXd ScaledJacobian(const CalibrationParameters& params, const Simulation& sim,
-                        const std::vector<TipObservation>& obs, const std::vector<bool>& use) {
+                        const std::vector<TipObservation>& obs, const std::vector<bool>& use,
+                        bool with_prior = true) {
   const int P = params.size();
-  int rows = params.num_prior_residuals();
+  int rows = with_prior ? params.num_prior_residuals() : 0;
   for (size_t i = 0; i < obs.size(); ++i) rows += use[i] ? 3 : 0;
   MatrixXd J(rows, P);
   int r = 0;
@@ -164,7 +167,7 @@ MatrixXd ScaledJacobian(const CalibrationParameters& params, const Simulation& s
     J.middleRows(r, 3) = sim.dtip_dp[i] / obs[i].sigma;
     r += 3;
   }
-  if (params.num_prior_residuals() > 0) {
+  if (with_prior && params.num_prior_residuals() > 0) {
     VectorXd pr;
     MatrixXd Jp;
     params.PriorResiduals(params.initial(), &pr, &Jp);
@@ -328,14 +331,16 @@ void RankTest(const MatrixXd& J_scaled, const std::vector<ParameterInfo>& info, 
       Jn.col(j).setZero();
     }
   }
-  Eigen::ColPivHouseholderQR<MatrixXd> qr(Jn);
-  qr.setThreshold(tolerance);
-  const int rank = static_cast<int>(qr.rank());
-  for (int k = 0; k < rank; ++k) (*identifiable)[qr.colsPermutation().indices()[k]] = true;
-  // The null directions, named.
+  // The rank from the singular values (as many parameters held as directions named); the
+  // column-pivoted QR chooses which parameters carry it.
   Eigen::JacobiSVD<MatrixXd> svd(Jn, Eigen::ComputeFullV);
   const VectorXd sv = svd.singularValues();
   const double smax = sv.size() ? sv[0] : 0.0;
+  int rank = 0;
+  for (int k = 0; k < sv.size(); ++k) rank += smax > 0.0 && sv[k] > tolerance * smax;
+  Eigen::ColPivHouseholderQR<MatrixXd> qr(Jn);
+  for (int k = 0; k < rank; ++k) (*identifiable)[qr.colsPermutation().indices()[k]] = true;
+  // The null directions, named.
   for (int k = 0; k < P; ++k) {
     const double s = k < sv.size() ? sv[k] : 0.0;
     if (s > tolerance * smax && smax > 0.0) continue;
@@ -410,14 +415,17 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
 
   // The rank test at the start: what the data cannot determine is held, not fitted.
   const std::vector<bool> all(obs.size(), true);
-  RankTest(ScaledJacobian(params, sim, obs, all), params.info(), options.rank_tolerance,
+  RankTest(ScaledJacobian(params, sim, obs, all, false), params.info(), options.rank_tolerance,
            &res.identifiable, &res.unidentifiable);
 
   // Fit the identifiable parameters; then repeat the rank test at the solution (the data
   // may reach the surface only once the model has moved to it) and refit when the set of
   // identifiable parameters changed.
   VectorXd p = params.initial();
-  for (int round = 0; round < 3; ++round) {
+  // The set may oscillate (a parameter on the edge of the rank test): the last round fits
+  // with every parameter held in the rounds before held, and tests no more.
+  constexpr int kRounds = 4;
+  for (int round = 0; round < kRounds; ++round) {
     std::vector<int> free;
     for (int j = 0; j < P; ++j) {
       if (res.identifiable[j]) {
@@ -465,10 +473,14 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
     if (!Simulate(params, p, obs, true, options.equilibrium, &sim, &why)) {
       return fail(Status::kNotConverged, "the fitted model: " + why);
     }
+    if (round == kRounds - 1) break;
     std::vector<bool> now;
-    RankTest(ScaledJacobian(params, sim, obs, all), params.info(), options.rank_tolerance, &now,
+    RankTest(ScaledJacobian(params, sim, obs, all, false), params.info(), options.rank_tolerance, &now,
              &res.unidentifiable);
     if (now == res.identifiable) break;
+    if (round == kRounds - 2) {
+      for (int j = 0; j < P; ++j) now[j] = now[j] && res.identifiable[j];
+    }
     res.identifiable = now;
   }
   res.value = p;

@@ -52,8 +52,9 @@ bool ExpectedStandardErrors(const CalibrationParameters& params, const std::vect
     J.bottomRows(Jp.rows()) = Jp;
   }
   for (int j = 0; j < P; ++j) J.col(j) *= params.info()[j].scale;
+  // What the data determine: the rank test on the observations' rows alone.
   std::vector<v1::UnidentifiableDirection> dirs;
-  RankTest(J, params.info(), 1e-7, identifiable, &dirs);
+  RankTest(J.topRows(3 * obs.size()), params.info(), 1e-7, identifiable, &dirs);
   std::vector<int> free;
   for (int j = 0; j < P; ++j) {
     if ((*identifiable)[j]) free.push_back(j);

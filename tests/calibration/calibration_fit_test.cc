@@ -16,94 +16,12 @@ namespace {
 using testing::Pressing;
 
 constexpr double kNoise = 1e-4;
-
-// The true tips of a sequence (each from the previous equilibrium) plus Gaussian noise.
-std::vector<TipObservation> Observe(const v1::Model& truth, const std::vector<VectorXd>& currents,
-                                    double noise, std::mt19937& rng) {
-  const Model m = testing::Validated(truth);
-  std::normal_distribution<double> g(0.0, noise);
-  std::vector<TipObservation> obs;
-  VectorXd theta = VectorXd::Zero(m.num_dofs()), lambda;
-  for (const VectorXd& u : currents) {
-    const EquilibriumResult r = SolveEquilibrium(m, u, theta, EquilibriumOptions(), lambda);
-    EXPECT_TRUE(r.is_success()) << r.message;
-    theta = r.theta;
-    lambda = r.lambda();
-    TipObservation o;
-    o.u = u;
-    o.tip = r.tip + Vec3(g(rng), g(rng), g(rng));
-    obs.push_back(o);
-  }
-  return obs;
-}
-
-// Currents that sweep free space and press onto the surface: the pressing direction at
-// 0.2..1.4 of its size plus a random part on every coil.
-std::vector<VectorXd> Sweep(const Model& m, int count, double random_part, std::mt19937& rng,
-                           double sweep_max = 1.4) {
-  std::uniform_real_distribution<double> a(0.2, sweep_max), r(-random_part, random_part);
-  std::vector<VectorXd> us;
-  for (int i = 0; i < count; ++i) {
-    VectorXd u = Pressing(m, a(rng));
-    for (int k = 0; k < u.size(); ++k) u[k] += r(rng);
-    us.push_back(u);
-  }
-  return us;
-}
-
-// rms per axis of predicted - measured for the model `proto` on observations `obs`.
-double PredictionRms(const v1::Model& proto, const std::vector<TipObservation>& obs) {
-  const Model m = testing::Validated(proto);
-  CalibrationParameters none;
-  std::string why;
-  double s = 0.0;
-  VectorXd theta = VectorXd::Zero(m.num_dofs()), lambda;
-  for (const TipObservation& o : obs) {
-    const EquilibriumResult r = SolveEquilibrium(m, o.u, theta, EquilibriumOptions(), lambda);
-    EXPECT_TRUE(r.is_success());
-    theta = r.theta;
-    lambda = r.lambda();
-    s += (r.tip - o.tip).squaredNorm();
-  }
-  return std::sqrt(s / (3.0 * obs.size()));
-}
-
-struct Truth {
-  const char* name;
-  v1::Model nominal;
-  std::vector<std::string> groups;
-  std::vector<std::pair<std::string, double>> moves;  // parameter name -> true value
-  double random_part;                                 // A, on every coil
-  double sweep_max;                                   // of Pressing()
-};
-
-// The true model: the nominal one with the named parameters moved.
-v1::Model TrueModel(const Truth& t, CalibrationParameters* params, VectorXd* p_true) {
-  const Model m = testing::Validated(t.nominal);
-  std::string why;
-  EXPECT_TRUE(CalibrationParameters::Create(t.nominal, m, t.groups, params, &why)) << why;
-  *p_true = params->initial();
-  for (const auto& [name, value] : t.moves) {
-    bool found = false;
-    for (int j = 0; j < params->size(); ++j) {
-      if (params->info()[j].name == name) {
-        (*p_true)[j] = value;
-        found = true;
-      }
-    }
-    EXPECT_TRUE(found) << name;
-  }
-  return params->ApplyToProto(*p_true);
-}
-
-// Weight on the links: without gravity (or another load that does not scale with them)
-// scaling every stiffness and every moment together leaves each equilibrium unchanged, so
-// stiffness and moment could not both be determined.
-v1::Model Weighted(v1::Model m) {
-  for (int j = 0; j < m.links_size(); ++j) m.mutable_links(j)->set_mass(2e-5);
-  testing::SetVec(m.mutable_gravity(), {0, -9.81, 0});
-  return m;
-}
+using testing::Observe;
+using testing::Sweep;
+using testing::PredictionRms;
+using testing::Truth;
+using testing::TrueModel;
+using testing::Weighted;
 
 std::vector<Truth> Truths() {
   const double tilt = std::tan(3.0 * M_PI / 180.0);
