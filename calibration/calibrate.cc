@@ -320,12 +320,17 @@ void RankTest(const MatrixXd& J_scaled, const std::vector<ParameterInfo>& info, 
   identifiable->assign(P, false);
   directions->clear();
   if (P == 0) return;
-  // Unit columns (a zero column stays zero: the data do not see that parameter at all).
+  // Unit columns. A column stays zero when the data do not see that parameter: when a
+  // typical change of it (its scale) moves all the observed tips together (rss) by less
+  // than a hundredth of their noise, its standard error would be over a hundred typical
+  // changes (and a surface's tangential motion, zero in exact arithmetic, is not read
+  // from a mesh's rounding errors).
+  constexpr double kMinColumnNorm = 1e-2;
   VectorXd norms = J_scaled.colwise().norm().transpose();
   const double max_norm = norms.maxCoeff();
   MatrixXd Jn = J_scaled;
   for (int j = 0; j < P; ++j) {
-    if (norms[j] > 1e-12 * std::max(max_norm, 1e-300)) {
+    if (norms[j] > std::max(kMinColumnNorm, 1e-12 * max_norm)) {
       Jn.col(j) /= norms[j];
     } else {
       Jn.col(j).setZero();
@@ -551,6 +556,14 @@ CalibrationResult Calibrate(const v1::Model& proto, const Model& model,
   int down = 0;
   for (bool d : res.down_weighted) down += d;
   std::ostringstream msg;
+  if (model.friction.enabled()) {
+    // Not silently wrong: the derivatives and the simulation are frictionless (README §
+    // Calibration, limitations).
+    msg << "warning: the model has friction (mu_s " << model.friction.mu_s
+        << ") but the fit simulates every observation frictionless (no stick, no slip "
+           "history): where the catheter stuck on the surface its tips are not those simulated, "
+           "and the fit and its standard errors are biased there; ";
+  }
   msg << res.message << "fitted " << F << " of " << P << " parameters to " << obs.size() << " observations ("
       << std::count(sim.in_contact.begin(), sim.in_contact.end(), true) << " in contact); " << down
       << " down-weighted; " << (P - F) << " not identifiable";

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "model/posed_surface.h"
 #include "model/so3.h"
 
 namespace cathplan {
@@ -175,8 +176,39 @@ bool CalibrationParameters::Create(const v1::Model& nominal_proto, const Model& 
             c.Add({Kind::kRotation, a}, {std::string("surface.rotation.") + kAxis[a], g, "rad", 1e-2}, 0.0);
           }
           break;
+        case v1::Surface::kMesh: {
+          // A rigid offset and rotation of the mesh (model/posed_surface.h: its distance grid
+          // is built once and moved), the rotation about the chart's origin when there is
+          // one (where the catheter touches), else about the inline vertices' centroid.
+          c.surface_kind_ = "mesh";
+          c.s_mesh_ = nominal.surface;
+          if (const auto* posed = dynamic_cast<const PosedSurface*>(nominal.surface.get())) {
+            c.s_mesh_ = posed->base();
+            c.s_rotation_ = posed->rotation();
+            c.s_mesh_t_ = posed->translation();
+          }
+          const v1::Mesh& mesh = s.mesh();
+          if (s.origin_size() == 3) {
+            c.s_point_ = ToVec3(s.origin());
+          } else if (mesh.vertices_size() >= 3) {
+            Vec3 sum = Vec3::Zero();
+            for (int v = 0; v + 2 < mesh.vertices_size(); v += 3) {
+              sum += Vec3(mesh.vertices(v), mesh.vertices(v + 1), mesh.vertices(v + 2));
+            }
+            c.s_point_ = c.s_rotation_ * (sum / (mesh.vertices_size() / 3)) + c.s_mesh_t_;
+          } else {
+            c.s_point_ = c.s_mesh_t_;
+          }
+          for (int a = 0; a < 3; ++a) {
+            c.Add({Kind::kTranslation, a}, {std::string("surface.translation.") + kAxis[a], g, "m", 1e-3}, 0.0);
+          }
+          for (int a = 0; a < 3; ++a) {
+            c.Add({Kind::kRotation, a}, {std::string("surface.rotation.") + kAxis[a], g, "rad", 1e-2}, 0.0);
+          }
+          break;
+        }
         default:
-          *why = "--fit surface: a mesh surface's pose cannot be fitted (its distance grid is built once); fit plane, sphere, ellipsoid or cylinder";
+          *why = "--fit surface: the model's surface has no shape";
           return false;
       }
     }
@@ -272,7 +304,10 @@ void CalibrationParameters::Apply(const VectorXd& p, Model* model) const {
       m.chart = chart;
     }
   } else {
-    if (surface_kind_ == "sphere") {
+    if (surface_kind_ == "mesh") {
+      const Mat3 Rw = so3::Exp(sw);
+      m.surface = MakePosedSurface(s_mesh_, Rw * s_rotation_, Rw * (s_mesh_t_ - s_point_) + s_point_ + st);
+    } else if (surface_kind_ == "sphere") {
       m.surface = MakeSphere(s_point_ + st, radius, s_inside_);
     } else if (surface_kind_ == "ellipsoid") {
       m.surface = MakeEllipsoid(s_point_ + st, so3::Exp(sw) * s_rotation_,
@@ -325,6 +360,10 @@ v1::Model CalibrationParameters::ApplyToProto(const VectorXd& p) const {
       SetVec3(s->mutable_plane()->mutable_point(), s_point_ + offset * s_normal_);
       SetVec3(s->mutable_plane()->mutable_normal(), normal);
       SetVec3(s->mutable_plane()->mutable_axis(), (s_t1_ - s_t1_.dot(normal) * normal).normalized());
+    } else if (surface_kind_ == "mesh") {
+      const Mat3 Rw = so3::Exp(sw);
+      SetVec3(s->mutable_mesh()->mutable_position(), Rw * (s_mesh_t_ - s_point_) + s_point_ + st);
+      SetMat3(s->mutable_mesh()->mutable_rotation(), Rw * s_rotation_);
     } else if (surface_kind_ == "sphere") {
       SetVec3(s->mutable_sphere()->mutable_center(), s_point_ + st);
       s->mutable_sphere()->set_radius(radius);

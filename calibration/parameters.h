@@ -5,8 +5,10 @@
 //   rest            a rest rotation per joint (deltas, rad), with a smoothness prior
 //   rest-curvature  a constant-curvature pre-bend (kx, ky) (1/m): rest_i += [kx, ky, 0] l_i
 //   surface         plane: offset along the nominal normal and two slopes along e1, e2;
-//                   sphere: centre (delta) and radius; ellipsoid, cylinder: a rigid
+//                   sphere: centre (delta) and radius; ellipsoid, cylinder, mesh: a rigid
 //                   translation and rotation (rotation vector) about its centre / axis point
+//                   (a mesh: about the chart's origin, else its vertices' centroid; the
+//                   fitted pose is written to Mesh.position and Mesh.rotation)
 //   stiffness       one scale on the bending stiffnesses (k_x, k_y), one on torsion (k_z)
 //   moment          one scale per actuator on its coils' turns_area
 //   field           the field vector B (T), absolute
@@ -22,6 +24,7 @@
 // -lambda_k grad h(q_k), the surface's pose and the base's motion of the contact points.
 #pragma once
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -45,8 +48,7 @@ struct ParameterInfo {
 class CalibrationParameters {
  public:
   /// The parameters of `groups` on the nominal model. False with *why for an unknown group,
-  /// a group the model does not have (surface without one, moment without actuators) or a
-  /// surface the group cannot move (a mesh).
+  /// or a group the model does not have (surface without one, moment without actuators).
   static bool Create(const v1::Model& nominal_proto, const Model& nominal,
                      const std::vector<std::string>& groups, CalibrationParameters* out,
                      std::string* why);
@@ -107,6 +109,9 @@ class CalibrationParameters {
   Mat3 s_rotation_ = Mat3::Identity();
   Vec3 s_radii_ = Vec3::Ones();
   double s_radius_ = 1.0;
+  // A mesh: its surface unposed (the grid built once) and its nominal pose x = R y + t.
+  std::shared_ptr<const Surface> s_mesh_;
+  Vec3 s_mesh_t_ = Vec3::Zero();
   bool s_inside_ = false;
 };
 

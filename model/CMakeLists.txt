@@ -20,7 +20,7 @@ ${_entries}  };
 }  // namespace cathplan
 ")
 
-add_library(cathplan_model kinematics.cc model_io.cc surface.cc mesh_surface.cc ${_bundled_cc})
+add_library(cathplan_model kinematics.cc model_io.cc surface.cc mesh_surface.cc posed_surface.cc ${_bundled_cc})
 add_library(cathplan::model ALIAS cathplan_model)
 cathplan_target(cathplan_model)
 target_link_libraries(cathplan_model PUBLIC cathplan::proto Eigen3::Eigen)

@@ -6,6 +6,7 @@
 
 #include "model/bundled_models.h"
 #include "model/mesh_surface.h"
+#include "model/posed_surface.h"
 #include "proto/json.h"
 
 namespace cathplan {
@@ -156,6 +157,21 @@ bool ShapeFromProto(const v1::Surface& s, const ModelSource& source, Model* m,
         return false;
       }
       m->surface = std::move(mesh);
+      // Its pose (model/posed_surface.h), when given.
+      if (s.mesh().position_size() > 0 || s.mesh().rotation_size() > 0) {
+        Vec3 position = Vec3::Zero();
+        Mat3 R = Mat3::Identity();
+        if (s.mesh().position_size() > 0 &&
+            !CheckVector(s.mesh().position(), 3, "surface.mesh.position", error)) {
+          return false;
+        }
+        if (s.mesh().position_size() > 0) position = ToVec3(s.mesh().position());
+        if (s.mesh().rotation_size() > 0 &&
+            !Rotation(s.mesh().rotation(), "surface.mesh.rotation", &R, error)) {
+          return false;
+        }
+        m->surface = MakePosedSurface(m->surface, R, position);
+      }
       return true;
     }
     case v1::Surface::SHAPE_NOT_SET:

@@ -2,7 +2,7 @@
 # reflection (server.h), its limits, the model store, and the programs built on it.
 # OpenSSL (libcrypto): SHA-256 and CRYPTO_memcmp for the tokens, X.509 checks of the TLS files.
 find_package(OpenSSL REQUIRED)
-add_library(cathplan_server server.cc service.cc model_store.cc server_options.cc access.cc access_interceptor.cc
+add_library(cathplan_server server.cc service.cc design_experiment.cc model_store.cc server_options.cc access.cc access_interceptor.cc
             tls.cc)
 add_library(cathplan::server ALIAS cathplan_server)
 cathplan_target(cathplan_server)
@@ -27,7 +27,8 @@ if(CATHPLAN_BUILD_TESTS)
   find_package(GTest REQUIRED)
   include(GoogleTest)
   set(_tests ${PROJECT_SOURCE_DIR}/tests/server)
-  foreach(name server_e2e server_bad_requests server_concurrency server_security server_calibrate server_replay)
+  foreach(name server_e2e server_bad_requests server_concurrency server_security server_calibrate server_replay
+               server_design)
     add_executable(${name}_tests ${_tests}/${name}.cc)
     cathplan_target(${name}_tests)
     target_link_libraries(${name}_tests PRIVATE cathplan::server cathplan::client cathplan_grpc_health

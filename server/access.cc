@@ -58,7 +58,8 @@ const MethodRoles& DefaultMethodRoles() {
   static const MethodRoles roles = [] {
     MethodRoles r;
     const std::string planner = "/cathplan.v1.CatheterPlanner/";
-    for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track"}) {
+    for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track",
+                          "DesignExperiment"}) {
       r[planner + m] = Role::kQuery;
     }
     // Read-only: a query client already computes with any model whose id it knows.

@@ -18,6 +18,7 @@
 #include "planner/plan_output.h"
 #include "planner/planner.h"
 #include "planner/replay.h"
+#include "server/design_experiment.h"
 #include "solver/proto_conversions.h"
 
 namespace cathplan::server {
@@ -603,6 +604,32 @@ grpc::Status CatheterPlannerService::Calibrate(grpc::ServerContext* context,
       *response->mutable_model() = r.fitted;
       ToProto(r, response->mutable_report());
     }
+    return grpc::Status::OK;
+  }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
+}
+
+grpc::Status CatheterPlannerService::DesignExperiment(grpc::ServerContext* context,
+                                                      const v1::DesignExperimentRequest* request,
+                                                      v1::DesignExperimentResponse* response) {
+  Call call(this, context, "DesignExperiment", *request);
+  return call.Run([&]() -> grpc::Status {
+    std::shared_ptr<const Model> model;
+    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    if (!s.ok()) return s;
+    v1::Model proto = request->model();
+    if (!request->has_model()) {
+      const std::shared_ptr<const StoredModel> stored = models_->Find(request->model_id());
+      if (!stored) return {grpc::StatusCode::NOT_FOUND, "model_id is no longer held"};
+      proto = stored->proto;
+    }
+    DesignOptions options;
+    std::string why;
+    if (!DesignOptionsFromRequest(*request, *model, &options, &why)) return Invalid(why);
+    options.equilibrium = RequestOptions(v1::SOLVER_UNSPECIFIED, call.SecondsLeft());
+    const ExperimentDesign d = cathplan::DesignExperiment(proto, *model, options);
+    if (d.status == Status::kInvalidRequest) return Invalid(d.message);
+    if (call.Expired()) return call.StoppedStatus("the experiment design");
+    ToProto(d, response);
     return grpc::Status::OK;
   }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
 }

@@ -48,6 +48,10 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
                                 v1::EquilibriumBatch* response) override;
   grpc::Status Calibrate(grpc::ServerContext* context, const v1::CalibrateRequest* request,
                          v1::CalibrateResponse* response) override;
+  /// D-optimal current vectors for a calibration (server/design_experiment.h), as
+  /// `cathplan design-experiment`.
+  grpc::Status DesignExperiment(grpc::ServerContext* context, const v1::DesignExperimentRequest* request,
+                                v1::DesignExperimentResponse* response) override;
   /// A plan's currents executed in order on a model (planner/replay.h), as `cathplan replay`.
   grpc::Status Replay(grpc::ServerContext* context, const v1::ReplayRequest* request,
                       v1::Plan* response) override;

@@ -217,6 +217,13 @@ grpc::Status Client::Calibrate(const v1::CalibrateRequest& request, v1::Calibrat
   return stub_->Calibrate(&context, request, out);
 }
 
+grpc::Status Client::DesignExperiment(const v1::DesignExperimentRequest& request,
+                                      v1::DesignExperimentResponse* out, const CallOptions& options) {
+  grpc::ClientContext context;
+  Configure(&context, options);
+  return stub_->DesignExperiment(&context, request, out);
+}
+
 grpc::Status Client::Replay(const v1::ReplayRequest& request, v1::Plan* out,
                             const CallOptions& options) {
   grpc::ClientContext context;

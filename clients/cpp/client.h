@@ -147,6 +147,10 @@ class Client {
   /// (calibration.md). Needs the admin role on a server with tokens.
   grpc::Status Calibrate(const v1::CalibrateRequest& request, v1::CalibrateResponse* out,
                          const CallOptions& options = {});
+  /// DesignExperiment: D-optimal current vectors for a calibration and the standard errors
+  /// they are expected to give (calibration.md § design-experiment); the query role.
+  grpc::Status DesignExperiment(const v1::DesignExperimentRequest& request, v1::DesignExperimentResponse* out,
+                                const CallOptions& options = {});
   /// A plan's currents executed in order on a model (friction included): the same Plan
   /// with the tips that result (their distances from the plan's in rms/max_error).
   grpc::Status Replay(const v1::ReplayRequest& request, v1::Plan* out, const CallOptions& options = {});

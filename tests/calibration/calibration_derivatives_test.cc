@@ -82,6 +82,15 @@ TEST(CalibrationDerivatives, SphereAndEllipsoidInContact) {
   ExpectDerivativesMatch({"ellipsoid, contact", testing::RodBesideEllipsoid(), g, 1.0, true});
 }
 
+TEST(CalibrationDerivatives, MeshPoseInContact) {
+  // The mesh's pose moves the constraint: its translation and rotation (model/posed_surface.h)
+  // against re-solves, on the ellipsoid mesh (curved) and on the box's face (flat).
+  const std::vector<std::string> g = {"surface", "stiffness", "moment", "base"};
+  ExpectDerivativesMatch({"ellipsoid mesh, contact", testing::RodBesideEllipsoidMesh(), g, 1.0, true});
+  ExpectDerivativesMatch({"ellipsoid mesh, free", testing::RodBesideEllipsoidMesh(), g, 0.1, false});
+  ExpectDerivativesMatch({"box mesh, contact", testing::RodBesideBoxMesh(), {"surface", "rest", "stiffness"}, 1.0, true});
+}
+
 TEST(CalibrationDerivatives, CylinderWithBodyContacts) {
   // Gravity lays the rod on the tube's wall: several contact points, curved surface.
   ExpectDerivativesMatch({"tube, body contacts", testing::RodInTube(), {"surface", "stiffness", "base", "rest-curvature"}, 0.0, true});
@@ -89,7 +98,8 @@ TEST(CalibrationDerivatives, CylinderWithBodyContacts) {
 
 TEST(CalibrationParametersTest, FittedFileIsTheModelFitted) {
   // ApplyToProto (the file written) and Apply (what the fit simulates) agree.
-  for (const v1::Model& proto : {testing::RodBesidePlane(), testing::RodBesideSphere(), testing::RodBesideEllipsoid(), testing::RodInTube()}) {
+  for (const v1::Model& proto : {testing::RodBesidePlane(), testing::RodBesideSphere(), testing::RodBesideEllipsoid(),
+                                 testing::RodInTube(), testing::RodBesideEllipsoidMesh(), testing::RodBesideBoxMesh()}) {
     const Model model = testing::Validated(proto);
     CalibrationParameters params;
     std::string why;

@@ -232,6 +232,30 @@ TEST(ExperimentDesign, DesignedCurrentsBeatRandomOnes) {
   }
 }
 
+TEST(Calibration, SaysThatItSimulatesFrictionless) {
+  // The fit's simulation and derivatives are frictionless (README § Calibration): on a model
+  // with friction it says so in its message, not silently; without friction it does not.
+  for (const bool friction : {false, true}) {
+    v1::Model proto = testing::RodBesidePlane();
+    if (friction) {
+      proto.mutable_surface()->mutable_friction()->set_static_(0.3);
+      proto.mutable_surface()->mutable_friction()->set_kinetic(0.2);
+    }
+    const Model nominal = testing::Validated(proto);
+    std::mt19937 rng(2);
+    const auto obs = Observe(testing::RodBesidePlane(), Sweep(nominal, 12, 0.006, rng), kNoise, rng);
+    CalibrationOptions options;
+    options.groups = {"surface", "stiffness"};
+    const CalibrationResult r = Calibrate(proto, nominal, obs, options);
+    ASSERT_EQ(r.status, Status::kOk) << r.message;
+    EXPECT_EQ(r.message.find("warning: the model has friction") != std::string::npos, friction) << r.message;
+    v1::CalibrationReport report;
+    ToProto(r, &report);
+    EXPECT_EQ(report.message(), r.message);
+    if (friction) EXPECT_TRUE(r.fitted.surface().friction().static_() == 0.3) << "friction kept in the fitted model";
+  }
+}
+
 TEST(Calibration, BadInputIsNamed) {
   const v1::Model proto = testing::RodBesidePlane();
   const Model model = testing::Validated(proto);

@@ -10,6 +10,7 @@
 #include "calibration/calibrate.h"
 #include "kkt/solve.h"
 #include "tests/contact_fixtures.h"
+#include "tests/mesh_fixtures.h"
 
 namespace cathplan::testing {
 
@@ -37,6 +38,43 @@ inline v1::Model RodBesideEllipsoid() {
   m.set_name("rod-beside-ellipsoid");
   const Mat3 R = Eigen::AngleAxisd(0.3, Vec3(0.2, 1, 0.1).normalized()).toRotationMatrix();
   SetEllipsoid(&m, Vec3(0.04, 0.004, 0.095), R, Vec3(0.03, 0.02, 0.025), false);
+  return m;
+}
+
+/// A mesh posed in space: its vertices in its own frame, Mesh.position and Mesh.rotation.
+inline void SetPosedMesh(v1::Model* m, const TriMesh& mesh, double smoothing, const Vec3& position,
+                         const Mat3& R, bool inside) {
+  v1::Surface* s = m->mutable_surface();
+  *s->mutable_mesh() = mesh.ToProto(smoothing);
+  SetVec(s->mutable_mesh()->mutable_position(), {position.x(), position.y(), position.z()});
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) s->mutable_mesh()->add_rotation(R(r, c));
+  s->set_inside(inside);
+}
+
+/// The ellipsoid rod's surface as a coarse mesh (320 triangles) of the same ellipsoid, in
+/// its own frame, posed where the ellipsoid is.
+inline v1::Model RodBesideEllipsoidMesh() {
+  v1::Model m = SteerableRod();
+  m.set_name("rod-beside-ellipsoid-mesh");
+  const Mat3 R = Eigen::AngleAxisd(0.3, Vec3(0.2, 1, 0.1).normalized()).toRotationMatrix();
+  SetPosedMesh(&m, EllipsoidMesh(2, Vec3(0.03, 0.02, 0.025)), 3e-4, Vec3(0.04, 0.004, 0.095), R, false);
+  return m;
+}
+
+/// A 9-joint rod beside a box (12 triangles, outside free) whose face x = -1 cm the tip
+/// presses on, the box turned about x (its face's normal) and posed beside the rod.
+inline v1::Model RodBesideBoxMesh() {
+  v1::Model m = UniformRodProto(9, 0.1, 2e-5, 1.5e-5);
+  m.set_name("rod-beside-box-mesh");
+  for (int j = 0; j < m.links_size(); ++j) m.mutable_links(j)->set_mass(2e-5);
+  SetVec(m.mutable_gravity(), {0, -9.81, 0});
+  AddTipCoils(&m, 5, 1.5e-3);
+  AddTipCoils(&m, 9, 2e-3);
+  SetVec(m.mutable_field(), {0.0, 0.3, 3.0});
+  const Mat3 R = Eigen::AngleAxisd(0.2, Vec3::UnitX()).toRotationMatrix();
+  SetPosedMesh(&m, BoxMesh(Vec3(-0.01, -0.03, -0.03), Vec3(0.01, 0.03, 0.03)), 3e-4, Vec3(0.04, 0, 0.08), R,
+               false);
   return m;
 }
 

@@ -41,6 +41,10 @@ def main():
         "EquilibriumBatch": [pb.EquilibriumBatchRequest(
             model_id="paper-catheter", warm_start=True,
             currents=[pb.CurrentVector(values=PRESSED), pb.CurrentVector(values=[0.051] + PRESSED[1:])])],
+        "DesignExperiment": [pb.DesignExperimentRequest(model_id="paper-catheter", fit=["stiffness"], count=3,
+                                                        candidates=6, seed=2),
+                             pb.DesignExperimentRequest(model=small_model, fit=["stiffness", "moment"], count=2,
+                                                        candidates=4, max_current=0.1)],
     }
     methods = pb.DESCRIPTOR.services_by_name["CatheterPlanner"].methods
     os.makedirs(OUT, exist_ok=True)

@@ -177,6 +177,31 @@ class PythonEndToEnd(unittest.TestCase):
         self.assertEqual(bad.returncode, 2, bad.stderr)
         self.assertIn("unknown group 'stifness'", bad.stderr)
 
+    def test_design_experiment_answers_as_cathplan(self):
+        args = ["design-experiment", "paper-catheter", "--fit", "surface,stiffness", "--count", "8",
+                "--candidates", "60", "--seed", "5"]
+        expected, got = self.cli(*args), self.py_cli(*args)
+        self.assertEqual(expected.returncode, 0, expected.stderr)
+        self.assertEqual(got.returncode, 0, got.stderr)
+        rows = lambda text: [[float(x) for x in line.split(",")] for line in text.split()[1:]]
+        e, g = rows(expected.stdout), rows(got.stdout)
+        self.assertEqual(len(g), 8)
+        for ue, ug in zip(e, g):
+            self.assertEqual(ue, ug)
+        r = self.client.design_experiment("paper-catheter", 8, fit=["surface", "stiffness"], seed=5, candidates=60)
+        self.assertEqual(r.status, pb.STATUS_OK, r.message)
+        self.assertEqual([list(u.values) for u in r.currents], g)
+        self.assertEqual([p.name for p in r.parameters][:3], ["surface.offset", "surface.slope1", "surface.slope2"])
+        for p in r.parameters:
+            self.assertTrue(p.identifiable, p.name)
+            self.assertGreater(p.expected_standard_error, 0.0, p.name)
+            self.assertIn("%.4g" % p.expected_standard_error, got.stderr)
+        self.assertTrue(any(r.in_contact) and not all(r.in_contact))
+        for bad, words in ((["--fit", "stifness"], "unknown group 'stifness'"), (["--count", "0"], "--count")):
+            b = self.py_cli("design-experiment", "paper-catheter", "--count", "8", *bad)
+            self.assertEqual(b.returncode, 2, b.stderr)
+            self.assertIn(words, b.stderr)
+
     def test_every_rpc(self):
         c = self.client
         with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:

@@ -209,7 +209,8 @@ TEST(MethodTable, HasEveryMethodOfTheServiceAndTheOnesToCome) {
     EXPECT_EQ(roles.count(name), 1u) << name << " has no role: every token would be refused";
   }
   const std::string p = "/cathplan.v1.CatheterPlanner/";
-  for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel"}) {
+  for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel",
+                        "DesignExperiment"}) {
     EXPECT_EQ(roles.at(p + m), Role::kQuery) << m;
   }
   EXPECT_EQ(roles.at(p + "PutModel"), Role::kAdmin);

@@ -306,6 +306,34 @@ def run_calibrate(client, args):
     return EXIT_OK
 
 
+def run_design(client, args):
+    model = read_model(args.model)
+    fit = [g for g in args.fit.split(",") if g]
+    r = client.design_experiment(model, args.count, fit=fit, max_current=args.max_current, seed=args.seed,
+                                 noise=args.noise, candidates=args.candidates)
+    if r.status != pb.STATUS_OK:
+        print("cathplan_client: %s: %s" % (pb.Status.Name(r.status), r.message), file=sys.stderr)
+        return EXIT_NOT_OK
+    width = len(r.currents[0].values) if r.currents else 0
+    lines = [",".join("u%d" % (i + 1) for i in range(width))]
+    lines += [",".join(repr(v) for v in u.values) for u in r.currents]
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text)
+    else:
+        sys.stdout.write(text)
+    contacts = sum(1 for c in r.in_contact if c)
+    print("cathplan_client design-experiment: %s; %d in contact, %d in free space"
+          % (r.message, contacts, len(r.currents) - contacts), file=sys.stderr)
+    for p in r.parameters:
+        if p.identifiable:
+            print("  %-24s %.4g %s" % (p.name, p.expected_standard_error, p.unit), file=sys.stderr)
+        else:
+            print("  %-24s not identifiable" % p.name, file=sys.stderr)
+    return EXIT_OK
+
+
 def parser():
     p = argparse.ArgumentParser(prog="python3 -m cathplan_client",
                                 description="cathplan's command line, answered by a cathplan server")
@@ -361,6 +389,15 @@ def parser():
     cal.add_argument("--loss", default="", choices=["", "huber", "cauchy", "none"])
     cal.add_argument("--out", help="write the fitted model (JSON) here")
     cal.add_argument("--report", help="write the CalibrationReport (JSON) here (default: standard output)")
+    de = sub.add_parser("design-experiment", help="D-optimal currents for a calibration (calibration.md)")
+    de.add_argument("model")
+    de.add_argument("--fit", default="", help="groups, as for calibrate")
+    de.add_argument("--count", type=int, required=True, help="how many current vectors")
+    de.add_argument("--max-current", type=float, default=0.0, help="bound on every coil's current (A); 0: from the model")
+    de.add_argument("--noise", type=float, default=1e-4, help="sigma of a measurement (m), for the expected standard errors")
+    de.add_argument("--seed", type=int, default=1, help="random candidates' seed")
+    de.add_argument("--candidates", type=int, default=300, help="random candidate currents")
+    de.add_argument("--out", help="write the plan (CSV: u1..u3m a line) here instead of standard output")
     put = sub.add_parser("put-model", help="store a model on the server; prints its model_id")
     put.add_argument("model")
     get = sub.add_parser("get-model", help="print a model the server holds")
@@ -392,6 +429,12 @@ def main(argv=None):
                 return run_plan(client, args)
             if args.command == "calibrate":
                 return run_calibrate(client, args)
+            if args.command == "design-experiment":
+                if args.count < 1:
+                    raise BadInput("--count must be >= 1")
+                if args.seed < 0:
+                    raise BadInput("--seed must be >= 0")
+                return run_design(client, args)
             if args.command == "put-model":
                 model = read_model(args.model)
                 if isinstance(model, str):

@@ -180,6 +180,16 @@ class Client:
         request = pb.CalibrateRequest(observations=obs, fit=list(fit), noise=noise, loss=loss)
         _set_model(request, model)
         return self.stub.Calibrate(request, timeout=self._timeout(timeout), metadata=self.metadata)
+    def design_experiment(self, model, count, fit=(), max_current=0.0, seed=0, noise=0.0, candidates=0,
+                          timeout=None):
+        """DesignExperiment (calibration.md): `count` D-optimal current vectors for the groups
+        `fit` within |u| <= max_current (0: from the model); returns the
+        DesignExperimentResponse (currents, in_contact, expected standard errors)."""
+        request = pb.DesignExperimentRequest(fit=list(fit), count=count, max_current=max_current, seed=seed,
+                                             noise=noise, candidates=candidates)
+        _set_model(request, model)
+        return self.stub.DesignExperiment(request, timeout=self._timeout(timeout), metadata=self.metadata)
+
     def replay(self, model, plan, solver=pb.SOLVER_UNSPECIFIED, timeout=None):
         """A Plan's currents executed in order on a model: the same Plan with the tips that
         result (rms_error / max_error: their distances from the plan's tips)."""
