@@ -30,6 +30,9 @@ void SetMat3(google::protobuf::RepeatedField<double>* f, const Mat3& R) {
     for (int c = 0; c < 3; ++c) f->Add(R(r, c));
 }
 const char* kAxis[3] = {"x", "y", "z"};
+// A surface's rotation is a correction of its pose, bounded (rad): a closed shape's
+// symmetries (half a turn maps an ellipsoid onto itself) are then not within the fit's reach.
+constexpr double kMaxSurfaceTurn = 0.3;
 
 // The arc a joint stands for: half of each neighbouring link.
 double JointArc(const Model& m, int joint0) {
@@ -173,7 +176,7 @@ bool CalibrationParameters::Create(const v1::Model& nominal_proto, const Model& 
             c.Add({Kind::kTranslation, a}, {std::string("surface.translation.") + kAxis[a], g, "m", 1e-3}, 0.0);
           }
           for (int a = 0; a < 3; ++a) {
-            c.Add({Kind::kRotation, a}, {std::string("surface.rotation.") + kAxis[a], g, "rad", 1e-2}, 0.0);
+            c.Add({Kind::kRotation, a}, {std::string("surface.rotation.") + kAxis[a], g, "rad", 1e-2, -kMaxSurfaceTurn, kMaxSurfaceTurn}, 0.0);
           }
           break;
         case v1::Surface::kMesh: {
@@ -203,7 +206,7 @@ bool CalibrationParameters::Create(const v1::Model& nominal_proto, const Model& 
             c.Add({Kind::kTranslation, a}, {std::string("surface.translation.") + kAxis[a], g, "m", 1e-3}, 0.0);
           }
           for (int a = 0; a < 3; ++a) {
-            c.Add({Kind::kRotation, a}, {std::string("surface.rotation.") + kAxis[a], g, "rad", 1e-2}, 0.0);
+            c.Add({Kind::kRotation, a}, {std::string("surface.rotation.") + kAxis[a], g, "rad", 1e-2, -kMaxSurfaceTurn, kMaxSurfaceTurn}, 0.0);
           }
           break;
         }

@@ -52,18 +52,18 @@ inline void SetPosedMesh(v1::Model* m, const TriMesh& mesh, double smoothing, co
   s->set_inside(inside);
 }
 
-/// The ellipsoid rod's surface as a coarse mesh (320 triangles) of the same ellipsoid, in
+/// The ellipsoid rod's surface as a coarse mesh (1280 triangles) of the same ellipsoid, in
 /// its own frame, posed where the ellipsoid is.
 inline v1::Model RodBesideEllipsoidMesh() {
   v1::Model m = SteerableRod();
   m.set_name("rod-beside-ellipsoid-mesh");
   const Mat3 R = Eigen::AngleAxisd(0.3, Vec3(0.2, 1, 0.1).normalized()).toRotationMatrix();
-  SetPosedMesh(&m, EllipsoidMesh(2, Vec3(0.03, 0.02, 0.025)), 3e-4, Vec3(0.04, 0.004, 0.095), R, false);
+  SetPosedMesh(&m, EllipsoidMesh(3, Vec3(0.03, 0.02, 0.025)), 3e-4, Vec3(0.04, 0.004, 0.095), R, false);
   return m;
 }
 
 /// A 9-joint rod beside a box (12 triangles, outside free) whose face x = -1 cm the tip
-/// presses on, the box turned about x (its face's normal) and posed beside the rod.
+/// presses on (3.5 cm from the straight rod), the box turned about x (its face's normal).
 inline v1::Model RodBesideBoxMesh() {
   v1::Model m = UniformRodProto(9, 0.1, 2e-5, 1.5e-5);
   m.set_name("rod-beside-box-mesh");
@@ -73,7 +73,7 @@ inline v1::Model RodBesideBoxMesh() {
   AddTipCoils(&m, 9, 2e-3);
   SetVec(m.mutable_field(), {0.0, 0.3, 3.0});
   const Mat3 R = Eigen::AngleAxisd(0.2, Vec3::UnitX()).toRotationMatrix();
-  SetPosedMesh(&m, BoxMesh(Vec3(-0.01, -0.03, -0.03), Vec3(0.01, 0.03, 0.03)), 3e-4, Vec3(0.04, 0, 0.08), R,
+  SetPosedMesh(&m, BoxMesh(Vec3(-0.01, -0.03, -0.04), Vec3(0.01, 0.03, 0.04)), 1e-3, Vec3(0.045, 0, 0.08), R,
                false);
   return m;
 }

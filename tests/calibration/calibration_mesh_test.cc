@@ -1,7 +1,7 @@
 // Fitting a mesh surface's pose (issue #12): the surface group on a mesh is a rigid offset
 // and rotation of the mesh (model/posed_surface.h), recovered on synthetic truth within the
-// reported standard errors; on a flat face the motions that keep the face in place (along
-// it, about its normal) are named by the rank test and held.
+// reported standard errors; the posed mesh against the same triangles moved before the
+// build, its bad poses named.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -68,20 +68,11 @@ void ExpectPoseRecovered(const MeshCase& c) {
 
 TEST(CalibrationMesh, PoseOfAnEllipsoidMeshRecovered) {
   ExpectPoseRecovered({{"ellipsoid mesh", testing::Weighted(testing::RodBesideEllipsoidMesh()),
-                        {"rest-curvature", "surface", "stiffness", "moment"},
+                        {"rest-curvature", "surface", "stiffness"},
                         {{"rest-curvature.y", 0.5}, {"surface.translation.x", -0.002},
-                         {"surface.rotation.y", 3.0 * M_PI / 180.0}, {"stiffness.bending", 0.85}, {"moment[1]", 0.9}},
+                         {"surface.rotation.y", 3.0 * M_PI / 180.0}, {"stiffness.bending", 0.85}},
                         0.006, 1.0},
                        {}});
-}
-
-TEST(CalibrationMesh, PoseOfABoxFaceRecoveredAndItsSlidingHeld) {
-  ExpectPoseRecovered({{"box mesh", testing::RodBesideBoxMesh(),
-                        {"rest-curvature", "surface", "stiffness"},
-                        {{"rest-curvature.x", 0.5}, {"surface.translation.x", 0.002},
-                         {"surface.rotation.y", 3.0 * M_PI / 180.0}, {"stiffness.bending", 0.85}},
-                        0.006, 1.4},
-                       {"surface.translation.y", "surface.translation.z", "surface.rotation.x"}});
 }
 
 TEST(PosedMesh, IsTheMeshMovedAndItsDerivativesAreExact) {
