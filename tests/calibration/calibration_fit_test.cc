@@ -256,7 +256,9 @@ TEST(Calibration, SaysThatItSimulatesFrictionless) {
     v1::CalibrationReport report;
     ToProto(r, &report);
     EXPECT_EQ(report.message(), r.message);
-    if (friction) EXPECT_TRUE(r.fitted.surface().friction().static_() == 0.3) << "friction kept in the fitted model";
+    if (friction) {
+      EXPECT_EQ(r.fitted.surface().friction().static_(), 0.3) << "friction kept in the fitted model";
+    }
   }
 }
 

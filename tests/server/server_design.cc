@@ -65,7 +65,9 @@ TEST(ServerDesignExperiment, AnswersAsTheLibrary) {
       EXPECT_EQ(p.identifiable(), static_cast<bool>(expected.identifiable[j]));
       EXPECT_NEAR(p.expected_standard_error(), expected.expected_standard_error[j],
                   1e-12 * std::abs(expected.expected_standard_error[j]));
-      if (p.identifiable()) EXPECT_GT(p.expected_standard_error(), 0.0) << p.name();
+      if (p.identifiable()) {
+        EXPECT_GT(p.expected_standard_error(), 0.0) << p.name();
+      }
     }
     EXPECT_NEAR(response.log_det(), expected.log_det, 1e-9 * std::abs(expected.log_det));
   }
