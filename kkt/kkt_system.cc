@@ -1,6 +1,7 @@
 #include "kkt/kkt_system.h"
 
 #include <cmath>
+#include <limits>
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
@@ -71,14 +72,124 @@ struct KktSystem::Border {
 };
 
 // ------------------------------------------------------------------------------- dense
+namespace {
+
+// Whether every entry is finite, without Eigen's allFinite() (which builds x - x twice):
+// x * 0 is 0 for a finite x and NaN otherwise.
+bool AllFinite(const MatrixXd& M) {
+  double acc = 0.0;
+  const double* x = M.data();
+  for (Eigen::Index k = 0; k < M.size(); ++k) acc += x[k] * 0.0;
+  return acc == 0.0;
+}
+
+// H = L L^T of a small symmetric positive definite matrix of 3 x 3 blocks (N = 3n, the
+// joints' blocks), in place in the lower triangle: a right-looking block Cholesky whose
+// block products are fixed-size (unrolled) 3 x 3 ones. At the dense backend's sizes (n < 20)
+// this is several times cheaper than Eigen's dynamic-size LLT (which also computes the
+// matrix's L1 norm), and nothing is allocated after the first call of a size.
+struct SmallCholesky {
+  MatrixXd L;  // the lower triangle holds the factor; the strict upper part is stale
+
+  using Block = Eigen::Block<MatrixXd, 3, 3>;
+  Block B(int I, int J) { return L.block<3, 3>(3 * I, 3 * J); }
+  auto B(int I, int J) const { return L.block<3, 3>(3 * I, 3 * J); }
+
+  // The lower Cholesky factor of the 3 x 3 block D (its lower triangle) in place; false
+  // when a pivot is not positive (or not a number).
+  static bool Chol3(Block D) {
+    const double d0 = D(0, 0);
+    if (!(d0 > 0.0)) return false;
+    const double l00 = std::sqrt(d0), l10 = D(1, 0) / l00, l20 = D(2, 0) / l00;
+    const double d1 = D(1, 1) - l10 * l10;
+    if (!(d1 > 0.0)) return false;
+    const double l11 = std::sqrt(d1), l21 = (D(2, 1) - l20 * l10) / l11;
+    const double d2 = D(2, 2) - l20 * l20 - l21 * l21;
+    if (!(d2 > 0.0)) return false;
+    D << l00, 0.0, 0.0, l10, l11, 0.0, l20, l21, std::sqrt(d2);
+    return true;
+  }
+
+  // The inverse of a lower triangular 3 x 3 block (non-zero diagonal).
+  static Mat3 LowerInverse(const Eigen::Block<MatrixXd, 3, 3>& D) {
+    const double i00 = 1.0 / D(0, 0), i11 = 1.0 / D(1, 1), i22 = 1.0 / D(2, 2);
+    const double i10 = -D(1, 0) * i00 * i11;
+    const double i21 = -D(2, 1) * i11 * i22;
+    const double i20 = -(D(2, 0) * i00 + D(2, 1) * i10) * i22;
+    Mat3 inv;
+    inv << i00, 0.0, 0.0, i10, i11, 0.0, i20, i21, i22;
+    return inv;
+  }
+
+  // False when a pivot is not positive (or not a number): not positive definite.
+  bool Compute(const MatrixXd& M) {
+    L = M;
+    const int n = static_cast<int>(L.rows()) / 3;
+    for (int K = 0; K < n; ++K) {
+      if (!Chol3(B(K, K))) return false;
+      // L_IK = A_IK L_KK^-T.
+      const Mat3 LKK_inv_t = LowerInverse(B(K, K)).transpose();
+      for (int I = K + 1; I < n; ++I) B(I, K) = B(I, K) * LKK_inv_t;
+      // The trailing blocks: A_IJ -= L_IK L_JK^T, I >= J > K.
+      for (int J = K + 1; J < n; ++J) {
+        const Mat3 LJK_t = B(J, K).transpose();
+        for (int I = J; I < n; ++I) B(I, J).noalias() -= B(I, K) * LJK_t;
+      }
+    }
+    return true;
+  }
+  // A pivot ratio beyond 1/eps is singular to working precision.
+  bool WellConditioned() const {
+    const auto diag = L.diagonal();
+    const double lo = diag.minCoeff(), hi = diag.maxCoeff();
+    return !(lo * lo < 1e-14 * hi * hi);
+  }
+  // x <- (L L^T)^-1 x, x of N entries.
+  void SolveInPlace(double* px) const {
+    const int n = static_cast<int>(L.rows()) / 3;
+    Eigen::Map<VectorXd> x(px, 3 * n);
+    for (int K = 0; K < n; ++K) {  // L y = x
+      Vec3 y = x.segment<3>(3 * K);
+      const auto D = B(K, K);
+      y[0] /= D(0, 0);
+      y[1] = (y[1] - D(1, 0) * y[0]) / D(1, 1);
+      y[2] = (y[2] - D(2, 0) * y[0] - D(2, 1) * y[1]) / D(2, 2);
+      x.segment<3>(3 * K) = y;
+      for (int I = K + 1; I < n; ++I) x.segment<3>(3 * I).noalias() -= B(I, K) * y;
+    }
+    for (int K = n - 1; K >= 0; --K) {  // L^T x = y
+      Vec3 z = x.segment<3>(3 * K);
+      for (int I = K + 1; I < n; ++I) z.noalias() -= B(I, K).transpose() * x.segment<3>(3 * I);
+      const auto D = B(K, K);
+      z[2] /= D(2, 2);
+      z[1] = (z[1] - D(2, 1) * z[2]) / D(1, 1);
+      z[0] = (z[0] - D(1, 0) * z[1] - D(2, 0) * z[2]) / D(0, 0);
+      x.segment<3>(3 * K) = z;
+    }
+  }
+  void SolveInPlace(MatrixXd* X) const {
+    for (Eigen::Index c = 0; c < X->cols(); ++c) SolveInPlace(X->col(c).data());
+  }
+};
+
+}  // namespace
+
 struct KktSystem::Dense {
-  MatrixXd H;              // H_L, then H_L + rho A A^T
-  Eigen::LLT<MatrixXd> llt;
+  MatrixXd H;              // H_L
+  MatrixXd M;              // H_L + rho A A^T (when H_L alone is not positive definite)
+  SmallCholesky llt;       // of H_L, or of H_L + rho A A^T
   Eigen::FullPivLU<MatrixXd> lu;  // of the whole KKT matrix, when H_L is indefinite
   bool use_lu = false;
   double rho = 0.0;
+  // The factor f of rho = f max|H_ii| / |A|^2 that made the last factorisation positive
+  // definite (0: H_L alone was): tried first, since successive Newton iterates and
+  // equilibria of a sequence need the same shift (each failed Cholesky costs a whole one).
+  double last_f = 0.0;
   MatrixXd Minv_A;         // (H + rho A A^T)^-1 A
-  Eigen::LLT<MatrixXd> schur;  // of A^T (H + rho A A^T)^-1 A
+  MatrixXd S;              // A^T (H + rho A A^T)^-1 A
+  Eigen::LLT<MatrixXd> schur;  // of S
+  VectorXd r, y;           // scratch of Solve
+  MatrixXd R, Y;
 };
 
 // ------------------------------------------------------------------------------ sparse
@@ -319,30 +430,42 @@ bool KktSystem::Factorize(const Model& model, const Data& data, const std::vecto
     bd.Build(model, data, active, /*curvature=*/false, 0.0);
     const MatrixXd& A = bd.A;
     nonzeros_ = static_cast<long>(N_ + a) * (N_ + a);
-    if (!d.H.allFinite() || !A.allFinite()) return false;
+    if (!AllFinite(d.H) || !AllFinite(A)) return false;
     d.use_lu = false;
     d.rho = 0.0;
     // H_L positive definite, or, in contact, H_L + rho A A^T for a rho that makes it so
     // when the reduced Hessian is (Finsler's lemma): both prove stability.
     const double scale = std::max(1e-300, d.H.diagonal().cwiseAbs().maxCoeff());
-    d.llt.compute(d.H);
     const double AA = a > 0 ? A.squaredNorm() : 0.0;
+    auto try_shift = [&](double f) {
+      d.rho = f * scale / AA;
+      d.M = d.H;
+      d.M.noalias() += d.rho * A * A.transpose();
+      return d.llt.Compute(d.M);
+    };
+    bool pd = false;
+    if (d.last_f > 0.0 && a > 0 && AA > 0.0) pd = try_shift(d.last_f);
+    if (!pd) {
+      d.rho = 0.0;
+      pd = d.llt.Compute(d.H);
+      d.last_f = 0.0;
+    }
     // Finsler: some rho makes H + rho A A^T positive definite exactly when the reduced
     // Hessian is; try a few, each a hundred times the last.
-    for (double f = 1e2; d.llt.info() != Eigen::Success && a > 0 && AA > 0.0 && f <= 1e8; f *= 1e2) {
-      d.rho = f * scale / AA;
-      d.llt.compute(d.H + d.rho * A * A.transpose());
+    for (double f = 1e2; !pd && a > 0 && AA > 0.0 && f <= 1e8; f *= 1e2) {
+      pd = try_shift(f);
+      if (pd) d.last_f = f;
     }
-    if (d.llt.info() == Eigen::Success) {
-      // A pivot ratio beyond 1/eps is singular to working precision.
-      const VectorXd diag = d.llt.matrixLLT().diagonal();
-      if (diag.minCoeff() * diag.minCoeff() < 1e-14 * diag.maxCoeff() * diag.maxCoeff()) return false;
+    if (pd) {
+      if (!d.llt.WellConditioned()) return false;
       if (a > 0) {
-        d.Minv_A = d.llt.solve(A);
-        const MatrixXd S = A.transpose() * d.Minv_A;
-        d.schur.compute(S);
+        d.Minv_A = A;
+        d.llt.SolveInPlace(&d.Minv_A);
+        d.S.resize(a, a);
+        d.S.noalias() = A.transpose() * d.Minv_A;
+        d.schur.compute(d.S);
         if (d.schur.info() != Eigen::Success) return false;
-        const VectorXd sd = d.schur.matrixLLT().diagonal();
+        const auto sd = d.schur.matrixLLT().diagonal();
         if (sd.minCoeff() * sd.minCoeff() < 1e-14 * sd.maxCoeff() * sd.maxCoeff()) return false;
       }
       known_pd_ = true;
@@ -538,16 +661,20 @@ void KktSystem::Solve(const VectorXd& rhs, VectorXd* x) {
       *x = d.lu.solve(rhs);
       return;
     }
+    // (H + rho A A^T) dtheta + A y = r + rho A s;  A^T dtheta = s.
+    d.r = rhs.head(N_);
+    if (a > 0 && d.rho != 0.0) d.r.noalias() += d.rho * (bd.A * rhs.tail(a));
+    d.llt.SolveInPlace(d.r.data());  // (H + rho A A^T)^-1 r
     if (a == 0) {
-      *x = d.llt.solve(rhs);
+      *x = d.r;
       return;
     }
-    // (H + rho A A^T) dtheta + A y = r + rho A s;  A^T dtheta = s.
-    const VectorXd r = rhs.head(N_) + d.rho * bd.A * rhs.tail(a);
-    const VectorXd Minv_r = d.llt.solve(r);
-    const VectorXd y = d.schur.solve(bd.A.transpose() * Minv_r - rhs.tail(a));
-    x->head(N_) = Minv_r - d.Minv_A * y;
-    x->tail(a) = y;
+    d.y = -rhs.tail(a);
+    d.y.noalias() += bd.A.transpose() * d.r;
+    d.schur.solveInPlace(d.y);
+    x->head(N_) = d.r;
+    x->head(N_).noalias() -= d.Minv_A * d.y;
+    x->tail(a) = d.y;
     return;
   }
   if (structured_) {
@@ -588,15 +715,20 @@ void KktSystem::Solve(const MatrixXd& rhs, MatrixXd* x) {
   if (dense_ && !dense_->use_lu) {
     // All columns at once: one blocked triangular solve instead of k.
     Dense& d = *dense_;
+    const MatrixXd& A = border_->A;
+    d.R = rhs.topRows(N_);
+    if (a > 0 && d.rho != 0.0) d.R.noalias() += d.rho * (A * rhs.bottomRows(a));
+    d.llt.SolveInPlace(&d.R);
     if (a == 0) {
-      *x = d.llt.solve(rhs);
+      *x = d.R;
       return;
     }
-    const MatrixXd& A = border_->A;
-    const MatrixXd Minv_r = d.llt.solve(rhs.topRows(N_) + d.rho * A * rhs.bottomRows(a));
-    const MatrixXd y = d.schur.solve(A.transpose() * Minv_r - rhs.bottomRows(a));
-    x->topRows(N_) = Minv_r - d.Minv_A * y;
-    x->bottomRows(a) = y;
+    d.Y = -rhs.bottomRows(a);
+    d.Y.noalias() += A.transpose() * d.R;
+    d.schur.solveInPlace(d.Y);
+    x->topRows(N_) = d.R;
+    x->topRows(N_).noalias() -= d.Minv_A * d.Y;
+    x->bottomRows(a) = d.Y;
     return;
   }
   VectorXd col;

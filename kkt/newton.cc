@@ -99,6 +99,26 @@ bool Contains(const std::vector<int>& set, int k) {
   return std::find(set.begin(), set.end(), k) != set.end();
 }
 
+// The kinematics of x in data, computed only when data holds another configuration (the
+// projection and the line search leave the point they ended at in data).
+void Kinematics(const Model& model, const VectorXd& x, Data& data) {
+  if (data.theta.size() != x.size() || data.theta != x) ForwardKinematics(model, x, data);
+}
+
+// A Levenberg shift of the Hessian at data: the Cholesky factor of H + mu I for the
+// smallest mu = 1e-3 max|H_ii| 4^k that makes it positive definite. False when none does.
+bool ShiftedCholesky(const Model& model, const Data& data, Eigen::LLT<MatrixXd>* llt) {
+  const int N = model.num_dofs();
+  MatrixXd H(N, N);
+  Hessian(model, data, H);
+  double mu = std::max(1e-12, 1e-3 * H.diagonal().cwiseAbs().maxCoeff());
+  for (int k = 0; k < 60; ++k, mu *= 4.0) {
+    llt->compute(H + mu * MatrixXd::Identity(N, N));
+    if (llt->info() == Eigen::Success) return true;
+  }
+  return false;
+}
+
 }  // namespace
 
 EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const VectorXd& start,
@@ -125,8 +145,12 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   VectorXd lambda = VectorXd::Zero(m);  // non-zero on W only
   std::vector<int> W;
   // Every vector of the iteration, allocated once.
-  VectorXd grad(N), grad_L(N), rhs(N), step(N), d(N), trial(N), g_trial(N), h_W;
+  VectorXd grad(N), grad_L(N), rhs(N), step(N), d(N), trial(N), g_trial(N), gl_trial(N), h_W,
+      lambda_new;
   MatrixXd A, A_trial;
+  // The KKT factorisation held by kkt: valid for W's rows at the previous iterate.
+  bool factored = false;
+  std::vector<int> factored_W;
 
   auto finish = [&](bool converged) {
     result.iterations = std::max(0, static_cast<int>(ws.residuals.size()) - 1);
@@ -134,7 +158,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     // inertia); otherwise FinishEquilibrium measures it.
     bool proven_stable = false;
     if (converged && kkt.backend() != KktBackend::kSparse) {
-      ForwardKinematics(model, theta, data);
+      Kinematics(model, theta, data);
       ComputeLagrangianLoads(model, u, lambda, data);
       proven_stable = kkt.ProveStable(model, data, W);
     }
@@ -231,18 +255,28 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       break;
     }
 
-    // Factorise the KKT matrix of the Lagrangian at the current multipliers.
-    ComputeLagrangianLoads(model, u, lambda, data);
-    if (!kkt.Factorize(model, data, W)) {
-      result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
-      break;
+    // Factorise the KKT matrix of the Lagrangian at the current multipliers. Once the
+    // point meets the contract and only the relative target remains (the polish), the
+    // previous iterate's factorisation with the same W serves (a chord step: it contracts
+    // by about the size of the last step, which is tiny there), and the guard above ends
+    // the solve where a step stops improving.
+    bool chord = meets_contract && factored && factored_W == W;
+    if (!chord) {
+      ComputeLagrangianLoads(model, u, lambda, data);
+      factored = false;
+      if (!kkt.Factorize(model, data, W)) {
+        result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
+        break;
+      }
+      factored = true;
+      factored_W = W;
     }
     rhs.resize(N + a);
     rhs.head(N) = -grad;
     rhs.tail(a) = -h_W;
     kkt.Solve(rhs, &step);
     d = step.head(N);
-    VectorXd lambda_new = step.tail(a);
+    lambda_new = step.tail(a);
 
     // A step that does not descend (an indefinite Hessian): shift the Hessian instead.
     const double rho_d = a > 0 ? 2.0 * lambda_new.cwiseAbs().maxCoeff() + 1e-8 : 0.0;
@@ -250,18 +284,12 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const bool descent = grad.dot(d) - rho_d * h_l1_0 < 0.0 || (a > 0 && kkt.known_positive_definite());
     if (newton.verbose) {
       std::cerr << "  step |d| " << d.norm() << " descent " << descent << " pd "
-                << kkt.known_positive_definite() << "\n";
+                << kkt.known_positive_definite() << (chord ? " (chord)" : "") << "\n";
     }
     if (!descent || !d.allFinite()) {
-      MatrixXd H(N, N);
-      Hessian(model, data, H);
-      double mu = std::max(1e-12, 1e-3 * H.diagonal().cwiseAbs().maxCoeff());
+      factored = false;  // the step is not the factorisation's
       Eigen::LLT<MatrixXd> llt;
-      for (int k = 0; k < 60; ++k, mu *= 4.0) {
-        llt.compute(H + mu * MatrixXd::Identity(N, N));
-        if (llt.info() == Eigen::Success) break;
-      }
-      if (llt.info() != Eigen::Success) {
+      if (!ShiftedCholesky(model, data, &llt)) {
         result.message = "no descent direction at Newton iteration " + std::to_string(iter);
         break;
       }
@@ -285,6 +313,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       for (int k = 0; k < m; ++k) {
         if (Contains(W, k) || ContactFunction(model, data, k) > -near) C.push_back(k);
       }
+      factored = false;  // replaced by the free one below
       MatrixXd A_C, Y;
       ContactGradients(model, data, C, &A_C);
       VectorXd h_C(C.size()), y_g;
@@ -294,15 +323,8 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         kkt.Solve(grad, &y_g);
       } else {
         // Indefinite: a Levenberg shift makes the QP convex.
-        MatrixXd H(N, N);
-        Hessian(model, data, H);
-        double mu = std::max(1e-12, 1e-3 * H.diagonal().cwiseAbs().maxCoeff());
         Eigen::LLT<MatrixXd> llt;
-        for (int k = 0; k < 60; ++k, mu *= 4.0) {
-          llt.compute(H + mu * MatrixXd::Identity(N, N));
-          if (llt.info() == Eigen::Success) break;
-        }
-        if (llt.info() != Eigen::Success) {
+        if (!ShiftedCholesky(model, data, &llt)) {
           result.message = "no convex step QP at Newton iteration " + std::to_string(iter);
           break;
         }
@@ -333,7 +355,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const double phi0 = U0 + rho * h_l1;
     const double dphi = grad.dot(d) - rho * h_l1;
     auto merit = [&](const VectorXd& x) {
-      ForwardKinematics(model, x, data);
+      Kinematics(model, x, data);
       double phi = Energy(model, u, data);
       for (int k : W) phi += rho * std::abs(ContactFunction(model, data, k));
       return phi;
@@ -360,13 +382,13 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
         ComputeLoads(model, u, Vec3::Zero(), data);
         Gradient(model, data, g_trial);
         ContactGradients(model, data, W, &A_trial);
-        VectorXd gl = g_trial;
+        gl_trial = g_trial;
         bool on = true;
         for (int c = 0; c < a; ++c) {
-          gl += lambda_new[c] * A_trial.col(c);
+          gl_trial += lambda_new[c] * A_trial.col(c);
           on = on && std::abs(ContactFunction(model, data, W[c])) < kOnSurface;
         }
-        const double r_trial = gl.norm() / std::max(1.0, g_trial.norm());
+        const double r_trial = gl_trial.norm() / std::max(1.0, g_trial.norm());
         if (r_trial < 0.5 * residual && on) {
           accepted = true;
           break;
@@ -411,7 +433,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       alpha *= 0.5;
       trial = theta + alpha * d;
       if (a > 0) ProjectOntoContacts(model, W, trial, data);
-      ForwardKinematics(model, trial, data);
+      Kinematics(model, trial, data);
     }
     if (newton.verbose && !entering.empty()) {
       std::cerr << "  " << entering.size() << " contacts enter\n";
@@ -420,7 +442,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     theta = trial;
     // Keep the contacts on the surface against the drift of curvature.
     if (!W.empty()) {
-      ForwardKinematics(model, theta, data);
+      Kinematics(model, theta, data);
       double drift = 0.0;
       for (int k : W) drift = std::max(drift, std::abs(ContactFunction(model, data, k)));
       if (drift > 1e-12) ProjectOntoContacts(model, W, theta, data);

@@ -308,19 +308,43 @@ void ContactGradients(const Model& model, const Data& data, const std::vector<in
 std::vector<int> IndependentContacts(const Model& model, const Data& data,
                                      const std::vector<int>& candidates, double tolerance) {
   std::vector<int> kept;
-  std::vector<VectorXd> basis;  // orthonormal, of the kept gradients
-  VectorXd g(model.num_dofs());
+  if (candidates.size() == 1) {  // one gradient: independent unless it vanishes
+    thread_local VectorXd g;
+    g.resize(model.num_dofs());
+    ContactGradient(model, data, candidates[0], g);
+    if (g.squaredNorm() > 0.0) kept.push_back(candidates[0]);
+    return kept;
+  }
+  // The orthonormal basis of the kept gradients, one column each, with the number of
+  // leading rows it can be non-zero in (a contact's gradient vanishes beyond its link):
+  // the dot products and updates stop there. Scratch per thread: no allocation once sized.
+  thread_local MatrixXd basis;
+  thread_local VectorXd g;
+  thread_local std::vector<int> support;
+  const int N = model.num_dofs(), n = model.num_joints();
+  if (basis.rows() != N || basis.cols() < static_cast<int>(candidates.size())) {
+    basis.resize(N, static_cast<int>(candidates.size()));
+  }
+  g.resize(N);
+  support.clear();
   for (int k : candidates) {
     ContactGradient(model, data, k, g);
-    const double norm = g.norm();
+    int rows = model.surface ? 3 * std::min(model.contacts[k].link, n) : 0;
+    const double norm = g.head(rows).norm();
     if (!(norm > 0.0)) continue;
-    VectorXd r = g;
+    for (size_t j = 0; j < support.size(); ++j) rows = std::max(rows, support[j]);
     for (int pass = 0; pass < 2; ++pass) {  // Gram-Schmidt, twice for orthogonality
-      for (const VectorXd& q : basis) r -= q * q.dot(r);
+      for (size_t j = 0; j < support.size(); ++j) {
+        const auto q = basis.col(static_cast<int>(j)).head(support[j]);
+        g.head(support[j]) -= q * q.dot(g.head(support[j]));
+      }
     }
-    const double rn = r.norm();
+    const double rn = g.head(rows).norm();
     if (rn < tolerance * norm) continue;
-    basis.push_back(r / rn);
+    const int c = static_cast<int>(kept.size());
+    basis.col(c).head(rows) = g.head(rows) / rn;
+    basis.col(c).tail(N - rows).setZero();
+    support.push_back(rows);
     kept.push_back(k);
   }
   return kept;

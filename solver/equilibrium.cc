@@ -101,25 +101,73 @@ std::vector<int> EquilibriumResult::active_contacts() const {
   return active;
 }
 
+namespace {
+
+// The projection's scratch, one per thread: it runs in every line-search trial of Newton.
+struct ProjectionScratch {
+  VectorXd h, step;
+  MatrixXd A, G;
+  Eigen::LLT<MatrixXd> llt;
+};
+
+// Gram pivots within this ratio of the largest: the rows are far from dependent, and the
+// normal equations lose at most ~1e-8 of the step (the projection iterates anyway).
+constexpr double kWellSeparatedRows = 1e-8;
+
+// step = the least-norm solution of A^T step = h. One row: h g / |g|^2. A few rows whose
+// Gram matrix A^T A is well conditioned: by its Cholesky factor, O(N a^2). Otherwise
+// (nearly dependent gradients: a rod lying flat) the complete orthogonal decomposition,
+// which allows dependent rows. False when the gradients vanish.
+bool LeastNormStep(ProjectionScratch& s) {
+  const int a = static_cast<int>(s.A.cols());
+  if (a == 1) {
+    const double gg = s.A.col(0).squaredNorm();
+    if (!(gg > 0.0)) return false;
+    s.step = s.A.col(0) * (s.h[0] / gg);
+    return true;
+  }
+  if (!(s.A.squaredNorm() > 0.0)) return false;
+  s.G.resize(a, a);
+  s.G.noalias() = s.A.transpose() * s.A;
+  s.llt.compute(s.G);
+  if (s.llt.info() == Eigen::Success) {
+    const auto diag = s.llt.matrixLLT().diagonal();
+    const double lo = diag.minCoeff(), hi = diag.maxCoeff();
+    if (lo * lo >= kWellSeparatedRows * hi * hi) {
+      VectorXd& y = s.h;  // G y = h, then step = A y
+      s.llt.solveInPlace(y);
+      s.step.noalias() = s.A * y;
+      return true;
+    }
+  }
+  s.step = Eigen::CompleteOrthogonalDecomposition<MatrixXd>(s.A.transpose()).solve(s.h);
+  return true;
+}
+
+}  // namespace
+
 bool ProjectOntoContacts(const Model& model, const std::vector<int>& active, VectorXd& theta,
                          Data& data) {
   const int a = static_cast<int>(active.size());
-  VectorXd h(a);
-  MatrixXd A;
+  thread_local ProjectionScratch s;
+  s.h.resize(a);
   for (int k = 0; k < 20; ++k) {
     ForwardKinematics(model, theta, data);
-    for (int c = 0; c < a; ++c) h[c] = ContactFunction(model, data, active[c]);
-    if (a == 0 || h.cwiseAbs().maxCoeff() <= 1e-14) return true;
-    ContactGradients(model, data, active, &A);
-    if (!(A.squaredNorm() > 0.0)) return false;
+    bool on = true;  // (false for a NaN too)
+    for (int c = 0; c < a; ++c) {
+      s.h[c] = ContactFunction(model, data, active[c]);
+      on = on && std::abs(s.h[c]) <= 1e-14;
+    }
+    if (on) return true;
+    ContactGradients(model, data, active, &s.A);
     // The least-norm step with A^T dtheta = h (dependent gradients allowed).
-    const VectorXd step = Eigen::CompleteOrthogonalDecomposition<MatrixXd>(A.transpose()).solve(h);
-    if (!step.allFinite()) return false;
-    theta -= step;
+    if (!LeastNormStep(s) || !s.step.allFinite()) return false;
+    theta -= s.step;
+    s.h.resize(a);
   }
   ForwardKinematics(model, theta, data);
-  for (int c = 0; c < a; ++c) h[c] = ContactFunction(model, data, active[c]);
-  return h.cwiseAbs().maxCoeff() <= 1e-12;
+  for (int c = 0; c < a; ++c) s.h[c] = ContactFunction(model, data, active[c]);
+  return s.h.cwiseAbs().maxCoeff() <= 1e-12;
 }
 
 double ReducedHessianMinEigenvalue(const Model& model, const Data& data,
