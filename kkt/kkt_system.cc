@@ -418,6 +418,12 @@ void SmallInertia(const VectorXd& eigenvalues, int* negative, bool* singular) {
 }  // namespace
 
 bool KktSystem::Factorize(const Model& model, const Data& data, const std::vector<int>& active) {
+  factorized_ = FactorizeImpl(model, data, active);
+  if (factorized_) factorized_theta_ = data.theta;
+  return factorized_;
+}
+
+bool KktSystem::FactorizeImpl(const Model& model, const Data& data, const std::vector<int>& active) {
   active_ = active;
   known_pd_ = false;
   const int a = static_cast<int>(active.size());

@@ -90,8 +90,13 @@ class KktSystem {
   KktBackend backend() const { return backend_; }
   /// Non-zeros of the matrix factorised last (dense: (N + a)^2).
   long nonzeros() const { return nonzeros_; }
+  /// Whether the last Factorize succeeded (Solve may be called), and the configuration
+  /// theta it was at: a caller may solve with it at a nearby point (a chord step).
+  bool factorized() const { return factorized_; }
+  const VectorXd& factorized_theta() const { return factorized_theta_; }
 
  private:
+  bool FactorizeImpl(const Model& model, const Data& data, const std::vector<int>& active);
   struct Border;
   struct Dense;
   struct Sparse;
@@ -100,6 +105,8 @@ class KktSystem {
   int N_;
   std::vector<int> active_;
   bool known_pd_ = false;
+  bool factorized_ = false;
+  VectorXd factorized_theta_;
   long nonzeros_ = 0;
   std::unique_ptr<Border> border_;
   std::unique_ptr<Dense> dense_;

@@ -260,7 +260,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     // previous iterate's factorisation with the same W serves (a chord step: it contracts
     // by about the size of the last step, which is tiny there), and the guard above ends
     // the solve where a step stops improving.
-    bool chord = meets_contract && factored && factored_W == W;
+    const bool chord = factored && factored_W == W && meets_contract;
     if (!chord) {
       ComputeLagrangianLoads(model, u, lambda, data);
       factored = false;
