@@ -148,9 +148,6 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   VectorXd grad(N), grad_L(N), rhs(N), step(N), d(N), trial(N), g_trial(N), gl_trial(N), h_W,
       lambda_new;
   MatrixXd A, A_trial;
-  // The KKT factorisation held by kkt: valid for W's rows at the previous iterate.
-  bool factored = false;
-  std::vector<int> factored_W;
 
   auto finish = [&](bool converged) {
     result.iterations = std::max(0, static_cast<int>(ws.residuals.size()) - 1);
@@ -255,21 +252,11 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       break;
     }
 
-    // Factorise the KKT matrix of the Lagrangian at the current multipliers. Once the
-    // point meets the contract and only the relative target remains (the polish), the
-    // previous iterate's factorisation with the same W serves (a chord step: it contracts
-    // by about the size of the last step, which is tiny there), and the guard above ends
-    // the solve where a step stops improving.
-    const bool chord = factored && factored_W == W && meets_contract;
-    if (!chord) {
-      ComputeLagrangianLoads(model, u, lambda, data);
-      factored = false;
-      if (!kkt.Factorize(model, data, W)) {
-        result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
-        break;
-      }
-      factored = true;
-      factored_W = W;
+    // Factorise the KKT matrix of the Lagrangian at the current multipliers.
+    ComputeLagrangianLoads(model, u, lambda, data);
+    if (!kkt.Factorize(model, data, W)) {
+      result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
+      break;
     }
     rhs.resize(N + a);
     rhs.head(N) = -grad;
@@ -284,10 +271,9 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const bool descent = grad.dot(d) - rho_d * h_l1_0 < 0.0 || (a > 0 && kkt.known_positive_definite());
     if (newton.verbose) {
       std::cerr << "  step |d| " << d.norm() << " descent " << descent << " pd "
-                << kkt.known_positive_definite() << (chord ? " (chord)" : "") << "\n";
+                << kkt.known_positive_definite() << "\n";
     }
     if (!descent || !d.allFinite()) {
-      factored = false;  // the step is not the factorisation's
       Eigen::LLT<MatrixXd> llt;
       if (!ShiftedCholesky(model, data, &llt)) {
         result.message = "no descent direction at Newton iteration " + std::to_string(iter);
@@ -313,7 +299,6 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       for (int k = 0; k < m; ++k) {
         if (Contains(W, k) || ContactFunction(model, data, k) > -near) C.push_back(k);
       }
-      factored = false;  // replaced by the free one below
       MatrixXd A_C, Y;
       ContactGradients(model, data, C, &A_C);
       VectorXd h_C(C.size()), y_g;
