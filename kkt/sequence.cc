@@ -687,6 +687,19 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     ComputeLagrangianLoads(work, u, r.lambda(), data);
     MatrixXd H(N, N), A, Jq(3, N);
     Hessian(work, data, H);
+    // A sliding point's friction force turns with its motion: the incremental potential's
+    // mu_k f_n |delta| has curvature mu_k f_n (I - s s^T) / |delta| across the slip
+    // (f_n lagged), which the dead load of the inner solve does not see.
+    for (int c = 0; c < f; ++c) {
+      if (mode[c] != Mode::kSlip) continue;
+      const ContactState& st = r.contacts[F[c]];
+      const Eigen::Vector2d d = T_prev[c].transpose() * (st.position - x_prev[c]);
+      const double s2 = d.squaredNorm() + eps * eps, sn = std::sqrt(s2);
+      const Eigen::Matrix2d Ds = (Eigen::Matrix2d::Identity() * s2 - d * d.transpose()) / (s2 * sn);
+      ContactPointJacobian(work, data, F[c], Jq);
+      const MatrixXd JT = T_prev[c].transpose() * Jq;  // 2 x N
+      H += mu_k * std::max(0.0, st.force) * JT.transpose() * Ds * JT;
+    }
     ContactGradients(work, data, r.active_contacts(), &A);
     std::vector<VectorXd> cols;
     for (int j = 0; j < A.cols(); ++j) cols.push_back(A.col(j));

@@ -7,6 +7,7 @@
 
 #include "kkt/newton.h"
 #include "tests/contact_fixtures.h"
+#include "tests/friction_fixtures.h"
 
 namespace cathplan::testing {
 namespace {
@@ -217,6 +218,38 @@ TEST_P(SequenceTest, IpoptAgreesWithNewton) {
     slips += !a.contacts[0].sticking;
   }
   EXPECT_GT(slips, 0);
+}
+
+// A long slip in one step (the lateral load from 0 to several times the pressing load):
+// Coulomb's law at the end of it, and the point reached is a minimum of the incremental
+// potential (second differences of Phi on the contact's manifold, tests/friction_fixtures.h;
+// on the curved surfaces its |P (q - x_prev)| is the solver's |delta| to second order in
+// the arc, which the curvature does not see).
+TEST_P(SequenceTest, LongSlipInOneStepIsAMinimumOfThePotential) {
+  const Case c = GetParam();
+  const double mu_k = 0.2;
+  for (const double load : {0.5, 1.0}) {
+    Model model = Validated(PressedRod(c.shape, c.n, c.EI, 0.3, mu_k));
+    SequenceSolver seq(model);
+    ASSERT_TRUE(seq.Start(VectorXd()).is_success());
+    const Vec3 x_prev = seq.state().contacts[0].point;
+    model.forces[1].force = Vec3(0, load * model.forces[0].force.x(), 0);
+    const EquilibriumResult r = seq.Step(VectorXd());
+    ASSERT_TRUE(r.is_success()) << ShapeName(c.shape) << " load " << load << ": " << r.message;
+    const ContactState& tip = r.contacts[0];
+    ASSERT_TRUE(tip.in_contact);
+    ASSERT_FALSE(tip.sticking);
+    // (Measured: 7 and 14 mm on the plane, 10 and 20 mm on the sphere and the cylinder.)
+    EXPECT_GT((tip.position - x_prev).norm(), 5e-3);
+    // Against the motion in the tangent plane where the point arrived.
+    const Vec3 normal = model.surface->FreeNormal(tip.position);
+    Vec3 motion = tip.position - x_prev;
+    motion -= normal * normal.dot(motion);
+    EXPECT_NEAR(tip.tangential.norm(), mu_k * tip.force, 1e-6 * mu_k * tip.force);
+    EXPECT_LT(tip.tangential.normalized().dot(motion.normalized()), -1 + 1e-4);
+    SlipPotential phi{model, VectorXd(), {0}, {0}, {x_prev}, {tip.tangential}, {tip.force}};
+    EXPECT_GT(SmallestCurvature(phi, r.theta, 1e-4), 0.0) << ShapeName(c.shape) << " load " << load;
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(Surfaces, SequenceTest, ::testing::ValuesIn(kCases),

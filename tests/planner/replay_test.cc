@@ -7,6 +7,7 @@
 #include "planner/plan_output.h"
 #include "solver/proto_conversions.h"
 #include "tests/contact_fixtures.h"
+#include "tests/friction_fixtures.h"
 
 namespace cathplan::testing {
 namespace {
@@ -70,8 +71,53 @@ TEST(ReplayPaperFriction, WithFrictionEveryStepObeysCoulomb) {
 
 INSTANTIATE_TEST_SUITE_P(Paper, ReplayPaperTest, ::testing::Values("circle", "rectangle", "rhomboid"));
 
-// (With friction the circle's and the rhomboid's replays at mu = 0.3 / 0.2 stop at step 21:
-// a long slip, ~6 mm, whose minimisation does not converge; README § Friction, limits.)
+// Long slips (the circle's and the rhomboid's plans at sigma = 4 mm, mu = 0.3 / 0.2): the
+// replay completes, every slip step is a minimum of its incremental potential (the second
+// differences of Phi on the contacts' manifold, independent of the solver), and some of
+// them are minima only through the friction force turning with the motion: as dead loads
+// they are saddles (the stability test of the dead-load problem refused them).
+TEST(ReplayPaperFriction, LongSlipsAreMinimaOfTheIncrementalPotential) {
+  const Model frictionless = PaperCatheter();
+  PlanOptions options;
+  options.step = 0.004;
+  int turned = 0;
+  for (const char* path : {"circle", "rhomboid"}) {
+    const auto via = Trajectory(path, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 2 * options.step);
+    const PlanResult plan = PlanPath(frictionless, VectorXd::Zero(6), via, options);
+    ASSERT_TRUE(plan.is_success()) << plan.message;
+    Model model = frictionless;
+    model.friction = Friction{0.3, 0.2};
+    const PlanResult replay = ReplayPlan(model, plan.steps, SequenceOptions());
+    ASSERT_TRUE(replay.is_success()) << path << ": " << replay.message;
+    ASSERT_EQ(replay.steps.size(), plan.steps.size());
+    int slips = 0;
+    for (size_t s = 1; s < replay.steps.size(); ++s) {
+      const PlanStep& before = replay.steps[s - 1];
+      const PlanStep& step = replay.steps[s];
+      SlipPotential phi{model, step.currents, {}, {}, {}, {}, {}};
+      bool stuck = false;
+      for (int k = 0; k < model.num_contacts(); ++k) {
+        const ContactState& c = step.contacts[k];
+        if (c.in_contact && c.force > 0.0) phi.active.push_back(k);
+        if (!c.in_contact || !before.contacts[k].in_contact) continue;
+        stuck = stuck || c.sticking;
+        if (c.sticking) continue;
+        phi.sliding.push_back(k);
+        phi.x_prev.push_back(before.contacts[k].position);
+        phi.f_n.push_back(c.force);
+        phi.f_t.push_back(c.tangential);
+      }
+      if (stuck || phi.sliding.empty()) continue;
+      ++slips;
+      const double k_min = model.stiffness[1].minCoeff();
+      EXPECT_GT(SmallestCurvature(phi, step.theta, 1e-4), 1e-3 * k_min) << path << " step " << s;
+      phi.dead_load = true;
+      turned += SmallestCurvature(phi, step.theta, 1e-4) < 0.0;
+    }
+    EXPECT_GT(slips, 3) << path;
+  }
+  EXPECT_GT(turned, 0);
+}
 
 // On catheters and surfaces of our own (a rod beside a sphere; a rod in a tube with every
 // joint a contact): a frictionless replay of a current ramp equals today's chain of warm
