@@ -13,16 +13,10 @@
 #include "solver/backends.h"
 
 namespace cathplan {
-namespace {
-
-using Clock = std::chrono::steady_clock;
-using Tangent = Eigen::Matrix<double, 3, 2>;
-
-enum class Mode { kFree, kStick, kSlip };
 
 // An orthonormal tangent basis [t1 t2] of the surface at x (t1 x t2 = free normal): t1 from
 // the chart's first axis when there is one, else the coordinate axis most nearly tangent.
-Tangent TangentBasis(const Model& model, const Vec3& x) {
+Tangent SurfaceTangentBasis(const Model& model, const Vec3& x) {
   const Vec3 n = model.surface->FreeNormal(x);
   Vec3 e;
   if (model.chart) {
@@ -47,12 +41,17 @@ Tangent TangentBasis(const Model& model, const Vec3& x) {
 
 // The tangent basis at x transported from T at x_prev by the least rotation taking one
 // normal to the other: the direction of slip measured in T_prev is applied along T.
-Tangent Transport(const Model& model, const Tangent& T_prev, const Vec3& x) {
+Tangent TransportTangents(const Model& model, const Tangent& T_prev, const Vec3& x) {
   const Vec3 n0 = T_prev.col(0).cross(T_prev.col(1));
   const Vec3 n1 = model.surface->FreeNormal(x);
   const Eigen::Quaterniond q = Eigen::Quaterniond::FromTwoVectors(n0, n1);
   return q.toRotationMatrix() * T_prev;
 }
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+enum class Mode { kFree, kStick, kSlip };
 
 // The stick test by Newton on the pinned problem (dense KKT): every contact of `pinned`
 // held at its point x (three equalities; its multiplier nu is the whole contact force, the
@@ -266,7 +265,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   VectorXd z = VectorXd::Zero(2 * f);  // tangential forces in T_prev's coordinates
   for (int c = 0; c < f; ++c) {
     x_prev[c] = state_.contacts[F[c]].point;
-    T_prev[c] = TangentBasis(model, x_prev[c]);
+    T_prev[c] = SurfaceTangentBasis(model, x_prev[c]);
     z.segment<2>(2 * c) = T_prev[c].transpose() * state_.contacts[F[c]].tangential;
   }
   // The model may change between steps (a tracking run's loads): copied at every step.
@@ -377,7 +376,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       // has turned, the same z is re-solved along it (so that the residual is of one map).
       double turned = 0.0;
       for (int c = 0; c < f; ++c) {
-        const Tangent Tn = Transport(model, T_prev[c], inner.contacts[F[c]].position);
+        const Tangent Tn = TransportTangents(model, T_prev[c], inner.contacts[F[c]].position);
         turned = std::max(turned, (Tn - T_now[c]).norm());
         T_now[c] = Tn;
       }
@@ -634,7 +633,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
         const Vec3 n = model.surface->FreeNormal(y);
         const Vec3 ft = R[pin_of[c]] - n * n.dot(R[pin_of[c]]);
         lambda_warm[F[c]] = std::max(0.0, n.dot(R[pin_of[c]]));
-        T_now[c] = Transport(model, T_prev[c], y);
+        T_now[c] = TransportTangents(model, T_prev[c], y);
         z.segment<2>(2 * c) = T_now[c].transpose() * ft;
       }
     }

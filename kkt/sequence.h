@@ -130,6 +130,17 @@ class SequenceSolver {
   std::unique_ptr<Impl> impl_;
 };
 
+/// A tangent basis of the surface (3 x 2, orthonormal columns).
+using Tangent = Eigen::Matrix<double, 3, 2>;
+/// An orthonormal tangent basis [t1 t2] of the surface at x (t1 x t2 = the free normal):
+/// t1 from the chart's first axis when there is one, else the coordinate axis most nearly
+/// tangent. A sliding point's displacement delta is measured in the basis at x_prev.
+Tangent SurfaceTangentBasis(const Model& model, const Vec3& x);
+/// The basis T_prev (at x_prev) carried to the tangent plane at x by the least rotation
+/// taking one normal to the other: the friction force z (in T_prev's coordinates) acts
+/// along TransportTangents(T_prev, x) z.
+Tangent TransportTangents(const Model& model, const Tangent& T_prev, const Vec3& x);
+
 /// The sticking/sliding of a result in words, for messages: "tip sticks (ratio 0.12)".
 std::string DescribeFriction(const Model& model, const EquilibriumResult& result);
 
