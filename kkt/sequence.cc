@@ -59,21 +59,35 @@ enum class Mode { kFree, kStick, kSlip };
 // lambda). From theta, where the pinned points are at x. The Hessian of nu^T q is that of
 // a point force -nu at q (kinematics.h), so the Lagrangian's is Hessian() of the model with
 // those forces. Returns the number of iterations, or -1 when it does not converge.
+// The pinned solves' workspace, reused by every solve of a step: the model (copied once a
+// step, its forces re-set per solve) and its Data.
+struct PinnedWork {
+  explicit PinnedWork(const Model& model) : m(model), data(model) {}
+  void Reset(const Model& model) {
+    m = model;
+    base = static_cast<int>(model.forces.size());
+  }
+  Model m;
+  Data data;
+  int base = 0;
+};
+
 int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
                 const std::vector<Vec3>& x, const std::vector<int>& held, VectorXd& theta,
-                std::vector<Vec3>* force, VectorXd* lambda_held, MatrixXd* stiffness = nullptr,
-                double* energy = nullptr) {
+                std::vector<Vec3>* force, VectorXd* lambda_held, PinnedWork& work,
+                MatrixXd* stiffness = nullptr, double* energy = nullptr) {
   const int N = model.num_dofs(), p = static_cast<int>(pinned.size());
   const int h = static_cast<int>(held.size()), c = 3 * p + h;
-  Model m = model;
-  const int base = static_cast<int>(m.forces.size());
+  Model& m = work.m;
+  const int base = work.base;
+  m.forces.resize(base);
   for (int k : pinned) {
     PointForce pf;
     pf.link = model.contacts[k].link;
     pf.distance = model.contacts[k].distance;
     m.forces.push_back(pf);
   }
-  Data data(m);
+  Data& data = work.data;
   VectorXd nu = VectorXd::Zero(3 * p), lam = VectorXd::Zero(h), g(N), r(N + c);
   VectorXd lambda_full = VectorXd::Zero(m.num_contacts());
   MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A;
@@ -119,8 +133,9 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
         *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
       }
       if (energy) {
-        ForwardKinematics(model, theta, data);
-        *energy = Energy(model, u, data);
+        m.forces.resize(base);
+        ForwardKinematics(m, theta, data);
+        *energy = Energy(m, u, data);
       }
       return it + 1;
     }
@@ -132,11 +147,12 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
 
 struct SequenceSolver::Impl {
   Impl(const Model& model, KktBackend backend)
-      : work(model), ws(model, backend), kkt(model, backend), data(model) {}
+      : work(model), ws(model, backend), kkt(model, backend), data(model), pinned(model) {}
   Model work;  // the model with one point force per frictional contact appended
   NewtonWorkspace ws;
   KktSystem kkt;
   Data data;
+  PinnedWork pinned;
 };
 
 SequenceSolver::SequenceSolver(const Model& model, const SequenceOptions& options)
@@ -271,6 +287,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   // The model may change between steps (a tracking run's loads): copied at every step.
   Model& work = impl_->work;
   work = model;
+  impl_->pinned.Reset(model);
   const int base_forces = static_cast<int>(model.forces.size());
   for (int c = 0; c < f; ++c) {
     PointForce pf;
@@ -460,7 +477,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     }
     VectorXd theta_pin = state_.theta, lambda_held;
     std::vector<Vec3> reaction;
-    const int its = PinnedSolve(model, u, F, x_prev, held, theta_pin, &reaction, &lambda_held);
+    const int its = PinnedSolve(model, u, F, x_prev, held, theta_pin, &reaction, &lambda_held, impl_->pinned);
     if (its >= 0 && (lambda_held.size() == 0 || lambda_held.minCoeff() >= 0.0)) {
       stats_.pinned_iterations = its;
       Data& data = impl_->data;
@@ -541,7 +558,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     };
     auto pinned_at = [&](const VectorXd& dl, VectorXd& th) {
       targets_at(dl);
-      const int its = PinnedSolve(model, u, pins, targets, held, th, &R, &lh, &S, &U);
+      const int its = PinnedSolve(model, u, pins, targets, held, th, &R, &lh, impl_->pinned, &S, &U);
       if (its > 0) stats_.pinned_iterations += its;
       return its > 0;
     };
