@@ -5,6 +5,7 @@
 #include <cmath>
 #include <sstream>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <Eigen/QR>
@@ -726,26 +727,25 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     }
     MatrixXd C(N, cols.size());
     for (size_t j = 0; j < cols.size(); ++j) C.col(j) = cols[j];
-    double min_eig;
+    double k_min = std::numeric_limits<double>::infinity();
+    for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
+    // Stable when the reduced Hessian minus 1e-10 k_min is positive definite: proven by a
+    // Cholesky factorisation (an eigen-decomposition costs as much as a warm re-solve).
+    MatrixXd Hr;
     if (C.cols() == 0) {
-      min_eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(H, Eigen::EigenvaluesOnly).eigenvalues().minCoeff();
+      Hr = H;
     } else {
       Eigen::ColPivHouseholderQR<MatrixXd> qr(C);
       qr.setThreshold(1e-10);
       const int rank = static_cast<int>(qr.rank());
-      if (rank >= N) {
-        min_eig = std::numeric_limits<double>::infinity();
-      } else {
+      if (rank < N) {
         const MatrixXd Q = qr.householderQ();
         const MatrixXd Z = Q.rightCols(N - rank);
-        min_eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(Z.transpose() * H * Z, Eigen::EigenvaluesOnly)
-                      .eigenvalues()
-                      .minCoeff();
+        Hr = Z.transpose() * H * Z;
       }
     }
-    double k_min = std::numeric_limits<double>::infinity();
-    for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
-    r.stable = min_eig > 1e-10 * k_min;
+    if (Hr.size() > 0) Hr.diagonal().array() -= 1e-10 * k_min;
+    r.stable = Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
     if (!r.stable && r.status == Status::kOk) {
       r.status = Status::kUnstable;
       r.message = "friction: a stationary point that is not a minimum with the stuck points held (a saddle)";
