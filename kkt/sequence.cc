@@ -91,7 +91,9 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
   Data& data = work.data;
   VectorXd nu = VectorXd::Zero(3 * p), lam = VectorXd::Zero(h), g(N), r(N + c);
   VectorXd lambda_full = VectorXd::Zero(m.num_contacts());
-  MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A;
+  MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A, HiC;
+  Eigen::PartialPivLU<MatrixXd> lu, S_lu;
+  bool schur = false;
   double first = -1.0;
   for (int it = 0; it < 30; ++it) {
     for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
@@ -111,12 +113,26 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
     r.head(N) = g;
     const double size = r.norm();
     if (first < 0.0) first = size;
-    K.setZero();
-    K.topLeftCorner(N, N) = H;
-    K.topRightCorner(N, c) = C;
-    K.bottomLeftCorner(c, N) = C.transpose();
-    const Eigen::PartialPivLU<MatrixXd> lu(K);
-    VectorXd d = lu.solve(-r);
+    // By the Schur complement on H (Cholesky, when H is positive definite: the usual case,
+    // the joints' stiffness dominating), else a full LU of the KKT matrix.
+    VectorXd d(N + c);
+    const Eigen::LLT<MatrixXd> llt(H);
+    schur = llt.info() == Eigen::Success;
+    if (schur) {
+      HiC = llt.solve(C);
+      const VectorXd Hig = llt.solve(g);
+      S_lu.compute(C.transpose() * HiC);
+      const VectorXd dmu = S_lu.solve(r.tail(c) - C.transpose() * Hig);
+      d.head(N) = -(Hig + HiC * dmu);
+      d.tail(c) = dmu;
+    } else {
+      K.setZero();
+      K.topLeftCorner(N, N) = H;
+      K.topRightCorner(N, c) = C;
+      K.bottomLeftCorner(c, N) = C.transpose();
+      lu.compute(K);
+      d = lu.solve(-r);
+    }
     if (!d.allFinite()) return -1;
     const double dn = d.head(N).norm();
     if (dn > 0.3) d *= 0.3 / dn;  // a trust region on the angles (rad)
@@ -129,9 +145,15 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
       *lambda_held = lam;
       if (stiffness) {
         // -d(force)/dx = dnu/dx: the pins' rows of the KKT inverse (at the last iterate).
+        // (With the Schur complement S = C^T H^-1 C the multipliers' block of the inverse
+        // is -S^-1.)
         MatrixXd rhs = MatrixXd::Zero(N + c, 3 * p);
         rhs.block(N, 0, 3 * p, 3 * p).setIdentity();
-        *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
+        if (schur) {
+          *stiffness = -S_lu.solve(MatrixXd(rhs.bottomRows(c))).topRows(3 * p);
+        } else {
+          *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
+        }
       }
       if (energy) {
         m.forces.resize(base);
