@@ -69,6 +69,34 @@ TEST(ReplayPaperFriction, WithFrictionEveryStepObeysCoulomb) {
   EXPECT_GT(replay.max_error, 1e-4);  // friction moves the tips off the plan
 }
 
+// A plan made on a frictional surface (its simulate runs through the sequence solver)
+// replays to the same tips (1e-6 m) with the same stick/slip sequence. (At mu = 0.05 the
+// planner's frictionless prediction still follows; at 0.3 / 0.2 it stops UNREACHABLE on
+// the first stuck step: README § Friction, limits.)
+TEST_P(ReplayPaperTest, PlanOnFrictionReplaysWithTheSameStickSlip) {
+  Model model = PaperCatheter();
+  model.friction = Friction{0.05, 0.05};
+  const auto via = Trajectory(GetParam(), DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
+  ASSERT_TRUE(plan.is_success()) << plan.message;
+  EXPECT_LT(plan.rms_error, 5e-4);
+  const PlanResult replay = ReplayPlan(model, plan.steps, SequenceOptions());
+  ASSERT_TRUE(replay.is_success()) << replay.message;
+  ASSERT_EQ(replay.steps.size(), plan.steps.size());
+  int sliding = 0;
+  for (size_t s = 0; s < plan.steps.size(); ++s) {
+    EXPECT_LE((replay.steps[s].tip - plan.steps[s].tip).norm(), 1e-6) << "step " << s;
+    ASSERT_EQ(replay.steps[s].contacts.size(), plan.steps[s].contacts.size());
+    for (size_t k = 0; k < plan.steps[s].contacts.size(); ++k) {
+      const ContactState &a = plan.steps[s].contacts[k], &b = replay.steps[s].contacts[k];
+      EXPECT_EQ(a.in_contact, b.in_contact) << "step " << s;
+      EXPECT_EQ(a.sticking, b.sticking) << "step " << s;
+      sliding += s > 0 && a.in_contact && !a.sticking && plan.steps[s - 1].contacts[k].in_contact;
+    }
+  }
+  EXPECT_GT(sliding, 0);
+}
+
 INSTANTIATE_TEST_SUITE_P(Paper, ReplayPaperTest, ::testing::Values("circle", "rectangle", "rhomboid"));
 
 // Long slips (the circle's and the rhomboid's plans at sigma = 4 mm, mu = 0.3 / 0.2): the
