@@ -5,6 +5,7 @@
 #include <cmath>
 #include <sstream>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <Eigen/QR>
@@ -13,16 +14,10 @@
 #include "solver/backends.h"
 
 namespace cathplan {
-namespace {
-
-using Clock = std::chrono::steady_clock;
-using Tangent = Eigen::Matrix<double, 3, 2>;
-
-enum class Mode { kFree, kStick, kSlip };
 
 // An orthonormal tangent basis [t1 t2] of the surface at x (t1 x t2 = free normal): t1 from
 // the chart's first axis when there is one, else the coordinate axis most nearly tangent.
-Tangent TangentBasis(const Model& model, const Vec3& x) {
+Tangent SurfaceTangentBasis(const Model& model, const Vec3& x) {
   const Vec3 n = model.surface->FreeNormal(x);
   Vec3 e;
   if (model.chart) {
@@ -47,12 +42,17 @@ Tangent TangentBasis(const Model& model, const Vec3& x) {
 
 // The tangent basis at x transported from T at x_prev by the least rotation taking one
 // normal to the other: the direction of slip measured in T_prev is applied along T.
-Tangent Transport(const Model& model, const Tangent& T_prev, const Vec3& x) {
+Tangent TransportTangents(const Model& model, const Tangent& T_prev, const Vec3& x) {
   const Vec3 n0 = T_prev.col(0).cross(T_prev.col(1));
   const Vec3 n1 = model.surface->FreeNormal(x);
   const Eigen::Quaterniond q = Eigen::Quaterniond::FromTwoVectors(n0, n1);
   return q.toRotationMatrix() * T_prev;
 }
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+enum class Mode { kFree, kStick, kSlip };
 
 // The stick test by Newton on the pinned problem (dense KKT): every contact of `pinned`
 // held at its point x (three equalities; its multiplier nu is the whole contact force, the
@@ -60,24 +60,40 @@ Tangent Transport(const Model& model, const Tangent& T_prev, const Vec3& x) {
 // lambda). From theta, where the pinned points are at x. The Hessian of nu^T q is that of
 // a point force -nu at q (kinematics.h), so the Lagrangian's is Hessian() of the model with
 // those forces. Returns the number of iterations, or -1 when it does not converge.
+// The pinned solves' workspace, reused by every solve of a step: the model (copied once a
+// step, its forces re-set per solve) and its Data.
+struct PinnedWork {
+  explicit PinnedWork(const Model& model) : m(model), data(model) {}
+  void Reset(const Model& model) {
+    m = model;
+    base = static_cast<int>(model.forces.size());
+  }
+  Model m;
+  Data data;
+  int base = 0;
+};
+
 int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
                 const std::vector<Vec3>& x, const std::vector<int>& held, VectorXd& theta,
-                std::vector<Vec3>* force, VectorXd* lambda_held, MatrixXd* stiffness = nullptr,
-                double* energy = nullptr) {
+                std::vector<Vec3>* force, VectorXd* lambda_held, PinnedWork& work,
+                MatrixXd* stiffness = nullptr, double* energy = nullptr) {
   const int N = model.num_dofs(), p = static_cast<int>(pinned.size());
   const int h = static_cast<int>(held.size()), c = 3 * p + h;
-  Model m = model;
-  const int base = static_cast<int>(m.forces.size());
+  Model& m = work.m;
+  const int base = work.base;
+  m.forces.resize(base);
   for (int k : pinned) {
     PointForce pf;
     pf.link = model.contacts[k].link;
     pf.distance = model.contacts[k].distance;
     m.forces.push_back(pf);
   }
-  Data data(m);
+  Data& data = work.data;
   VectorXd nu = VectorXd::Zero(3 * p), lam = VectorXd::Zero(h), g(N), r(N + c);
   VectorXd lambda_full = VectorXd::Zero(m.num_contacts());
-  MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A;
+  MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A, HiC;
+  Eigen::PartialPivLU<MatrixXd> lu, S_lu;
+  bool schur = false;
   double first = -1.0;
   for (int it = 0; it < 30; ++it) {
     for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
@@ -97,12 +113,26 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
     r.head(N) = g;
     const double size = r.norm();
     if (first < 0.0) first = size;
-    K.setZero();
-    K.topLeftCorner(N, N) = H;
-    K.topRightCorner(N, c) = C;
-    K.bottomLeftCorner(c, N) = C.transpose();
-    const Eigen::PartialPivLU<MatrixXd> lu(K);
-    VectorXd d = lu.solve(-r);
+    // By the Schur complement on H (Cholesky, when H is positive definite: the usual case,
+    // the joints' stiffness dominating), else a full LU of the KKT matrix.
+    VectorXd d(N + c);
+    const Eigen::LLT<MatrixXd> llt(H);
+    schur = llt.info() == Eigen::Success;
+    if (schur) {
+      HiC = llt.solve(C);
+      const VectorXd Hig = llt.solve(g);
+      S_lu.compute(C.transpose() * HiC);
+      const VectorXd dmu = S_lu.solve(r.tail(c) - C.transpose() * Hig);
+      d.head(N) = -(Hig + HiC * dmu);
+      d.tail(c) = dmu;
+    } else {
+      K.setZero();
+      K.topLeftCorner(N, N) = H;
+      K.topRightCorner(N, c) = C;
+      K.bottomLeftCorner(c, N) = C.transpose();
+      lu.compute(K);
+      d = lu.solve(-r);
+    }
     if (!d.allFinite()) return -1;
     const double dn = d.head(N).norm();
     if (dn > 0.3) d *= 0.3 / dn;  // a trust region on the angles (rad)
@@ -115,13 +145,20 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
       *lambda_held = lam;
       if (stiffness) {
         // -d(force)/dx = dnu/dx: the pins' rows of the KKT inverse (at the last iterate).
+        // (With the Schur complement S = C^T H^-1 C the multipliers' block of the inverse
+        // is -S^-1.)
         MatrixXd rhs = MatrixXd::Zero(N + c, 3 * p);
         rhs.block(N, 0, 3 * p, 3 * p).setIdentity();
-        *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
+        if (schur) {
+          *stiffness = -S_lu.solve(MatrixXd(rhs.bottomRows(c))).topRows(3 * p);
+        } else {
+          *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
+        }
       }
       if (energy) {
-        ForwardKinematics(model, theta, data);
-        *energy = Energy(model, u, data);
+        m.forces.resize(base);
+        ForwardKinematics(m, theta, data);
+        *energy = Energy(m, u, data);
       }
       return it + 1;
     }
@@ -133,11 +170,12 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
 
 struct SequenceSolver::Impl {
   Impl(const Model& model, KktBackend backend)
-      : work(model), ws(model, backend), kkt(model, backend), data(model) {}
+      : work(model), ws(model, backend), kkt(model, backend), data(model), pinned(model) {}
   Model work;  // the model with one point force per frictional contact appended
   NewtonWorkspace ws;
   KktSystem kkt;
   Data data;
+  PinnedWork pinned;
 };
 
 SequenceSolver::SequenceSolver(const Model& model, const SequenceOptions& options)
@@ -266,12 +304,13 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   VectorXd z = VectorXd::Zero(2 * f);  // tangential forces in T_prev's coordinates
   for (int c = 0; c < f; ++c) {
     x_prev[c] = state_.contacts[F[c]].point;
-    T_prev[c] = TangentBasis(model, x_prev[c]);
+    T_prev[c] = SurfaceTangentBasis(model, x_prev[c]);
     z.segment<2>(2 * c) = T_prev[c].transpose() * state_.contacts[F[c]].tangential;
   }
   // The model may change between steps (a tracking run's loads): copied at every step.
   Model& work = impl_->work;
   work = model;
+  impl_->pinned.Reset(model);
   const int base_forces = static_cast<int>(model.forces.size());
   for (int c = 0; c < f; ++c) {
     PointForce pf;
@@ -377,7 +416,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       // has turned, the same z is re-solved along it (so that the residual is of one map).
       double turned = 0.0;
       for (int c = 0; c < f; ++c) {
-        const Tangent Tn = Transport(model, T_prev[c], inner.contacts[F[c]].position);
+        const Tangent Tn = TransportTangents(model, T_prev[c], inner.contacts[F[c]].position);
         turned = std::max(turned, (Tn - T_now[c]).norm());
         T_now[c] = Tn;
       }
@@ -461,7 +500,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     }
     VectorXd theta_pin = state_.theta, lambda_held;
     std::vector<Vec3> reaction;
-    const int its = PinnedSolve(model, u, F, x_prev, held, theta_pin, &reaction, &lambda_held);
+    const int its = PinnedSolve(model, u, F, x_prev, held, theta_pin, &reaction, &lambda_held, impl_->pinned);
     if (its >= 0 && (lambda_held.size() == 0 || lambda_held.minCoeff() >= 0.0)) {
       stats_.pinned_iterations = its;
       Data& data = impl_->data;
@@ -542,7 +581,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     };
     auto pinned_at = [&](const VectorXd& dl, VectorXd& th) {
       targets_at(dl);
-      const int its = PinnedSolve(model, u, pins, targets, held, th, &R, &lh, &S, &U);
+      const int its = PinnedSolve(model, u, pins, targets, held, th, &R, &lh, impl_->pinned, &S, &U);
       if (its > 0) stats_.pinned_iterations += its;
       return its > 0;
     };
@@ -634,7 +673,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
         const Vec3 n = model.surface->FreeNormal(y);
         const Vec3 ft = R[pin_of[c]] - n * n.dot(R[pin_of[c]]);
         lambda_warm[F[c]] = std::max(0.0, n.dot(R[pin_of[c]]));
-        T_now[c] = Transport(model, T_prev[c], y);
+        T_now[c] = TransportTangents(model, T_prev[c], y);
         z.segment<2>(2 * c) = T_now[c].transpose() * ft;
       }
     }
@@ -687,6 +726,19 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     ComputeLagrangianLoads(work, u, r.lambda(), data);
     MatrixXd H(N, N), A, Jq(3, N);
     Hessian(work, data, H);
+    // A sliding point's friction force turns with its motion: the incremental potential's
+    // mu_k f_n |delta| has curvature mu_k f_n (I - s s^T) / |delta| across the slip
+    // (f_n lagged), which the dead load of the inner solve does not see.
+    for (int c = 0; c < f; ++c) {
+      if (mode[c] != Mode::kSlip) continue;
+      const ContactState& st = r.contacts[F[c]];
+      const Eigen::Vector2d d = T_prev[c].transpose() * (st.position - x_prev[c]);
+      const double s2 = d.squaredNorm() + eps * eps, sn = std::sqrt(s2);
+      const Eigen::Matrix2d Ds = (Eigen::Matrix2d::Identity() * s2 - d * d.transpose()) / (s2 * sn);
+      ContactPointJacobian(work, data, F[c], Jq);
+      const MatrixXd JT = T_prev[c].transpose() * Jq;  // 2 x N
+      H += mu_k * std::max(0.0, st.force) * JT.transpose() * Ds * JT;
+    }
     ContactGradients(work, data, r.active_contacts(), &A);
     std::vector<VectorXd> cols;
     for (int j = 0; j < A.cols(); ++j) cols.push_back(A.col(j));
@@ -697,26 +749,25 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     }
     MatrixXd C(N, cols.size());
     for (size_t j = 0; j < cols.size(); ++j) C.col(j) = cols[j];
-    double min_eig;
+    double k_min = std::numeric_limits<double>::infinity();
+    for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
+    // Stable when the reduced Hessian minus 1e-10 k_min is positive definite: proven by a
+    // Cholesky factorisation (an eigen-decomposition costs as much as a warm re-solve).
+    MatrixXd Hr;
     if (C.cols() == 0) {
-      min_eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(H, Eigen::EigenvaluesOnly).eigenvalues().minCoeff();
+      Hr = H;
     } else {
       Eigen::ColPivHouseholderQR<MatrixXd> qr(C);
       qr.setThreshold(1e-10);
       const int rank = static_cast<int>(qr.rank());
-      if (rank >= N) {
-        min_eig = std::numeric_limits<double>::infinity();
-      } else {
+      if (rank < N) {
         const MatrixXd Q = qr.householderQ();
         const MatrixXd Z = Q.rightCols(N - rank);
-        min_eig = Eigen::SelfAdjointEigenSolver<MatrixXd>(Z.transpose() * H * Z, Eigen::EigenvaluesOnly)
-                      .eigenvalues()
-                      .minCoeff();
+        Hr = Z.transpose() * H * Z;
       }
     }
-    double k_min = std::numeric_limits<double>::infinity();
-    for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
-    r.stable = min_eig > 1e-10 * k_min;
+    if (Hr.size() > 0) Hr.diagonal().array() -= 1e-10 * k_min;
+    r.stable = Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
     if (!r.stable && r.status == Status::kOk) {
       r.status = Status::kUnstable;
       r.message = "friction: a stationary point that is not a minimum with the stuck points held (a saddle)";

@@ -7,6 +7,7 @@
 #include "planner/plan_output.h"
 #include "solver/proto_conversions.h"
 #include "tests/contact_fixtures.h"
+#include "tests/friction_fixtures.h"
 
 namespace cathplan::testing {
 namespace {
@@ -68,10 +69,83 @@ TEST(ReplayPaperFriction, WithFrictionEveryStepObeysCoulomb) {
   EXPECT_GT(replay.max_error, 1e-4);  // friction moves the tips off the plan
 }
 
+// A plan made on a frictional surface (its simulate runs through the sequence solver)
+// replays to the same tips (1e-6 m) with the same stick/slip sequence. (At mu = 0.05 the
+// planner's frictionless prediction still follows; at 0.3 / 0.2 it stops UNREACHABLE on
+// the first stuck step: README § Friction, limits.)
+TEST_P(ReplayPaperTest, PlanOnFrictionReplaysWithTheSameStickSlip) {
+  Model model = PaperCatheter();
+  model.friction = Friction{0.05, 0.05};
+  const auto via = Trajectory(GetParam(), DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
+  ASSERT_TRUE(plan.is_success()) << plan.message;
+  EXPECT_LT(plan.rms_error, 5e-4);
+  const PlanResult replay = ReplayPlan(model, plan.steps, SequenceOptions());
+  ASSERT_TRUE(replay.is_success()) << replay.message;
+  ASSERT_EQ(replay.steps.size(), plan.steps.size());
+  int sliding = 0;
+  for (size_t s = 0; s < plan.steps.size(); ++s) {
+    EXPECT_LE((replay.steps[s].tip - plan.steps[s].tip).norm(), 1e-6) << "step " << s;
+    ASSERT_EQ(replay.steps[s].contacts.size(), plan.steps[s].contacts.size());
+    for (size_t k = 0; k < plan.steps[s].contacts.size(); ++k) {
+      const ContactState &a = plan.steps[s].contacts[k], &b = replay.steps[s].contacts[k];
+      EXPECT_EQ(a.in_contact, b.in_contact) << "step " << s;
+      EXPECT_EQ(a.sticking, b.sticking) << "step " << s;
+      sliding += s > 0 && a.in_contact && !a.sticking && plan.steps[s - 1].contacts[k].in_contact;
+    }
+  }
+  EXPECT_GT(sliding, 0);
+}
+
 INSTANTIATE_TEST_SUITE_P(Paper, ReplayPaperTest, ::testing::Values("circle", "rectangle", "rhomboid"));
 
-// (With friction the circle's and the rhomboid's replays at mu = 0.3 / 0.2 stop at step 21:
-// a long slip, ~6 mm, whose minimisation does not converge; README § Friction, limits.)
+// Long slips (the circle's and the rhomboid's plans at sigma = 4 mm, mu = 0.3 / 0.2): the
+// replay completes, every slip step is a minimum of its incremental potential (the second
+// differences of Phi on the contacts' manifold, independent of the solver), and some of
+// them are minima only through the friction force turning with the motion: as dead loads
+// they are saddles (the stability test of the dead-load problem refused them).
+TEST(ReplayPaperFriction, LongSlipsAreMinimaOfTheIncrementalPotential) {
+  const Model frictionless = PaperCatheter();
+  PlanOptions options;
+  options.step = 0.004;
+  int turned = 0;
+  for (const char* path : {"circle", "rhomboid"}) {
+    const auto via = Trajectory(path, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 2 * options.step);
+    const PlanResult plan = PlanPath(frictionless, VectorXd::Zero(6), via, options);
+    ASSERT_TRUE(plan.is_success()) << plan.message;
+    Model model = frictionless;
+    model.friction = Friction{0.3, 0.2};
+    const PlanResult replay = ReplayPlan(model, plan.steps, SequenceOptions());
+    ASSERT_TRUE(replay.is_success()) << path << ": " << replay.message;
+    ASSERT_EQ(replay.steps.size(), plan.steps.size());
+    int slips = 0;
+    for (size_t s = 1; s < replay.steps.size(); ++s) {
+      const PlanStep& before = replay.steps[s - 1];
+      const PlanStep& step = replay.steps[s];
+      SlipPotential phi{model, step.currents, {}, {}, {}, {}, {}};
+      bool stuck = false;
+      for (int k = 0; k < model.num_contacts(); ++k) {
+        const ContactState& c = step.contacts[k];
+        if (c.in_contact && c.force > 0.0) phi.active.push_back(k);
+        if (!c.in_contact || !before.contacts[k].in_contact) continue;
+        stuck = stuck || c.sticking;
+        if (c.sticking) continue;
+        phi.sliding.push_back(k);
+        phi.x_prev.push_back(before.contacts[k].position);
+        phi.f_n.push_back(c.force);
+        phi.f_t.push_back(c.tangential);
+      }
+      if (stuck || phi.sliding.empty()) continue;
+      ++slips;
+      const double k_min = model.stiffness[1].minCoeff();
+      EXPECT_GT(SmallestCurvature(phi, step.theta, 1e-4), 1e-3 * k_min) << path << " step " << s;
+      phi.dead_load = true;
+      turned += SmallestCurvature(phi, step.theta, 1e-4) < 0.0;
+    }
+    EXPECT_GT(slips, 3) << path;
+  }
+  EXPECT_GT(turned, 0);
+}
 
 // On catheters and surfaces of our own (a rod beside a sphere; a rod in a tube with every
 // joint a contact): a frictionless replay of a current ramp equals today's chain of warm
