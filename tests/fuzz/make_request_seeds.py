@@ -41,8 +41,19 @@ def main():
         "EquilibriumBatch": [pb.EquilibriumBatchRequest(
             model_id="paper-catheter", warm_start=True,
             currents=[pb.CurrentVector(values=PRESSED), pb.CurrentVector(values=[0.051] + PRESSED[1:])])],
+        "Calibrate": [pb.CalibrateRequest(
+            model_id="paper-catheter", fit=["surface"], noise=1e-4,
+            observations=[pb.Observation(currents=PRESSED, tip=[-0.017, 0.018, 0.03]),
+                          pb.Observation(currents=[0.051] + PRESSED[1:], tip=[-0.0172, 0.0182, 0.03])])],
+        "Replay": [pb.ReplayRequest(
+            model_id="paper-catheter",
+            plan=pb.Plan(steps=[pb.PlanStep(currents=PRESSED, tip=[-0.017, 0.018, 0.03]),
+                                pb.PlanStep(currents=[0.051] + PRESSED[1:], tip=[-0.0172, 0.0182, 0.03])]))],
     }
     methods = pb.DESCRIPTOR.services_by_name["CatheterPlanner"].methods
+    missing = [m.name for m in methods if m.name not in requests]
+    if missing:  # every request message the server accepts has its seeds
+        raise SystemExit("make_request_seeds: no seed request for %s: add one to `requests`" % ", ".join(missing))
     os.makedirs(OUT, exist_ok=True)
     written = 0
     for index, method in enumerate(methods):
