@@ -1,11 +1,12 @@
 #include "server/access.h"
 
 #include <openssl/crypto.h>
-#include <openssl/sha.h>
+#include <openssl/evp.h>
 
 #include <cctype>
 #include <cstdio>
 #include <fstream>
+#include <iterator>
 #include <sstream>
 
 namespace cathplan::server {
@@ -73,9 +74,22 @@ const MethodRoles& DefaultMethodRoles() {
   return roles;
 }
 
+// SHA-256, fetched from OpenSSL's default provider once: SHA256() fetches it again at every
+// call (OpenSSL 3's method store: locks, hash tables, property matching), which on a server
+// thread whose caches the solver has just filled costs several microseconds a call.
+const EVP_MD* Sha256() {
+  static EVP_MD* const md = EVP_MD_fetch(nullptr, "SHA256", nullptr);
+  return md;
+}
+
 Digest TokenDigest(const std::string& token) {
   Digest d;
-  SHA256(reinterpret_cast<const unsigned char*>(token.data()), token.size(), d.data());
+  unsigned int size = 0;
+  const EVP_MD* md = Sha256();
+  if (md == nullptr || EVP_Digest(token.data(), token.size(), d.data(), &size, md, nullptr) != 1 || size != d.size()) {
+    std::fprintf(stderr, "cathplan serve: OpenSSL cannot compute SHA-256\n");
+    std::abort();  // a broken installation, not an input
+  }
   return d;
 }
 
@@ -248,6 +262,29 @@ AccessControl::Decision AccessControl::Admit(const std::string& method, const st
     }
   } while (!s.in_flight.compare_exchange_weak(held, held + 1, std::memory_order_relaxed));
   return d;
+}
+
+AccessControl::Decision AccessControl::AdmitCall(const std::string& method,
+                                                 const std::multimap<grpc::string_ref, grpc::string_ref>& metadata) {
+  const auto range = metadata.equal_range("authorization");
+  if (range.first == range.second) return Admit(method, nullptr);
+  if (std::next(range.first) != range.second) {
+    Decision d;
+    d.status = {grpc::StatusCode::UNAUTHENTICATED, "more than one authorization metadata entry"};
+    return d;
+  }
+  const std::string value(range.first->second.data(), range.first->second.size());
+  return Admit(method, &value);
+}
+
+void LogRefusal(const std::string& method, const AccessControl::Decision& decision, const std::string& peer) {
+  const grpc::StatusCode code = decision.status.error_code();
+  const std::string who = decision.principal.state ? " token " + decision.principal.name() : "";
+  std::fprintf(stderr, "cathplan serve: %s refused %s from %s%s: %s\n", method.c_str(),
+               code == grpc::StatusCode::UNAUTHENTICATED     ? "UNAUTHENTICATED"
+               : code == grpc::StatusCode::PERMISSION_DENIED ? "PERMISSION_DENIED"
+                                                             : "RESOURCE_EXHAUSTED",
+               peer.c_str(), who.c_str(), decision.status.error_message().c_str());
 }
 
 void AccessControl::Release(const Principal& principal) {

@@ -1,8 +1,10 @@
 // Who may call what (interfaces.md § Security): the tokens of --token-file, the role each
 // method needs, and what one token may hold at once.
 //
-// Every call is checked by a server interceptor (AccessInterceptorFactory) from its
-// `authorization: Bearer TOKEN` metadata, before the handler's body runs:
+// Every call is checked from its `authorization: Bearer TOKEN` metadata before the
+// handler's body runs: by the handler itself for the planner's methods (service.cc,
+// Call::Run, CatheterPlannerService::CheckedByHandler) and by a server interceptor
+// (AccessInterceptorFactory) for the others (gRPC's health and reflection):
 //   the method needs no token (health Check)          -> admitted, no token
 //   no or malformed authorization metadata            -> UNAUTHENTICATED
 //   a token that is none of the file's                -> UNAUTHENTICATED
@@ -13,14 +15,16 @@
 // CRYPTO_memcmp, with no early exit (ConstantTimeMatch). The token itself is never kept,
 // never logged and never put in a message; logs and messages name the token's NAME.
 //
-// Why an interceptor and not gRPC's AuthMetadataProcessor: the processor runs only on
-// secure credentials (TLS), while tokens are checked on plaintext loopback too and under
-// --insecure; the interceptor sees the full method name, runs on the call's own thread,
-// and lives exactly as long as the call (so it counts requests in flight). A C++ server
-// interceptor cannot end a call itself (gRPC 1.51), so it records its decision here; the
-// service's handlers run their bodies only after AccessControl::Decision admits the call
-// (service.cc, Call::Run: no decision recorded is a refusal), and the interceptor sets the
-// refusal as the call's status for any handler that does not ask (gRPC's own services).
+// Why not gRPC's AuthMetadataProcessor: the processor runs only on secure credentials
+// (TLS), while tokens are checked on plaintext loopback too and under --insecure. Why the
+// handlers decide for the planner's methods: they run on the call's own thread and live
+// exactly as long as the call (so they count requests in flight), and a call that has no
+// interceptor is spared gRPC 1.51's interception machinery (every batch of ops through the
+// interceptors and an extra completion-queue round trip). The interceptor stays for the
+// services that are not ours; a C++ server interceptor cannot end a call itself (gRPC
+// 1.51), so it records its decision here, the interceptor sets the refusal as the call's
+// status, and a handler of ours that it did intercept (one missing from CheckedByHandler)
+// takes that recorded decision instead of deciding again.
 #pragma once
 
 #include <array>
@@ -28,6 +32,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -118,6 +123,8 @@ class AccessControl {
   /// Decides on a call of `method` with the value of its authorization metadata (null when
   /// absent); claims a slot of the token's requests in flight when it admits.
   Decision Admit(const std::string& method, const std::string* authorization);
+  /// The same from a call's metadata: more than one authorization entry is UNAUTHENTICATED.
+  Decision AdmitCall(const std::string& method, const std::multimap<grpc::string_ref, grpc::string_ref>& metadata);
   /// Gives back the slot of an admitted call.
   void Release(const Principal& principal);
 
@@ -155,9 +162,12 @@ class AccessControl {
   std::unordered_map<const grpc::ServerContextBase*, Decision> decisions_;
 };
 
-/// The interceptor of every call (see the file comment). `log`: a line on stderr for every
-/// refused call: method, status, peer, token name, message.
+/// The log line of a refused call on stderr: method, status, peer, token name, message.
+void LogRefusal(const std::string& method, const AccessControl::Decision& decision, const std::string& peer);
+
+/// The interceptor of every call but those of `checked_by_handler` (full method names; see
+/// the file comment). `log`: LogRefusal for every call it refuses.
 std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface> AccessInterceptorFactory(
-    std::shared_ptr<AccessControl> access, bool log);
+    std::shared_ptr<AccessControl> access, bool log, std::set<std::string> checked_by_handler);
 
 }  // namespace cathplan::server

@@ -1,5 +1,6 @@
-// The access interceptor of access.h: one a call, deciding from its metadata, recording
-// the decision in AccessControl, and setting a refusal as the call's status.
+// The access interceptor of access.h: one a call of a method whose handler does not decide
+// itself (gRPC's health and reflection), deciding from its metadata, recording the decision
+// in AccessControl, and setting a refusal as the call's status.
 #include <cstdio>
 #include <memory>
 #include <string>
@@ -36,29 +37,9 @@ class AccessInterceptor final : public grpc::experimental::Interceptor {
 
  private:
   void Decide(const std::multimap<grpc::string_ref, grpc::string_ref>& metadata) {
-    const auto range = metadata.equal_range("authorization");
-    std::string value;
-    const std::string* authorization = nullptr;
-    int count = 0;
-    for (auto it = range.first; it != range.second; ++it, ++count) {
-      value.assign(it->second.data(), it->second.size());
-      authorization = &value;
-    }
-    AccessControl::Decision decision;
-    if (count > 1) {
-      decision.status = {grpc::StatusCode::UNAUTHENTICATED, "more than one authorization metadata entry"};
-    } else {
-      decision = access_->Admit(method_, authorization);
-    }
+    const AccessControl::Decision decision = access_->AdmitCall(method_, metadata);
     access_->Record(context_, decision);
-    if (log_ && !decision.status.ok()) {
-      const std::string who = decision.principal.state ? " token " + decision.principal.name() : "";
-      std::fprintf(stderr, "cathplan serve: %s refused %s from %s%s: %s\n", method_,
-                   decision.status.error_code() == grpc::StatusCode::UNAUTHENTICATED     ? "UNAUTHENTICATED"
-                   : decision.status.error_code() == grpc::StatusCode::PERMISSION_DENIED ? "PERMISSION_DENIED"
-                                                                                         : "RESOURCE_EXHAUSTED",
-                   context_->peer().c_str(), who.c_str(), decision.status.error_message().c_str());
-    }
+    if (log_ && !decision.status.ok()) LogRefusal(method_, decision, context_->peer());
   }
 
   AccessControl* const access_;  // the factory's, which outlives every call
@@ -69,22 +50,26 @@ class AccessInterceptor final : public grpc::experimental::Interceptor {
 
 class AccessInterceptorFactoryImpl final : public grpc::experimental::ServerInterceptorFactoryInterface {
  public:
-  AccessInterceptorFactoryImpl(std::shared_ptr<AccessControl> access, bool log)
-      : access_(std::move(access)), log_(log) {}
+  AccessInterceptorFactoryImpl(std::shared_ptr<AccessControl> access, bool log, std::set<std::string> skip)
+      : access_(std::move(access)), log_(log), skip_(std::move(skip)) {}
+  // Null (no interceptor) for a method whose handler decides itself: a call with any
+  // interceptor at all costs gRPC 1.51 an extra completion-queue round trip a batch.
   grpc::experimental::Interceptor* CreateServerInterceptor(grpc::experimental::ServerRpcInfo* info) override {
+    if (skip_.count(info->method())) return nullptr;
     return new AccessInterceptor(access_.get(), info, log_);
   }
 
  private:
   std::shared_ptr<AccessControl> access_;
   const bool log_;
+  const std::set<std::string> skip_;
 };
 
 }  // namespace
 
 std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface> AccessInterceptorFactory(
-    std::shared_ptr<AccessControl> access, bool log) {
-  return std::make_unique<AccessInterceptorFactoryImpl>(std::move(access), log);
+    std::shared_ptr<AccessControl> access, bool log, std::set<std::string> checked_by_handler) {
+  return std::make_unique<AccessInterceptorFactoryImpl>(std::move(access), log, std::move(checked_by_handler));
 }
 
 }  // namespace cathplan::server

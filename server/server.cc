@@ -176,7 +176,10 @@ std::unique_ptr<Server> Server::Start(const ServerOptions& options, std::string*
   builder.AddListeningPort(options.listen, credentials, &s->port_);
   if (s->access_) {
     std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
-    interceptors.push_back(AccessInterceptorFactory(s->access_, options.log_requests));
+    interceptors.push_back(
+        AccessInterceptorFactory(s->access_, options.log_requests,
+                                 options.access_by_interceptor ? std::set<std::string>()
+                                                               : CatheterPlannerService::CheckedByHandler()));
     builder.experimental().SetInterceptorCreators(std::move(interceptors));
   }
   builder.RegisterService(s->service_.get());

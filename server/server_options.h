@@ -70,6 +70,10 @@ struct ServerOptions {
   /// Tests only: full method names left out of the method table (access.h), to show that
   /// what is not in the table is refused.
   std::vector<std::string> unlisted_methods;
+  /// Benchmarks only (cathplan_load --security ...-interceptor): every call checked by the
+  /// access interceptor, as before the planner's handlers checked their own (access.h), to
+  /// measure what the interceptor costs.
+  bool access_by_interceptor = false;
 
   /// Tests only: called on the handler's thread at every step of a plan, before the
   /// cancellation check (to make a plan long on purpose). Empty in production.

@@ -34,6 +34,14 @@ grpc::Status Invalid(const std::string& message) {
 }
 
 // A string from a request, cut short for a message.
+constexpr const char* kMethods[] = {"Equilibrium", "Jacobian", "Plan", "PutModel", "GetModel",
+                                    "EquilibriumBatch", "Calibrate", "Replay"};
+
+// "/cathplan.v1.CatheterPlanner/Equilibrium" of "Equilibrium".
+std::string FullName(const char* method) {
+  return "/" + std::string(v1::CatheterPlanner::service_full_name()) + "/" + method;
+}
+
 std::string Quoted(const std::string& s) {
   return "'" + (s.size() <= 64 ? s : s.substr(0, 64) + "...") + "'";
 }
@@ -187,7 +195,10 @@ class CatheterPlannerService::Call {
     }
     service_->watchdog_->Add(&entry_);
   }
-  ~Call() { service_->watchdog_->Remove(&entry_); }
+  ~Call() {
+    if (holds_slot_) service_->access_->Release(principal_);
+    service_->watchdog_->Remove(&entry_);
+  }
   Call(const Call&) = delete;
   Call& operator=(const Call&) = delete;
 
@@ -296,14 +307,21 @@ class CatheterPlannerService::Call {
   }
 
  private:
-  /// Whether the access interceptor admitted this call (always, without a token file).
+  /// Whether this call is admitted (always, without a token file): the interceptor's
+  /// decision when it made one (a method missing from CheckedByHandler()), else this
+  /// handler's own, before any work, its slot of the token's requests in flight held until
+  /// the handler returns.
   bool Admitted(grpc::Status* refused) {
     const std::shared_ptr<AccessControl>& access = service_->access_;
     if (!access) return true;
     AccessControl::Decision decision;
     if (!access->Find(context_, &decision)) {
-      *refused = {grpc::StatusCode::PERMISSION_DENIED, "no access decision was made for this call: refused by default"};
-      return false;
+      decision = access->AdmitCall(FullName(method_), context_->client_metadata());
+      if (decision.status.ok()) {
+        holds_slot_ = true;
+      } else if (options().log_requests) {
+        LogRefusal(FullName(method_), decision, context_->peer());
+      }
     }
     if (!decision.status.ok()) {
       *refused = decision.status;
@@ -320,6 +338,7 @@ class CatheterPlannerService::Call {
   size_t request_bytes_;
   Watchdog::Entry entry_;
   AccessControl::Principal principal_;
+  bool holds_slot_ = false;  // admitted here rather than by the interceptor
 };
 
 CatheterPlannerService::CatheterPlannerService(const ServerOptions& options,
@@ -331,6 +350,12 @@ CatheterPlannerService::CatheterPlannerService(const ServerOptions& options,
 CatheterPlannerService::~CatheterPlannerService() = default;
 
 int CatheterPlannerService::in_flight() const { return watchdog_->size(); }
+
+std::set<std::string> CatheterPlannerService::CheckedByHandler() {
+  std::set<std::string> names;
+  for (const char* m : kMethods) names.insert(FullName(m));
+  return names;
+}
 
 grpc::Status CatheterPlannerService::Equilibrium(grpc::ServerContext* context,
                                                  const v1::EquilibriumRequest* request,

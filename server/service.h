@@ -18,6 +18,8 @@
 #pragma once
 
 #include <memory>
+#include <set>
+#include <string>
 
 #include "cathplan/v1/cathplan.grpc.pb.h"
 #include "server/access.h"
@@ -54,6 +56,11 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
 
   /// Requests running now.
   int in_flight() const;
+
+  /// The full names of the methods whose handler decides on access itself (Call::Run), so
+  /// that the access interceptor can leave them alone. A handler not listed still works:
+  /// it takes the interceptor's decision.
+  static std::set<std::string> CheckedByHandler();
 
  private:
   class Call;

@@ -355,6 +355,42 @@ TEST(Security, TlsWithoutClientCertificatesAndTokensOnPlaintextLoopback) {
             grpc::StatusCode::UNAUTHENTICATED);
 }
 
+// The planner's handlers decide on access themselves; the interceptor decides for the
+// others and, for a handler of ours it did intercept, its decision is taken, not made
+// again: the same answers both ways, and a call holds one slot of its token's requests in
+// flight, not two (a limit of 1 still admits a call).
+TEST(Security, TheHandlerAndTheInterceptorDecideAlikeAndCountACallOnce) {
+  const Pki& pki = Pki::Get();
+  for (const bool by_interceptor : {false, true}) {
+    SCOPED_TRACE(by_interceptor ? "every call through the interceptor" : "the handlers decide");
+    server::ServerOptions o = SecureOptions();
+    o.access_by_interceptor = by_interceptor;
+    o.token_max_in_flight = 1;
+    TestServer ts(o);
+    ASSERT_TRUE(ts.server);
+    const std::string address = ts.server->address();
+    auto query = ConnectWith(address, Good(pki.query_token));
+    // The handler gives its slot back before the answer leaves; the interceptor only when
+    // gRPC destroys it, after the answer: a second call at once could find it still held.
+    for (int k = 0; k < (by_interceptor ? 1 : 3); ++k) {
+      const grpc::Status s = Equilibrium(*query);
+      EXPECT_TRUE(s.ok()) << s.error_message();
+    }
+    EXPECT_EQ(Equilibrium(*ConnectWith(address, Good(""))).error_code(), grpc::StatusCode::UNAUTHENTICATED);
+    EXPECT_EQ(Equilibrium(*ConnectWith(address, Good("not-a-token-of-this-server"))).error_code(),
+              grpc::StatusCode::UNAUTHENTICATED);
+    std::string id;
+    const grpc::Status put = query->PutModel(CatheterVariant(3), &id, kCall);
+    EXPECT_EQ(put.error_code(), grpc::StatusCode::PERMISSION_DENIED) << put.error_message();
+    EXPECT_NE(put.error_message().find("PutModel needs admin"), std::string::npos) << put.error_message();
+    EXPECT_TRUE(ConnectWith(address, Good(pki.admin_token))->PutModel(CatheterVariant(3), &id, kCall).ok());
+    // gRPC's own health Check (the interceptor's, either way) needs no token.
+    bool serving = false;
+    EXPECT_TRUE(ConnectWith(address, Good(""))->Health("", &serving, kCall).ok() && serving);
+    EXPECT_EQ(ts.server->in_flight(), 0);
+  }
+}
+
 // What is not in the method table is refused to every token, and its handler does not run.
 TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   const Pki& pki = Pki::Get();
