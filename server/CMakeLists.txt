@@ -83,3 +83,11 @@ if(CATHPLAN_BUILD_TESTS)
     message(STATUS "clang++ with libFuzzer not found: no model_fuzz test (scripts/setup.sh installs clang)")
   endif()
 endif()
+
+# The token check's own cost (server/access_bench.cc, README § Security "Cost").
+if(CATHPLAN_BUILD_BENCHMARKS)
+  find_package(benchmark REQUIRED)
+  add_executable(cathplan_bench_access access_bench.cc)
+  cathplan_target(cathplan_bench_access)
+  target_link_libraries(cathplan_bench_access PRIVATE cathplan::server benchmark::benchmark)
+endif()
