@@ -49,6 +49,10 @@ def main():
             model_id="paper-catheter",
             plan=pb.Plan(steps=[pb.PlanStep(currents=PRESSED, tip=[-0.017, 0.018, 0.03]),
                                 pb.PlanStep(currents=[0.051] + PRESSED[1:], tip=[-0.0172, 0.0182, 0.03])]))],
+        "DesignExperiment": [pb.DesignExperimentRequest(model_id="paper-catheter", fit=["stiffness"], count=3,
+                                                        candidates=6, seed=2),
+                             pb.DesignExperimentRequest(model=small_model, fit=["stiffness", "moment"], count=2,
+                                                        candidates=4, max_current=0.1)],
     }
     methods = pb.DESCRIPTOR.services_by_name["CatheterPlanner"].methods
     missing = [m.name for m in methods if m.name not in requests]

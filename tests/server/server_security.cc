@@ -209,7 +209,8 @@ TEST(MethodTable, HasEveryMethodOfTheServiceAndTheOnesToCome) {
     EXPECT_EQ(roles.count(name), 1u) << name << " has no role: every token would be refused";
   }
   const std::string p = "/cathplan.v1.CatheterPlanner/";
-  for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel"}) {
+  for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel",
+                        "DesignExperiment"}) {
     EXPECT_EQ(roles.at(p + m), Role::kQuery) << m;
   }
   EXPECT_EQ(roles.at(p + "PutModel"), Role::kAdmin);
@@ -419,6 +420,10 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   for (int k = 0; k < 3; ++k) observation->add_tip(0.0);
   v1::CalibrateResponse calibrated;
   v1::Plan replayed;
+  v1::DesignExperimentRequest design_request;
+  design_request.set_model_id("paper-catheter");
+  design_request.add_fit("stiffness");
+  v1::DesignExperimentResponse designed;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
       admin->Jacobian(client::ModelRef::Id("paper-catheter"), PressedCurrents(), &jacobians, kCall),
@@ -428,8 +433,9 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->EquilibriumBatch(batch_request, &batch, kCall),
       admin->Calibrate(calibrate_request, &calibrated, kCall),
       admin->Replay(client::ModelRef::Id("paper-catheter"), plan, &replayed, kCall),
+      admin->DesignExperiment(design_request, &designed, kCall),
   };
-  ASSERT_EQ(service->method_count(), 8) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 9) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();
