@@ -20,7 +20,7 @@ add_library(cathplan_grpc_health ${_health_cpp})
 target_link_libraries(cathplan_grpc_health PUBLIC protobuf::libprotobuf gRPC::grpc++)
 target_include_directories(cathplan_grpc_health PUBLIC ${CMAKE_CURRENT_BINARY_DIR})
 
-add_library(cathplan_client cpp/client.cc)
+add_library(cathplan_client cpp/client.cc cpp/track_session.cc)
 add_library(cathplan::client ALIAS cathplan_client)
 cathplan_target(cathplan_client)
 target_link_libraries(cathplan_client PUBLIC cathplan::proto gRPC::grpc++ PRIVATE cathplan_grpc_health)
@@ -78,6 +78,11 @@ if(CATHPLAN_GRPC_PYTHON_PLUGIN)
       COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tests/server/python_e2e.py
               --server $<TARGET_FILE:cathplan_test_server> --cli $<TARGET_FILE:cathplan>)
     set_tests_properties(server_python_e2e PROPERTIES TIMEOUT 120 ENVIRONMENT "PYTHONPATH=${_py}")
+    # The Track RPC from Python: the whole simulated experiment, compared with `cathplan track`.
+    add_test(NAME server_python_track_e2e
+      COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tests/server/python_track_e2e.py
+              --server $<TARGET_FILE:cathplan_test_server> --cli $<TARGET_FILE:cathplan>)
+    set_tests_properties(server_python_track_e2e PROPERTIES TIMEOUT 300 ENVIRONMENT "PYTHONPATH=${_py}")
   endif()
 else()
   message(WARNING "grpc_python_plugin not found (Debian: protobuf-compiler-grpc): no Python client")

@@ -3,10 +3,10 @@
 # OpenSSL (libcrypto): SHA-256 and CRYPTO_memcmp for the tokens, X.509 checks of the TLS files.
 find_package(OpenSSL REQUIRED)
 add_library(cathplan_server server.cc service.cc model_store.cc server_options.cc access.cc access_interceptor.cc
-            tls.cc)
+            tls.cc track_service.cc)
 add_library(cathplan::server ALIAS cathplan_server)
 cathplan_target(cathplan_server)
-target_link_libraries(cathplan_server PUBLIC cathplan::planner cathplan::calibration gRPC::grpc++
+target_link_libraries(cathplan_server PUBLIC cathplan::planner cathplan::calibration cathplan::tracking gRPC::grpc++
                       PRIVATE gRPC::grpc++_reflection OpenSSL::Crypto)
 
 # The server as a program of its own (the same as `cathplan serve`), for tests and benchmarks.
@@ -20,6 +20,11 @@ cathplan_target(cathplan_load)
 target_link_libraries(cathplan_load PRIVATE cathplan::server cathplan::client CLI11::CLI11)
 target_compile_definitions(cathplan_load PRIVATE CATHPLAN_MAKE_CERTS="${PROJECT_SOURCE_DIR}/scripts/make-certs.sh")
 
+# The Track RPC's time per control step on loopback (README § Closed-loop tracking).
+add_executable(cathplan_track_load track_load_main.cc)
+cathplan_target(cathplan_track_load)
+target_link_libraries(cathplan_track_load PRIVATE cathplan::server cathplan::client CLI11::CLI11)
+
 # End-to-end tests (tests/server/): they need the server and the clients, so they are
 # built here rather than by tests/CMakeLists.txt's *_test.cc glob (hence their names).
 if(CATHPLAN_BUILD_TESTS)
@@ -27,7 +32,8 @@ if(CATHPLAN_BUILD_TESTS)
   find_package(GTest REQUIRED)
   include(GoogleTest)
   set(_tests ${PROJECT_SOURCE_DIR}/tests/server)
-  foreach(name server_e2e server_bad_requests server_concurrency server_security server_calibrate server_replay)
+  foreach(name server_e2e server_bad_requests server_concurrency server_security server_calibrate server_replay
+               server_track)
     add_executable(${name}_tests ${_tests}/${name}.cc)
     cathplan_target(${name}_tests)
     target_link_libraries(${name}_tests PRIVATE cathplan::server cathplan::client cathplan_grpc_health

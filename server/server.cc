@@ -201,6 +201,7 @@ std::unique_ptr<Server> Server::Start(const ServerOptions& options, std::string*
 Server::~Server() { Shutdown(); }
 
 int Server::in_flight() const { return service_ ? service_->in_flight() : 0; }
+int Server::track_sessions() const { return service_ ? service_->track_sessions() : 0; }
 
 bool Server::Reload(std::string* report) {
   bool ok = true;

@@ -48,6 +48,8 @@ class Server {
   ModelStore& models() { return *models_; }
   /// Requests running now.
   int in_flight() const;
+  /// Track sessions open now (track_service.h).
+  int track_sessions() const;
   /// The tokens and the roles; null without a token file.
   AccessControl* access() { return access_.get(); }
   /// The TLS files; null without TLS.

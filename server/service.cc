@@ -18,6 +18,7 @@
 #include "planner/plan_output.h"
 #include "planner/planner.h"
 #include "planner/replay.h"
+#include "server/track_service.h"
 #include "solver/proto_conversions.h"
 
 namespace cathplan::server {
@@ -630,6 +631,20 @@ grpc::Status CatheterPlannerService::Replay(grpc::ServerContext* context,
     return CheckAnswerSize(response->ByteSizeLong(), options_.max_message_bytes,
                            "the replay has " + std::to_string(replay.steps.size()) + " steps; send fewer");
   }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
+}
+
+grpc::Status CatheterPlannerService::Track(grpc::ServerContext* context,
+                                           grpc::ServerReaderWriter<v1::TrackReply, v1::TrackRequest>* stream) {
+  Call call(this, context, "Track", v1::TrackRequest());
+  v1::Status result = v1::STATUS_UNSPECIFIED;
+  return call.Run([&]() -> grpc::Status {
+    TrackCall hooks;
+    hooks.resolve_model = [&](bool has_model, const v1::Model& model, const std::string& id,
+                              std::shared_ptr<const Model>* out) { return call.ResolveModel(has_model, model, id, out); };
+    hooks.stopped = [&]() { return call.Stopped(); };
+    hooks.stopped_status = [&](const std::string& what) { return call.StoppedStatus(what); };
+    return ServeTrack(options_, hooks, stream, &track_sessions_, &result);
+  }, [&](const grpc::Status&) { return result != v1::STATUS_UNSPECIFIED ? v1::Status_Name(result) : std::string(); });
 }
 
 }  // namespace cathplan::server

@@ -17,6 +17,7 @@
 // everything else run in parallel.
 #pragma once
 
+#include <atomic>
 #include <memory>
 
 #include "cathplan/v1/cathplan.grpc.pb.h"
@@ -52,8 +53,14 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
   grpc::Status Replay(grpc::ServerContext* context, const v1::ReplayRequest* request,
                       v1::Plan* response) override;
 
+  /// The closed loop served (track_service.h): one session a stream.
+  grpc::Status Track(grpc::ServerContext* context,
+                     grpc::ServerReaderWriter<v1::TrackReply, v1::TrackRequest>* stream) override;
+
   /// Requests running now.
   int in_flight() const;
+  /// Track sessions open now (each holds a controller's state).
+  int track_sessions() const { return track_sessions_.load(); }
 
  private:
   class Call;
@@ -63,6 +70,7 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
   const std::shared_ptr<ModelStore> models_;
   const std::shared_ptr<AccessControl> access_;
   std::unique_ptr<Watchdog> watchdog_;
+  std::atomic<int> track_sessions_{0};
 };
 
 }  // namespace cathplan::server

@@ -113,13 +113,13 @@ VectorXd SolveHorizon(const HorizonProblem& p, int* iterations) {
 
 bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
                                const std::vector<Eigen::Vector2d>& via, const TrackingOptions& options,
-                               std::string* why, Status* status) {
+                               std::string* why, Status* status, const PlanCallback& callback) {
   *status = Status::kInvalidRequest;
   if (!options.IsValid(why)) return false;
   model_ = &nominal;
   options_ = options;
   via_ = via;
-  plan_ = PlanPath(nominal, u0, via, options.plan);
+  plan_ = PlanPath(nominal, u0, via, options.plan, callback);
   if (!plan_.is_success()) {
     *status = plan_.status;
     *why = "the nominal plan: " + std::string(StatusName(plan_.status)) + ": " + plan_.message;

@@ -120,8 +120,11 @@ class TrackingController {
  public:
   /// Plans on `nominal` (held by reference: it must outlive the controller) from u0 along
   /// the via points. False with *why when the options are bad or the plan fails.
+  /// `callback`: the plan's progress (PlanPath's; returning false cancels the plan, and
+  /// Start then fails with the plan's status), for a server that must stop on a deadline.
   bool Start(const Model& nominal, const VectorXd& u0, const std::vector<Eigen::Vector2d>& via,
-             const TrackingOptions& options, std::string* why, Status* status);
+             const TrackingOptions& options, std::string* why, Status* status,
+             const PlanCallback& callback = {});
 
   /// The number of control steps of the run (the plan's steps after the start).
   int num_steps() const { return static_cast<int>(plan_.steps.size()) - 1; }

@@ -41,16 +41,30 @@ def main():
         "EquilibriumBatch": [pb.EquilibriumBatchRequest(
             model_id="paper-catheter", warm_start=True,
             currents=[pb.CurrentVector(values=PRESSED), pb.CurrentVector(values=[0.051] + PRESSED[1:])])],
+        # A stream of messages: open a session, then measurements (one a control step).
+        "Track": [[pb.TrackRequest(open=pb.TrackOpen(plan=pb.PlanRequest(model_id="paper-catheter", via_points=via,
+                                                                        max_steps=40), delay=1, gain=0.5)),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[-0.017, 0.018, 0.0], step=0)),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(step=1, timestamp=0.048)),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[-0.0171, 0.0181, 0.0]))],
+                  [pb.TrackRequest(open=pb.TrackOpen(plan=pb.PlanRequest(model_id="paper-catheter"),
+                                                     trajectory="circle", size=0.001, horizon=3, open_loop=True)),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[0.0, 0.0]))],
+                  [pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[0.0, 0.0, 0.0]))]],
     }
     methods = pb.DESCRIPTOR.services_by_name["CatheterPlanner"].methods
     os.makedirs(OUT, exist_ok=True)
     written = 0
     for index, method in enumerate(methods):
         for k, request in enumerate(requests.get(method.name, [])):
-            body = request.SerializeToString()
             if method.client_streaming:  # length-led messages
-                assert len(body) < 256
-                body = bytes([len(body)]) + body
+                body = b""
+                for message in (request if isinstance(request, list) else [request]):
+                    one = message.SerializeToString()
+                    assert len(one) < 256
+                    body += bytes([len(one)]) + one
+            else:
+                body = request.SerializeToString()
             for cred, tag in ((1, "query"), (2, "admin"), (0, "none")):
                 if cred == 0 and k > 0:
                     continue

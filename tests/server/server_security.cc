@@ -21,6 +21,7 @@
 
 #include <gtest/gtest.h>
 
+#include "clients/cpp/track_session.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/access.h"
 #include "server/tls.h"
@@ -383,6 +384,11 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   for (int k = 0; k < 3; ++k) observation->add_tip(0.0);
   v1::CalibrateResponse calibrated;
   v1::Plan replayed;
+  v1::TrackOpen track_open;
+  track_open.mutable_plan()->set_model_id("paper-catheter");
+  track_open.set_trajectory("circle");
+  v1::TrackStarted track_started;
+  client::TrackSession track;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
       admin->Jacobian(client::ModelRef::Id("paper-catheter"), PressedCurrents(), &jacobians, kCall),
@@ -392,8 +398,9 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->EquilibriumBatch(batch_request, &batch, kCall),
       admin->Calibrate(calibrate_request, &calibrated, kCall),
       admin->Replay(client::ModelRef::Id("paper-catheter"), plan, &replayed, kCall),
+      track.Open(*admin, track_open, &track_started, kCall),
   };
-  ASSERT_EQ(service->method_count(), 8) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 9) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();

@@ -11,6 +11,14 @@
                   [--force-policy floor|band|target|none] [--force-floor N] [--force-band=min,max]
                   [--force-target N] [--force-rate 0.25] [--force-slack 2] [--relaxation 1]
                   [--center=y1,y2] [--size m] [--out PLAN.json]
+      track       NOMINAL.json|NAME --plant TRUE.json|NAME (--trajectory ... | --via VIA.csv)
+                  [--start-currents=...] [--noise 2e-4] [--delay 1] [--period-steps 1] [--gain 0.8]
+                  [--bias-walk 2e-5] [--horizon 0] [--no-delay-compensation] [--no-bias-filter]
+                  [--open-loop] [--seed 1] [--max-current A] [--step 0.002] [--center=y1,y2] [--size m]
+                  [--out RUN.json]
+                  `cathplan track` with the controller on the server (the Track RPC) and the
+                  plant simulated here through Equilibrium on TRUE; prints the TrackRun, and
+                  the Track round trip's p50/p99 on standard error
       put-model   MODEL.json          prints the model_id
       get-model   MODEL_ID            prints the Model
       health                          prints the server's health status
@@ -36,6 +44,7 @@ from google.protobuf import json_format
 from cathplan.v1 import cathplan_pb2 as pb
 
 from .client import TOKEN_ENVIRONMENT, Client, PlanCancelled, read_token_file
+from .track import open_message, percentile, run_experiment
 from .trajectory import (DEFAULT_ALPHA, DEFAULT_CENTER, DEFAULT_FORCE_POLICY, DEFAULT_FORCE_RATE,
                          DEFAULT_FORCE_SLACK, DEFAULT_GAMMA, DEFAULT_MAX_STEPS, DEFAULT_RELAXATION, DEFAULT_SIZE,
                          DEFAULT_STALL_STEPS, DEFAULT_STEP, TRAJECTORIES, read_via_csv, trajectory)
@@ -287,6 +296,52 @@ def read_observations(path):
     return obs
 
 
+def run_track(client, args):
+    nominal, truth = read_model(args.model), read_model(args.plant)
+    via, trajectory_name = None, None
+    if args.via:
+        try:
+            via = read_via_csv(args.via)
+        except OSError:
+            raise BadInput("cannot read file '%s'" % args.via)
+        except ValueError as e:
+            raise BadInput(str(e))
+    elif args.trajectory:
+        trajectory_name = args.trajectory
+    else:
+        raise BadInput("track: give --trajectory circle|rectangle|rhomboid or --via FILE.csv")
+    center = numbers(args.center, "--center") if args.center is not None else None
+    if center is not None and len(center) != 2:
+        raise BadInput("--center must have 2 numbers (y1,y2 in metres)")
+    if not (args.noise >= 0 and math.isfinite(args.noise)):
+        raise BadInput("--noise must be a finite number >= 0 (m)")
+    if args.period_steps < 1:
+        raise BadInput("--period-steps must be >= 1")
+    if args.delay < 0:
+        raise BadInput("--delay must be a whole number of steps >= 0")
+    message = open_message(
+        nominal, via=via, trajectory=trajectory_name, center=center, size=args.size, step=args.step,
+        start_currents=numbers(args.start_currents, "--start-currents") if args.start_currents else [],
+        max_current=args.max_current, gain=args.gain, delay=args.delay,
+        compensate_delay=not args.no_delay_compensation, noise=args.noise, bias_walk=args.bias_walk,
+        bias_filter=not args.no_bias_filter, open_loop=args.open_loop, horizon=args.horizon)
+    run, timings = run_experiment(client, message, truth, noise=args.noise, seed=args.seed,
+                                  period_steps=args.period_steps)
+    text = to_json(run)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    else:
+        print(text)
+    t = timings["track"]
+    print("cathplan_client track: %s (%s), %d steps, true rms error %.3f mm, max %.3f mm; Track round trip "
+          "p50 %.0f us, p99 %.0f us; plant step p50 %.0f us"
+          % (pb.Status.Name(run.status), "open loop" if args.open_loop else "closed loop", len(run.steps),
+             1e3 * run.rms_error, 1e3 * run.max_error, 1e6 * percentile(t, 50), 1e6 * percentile(t, 99),
+             1e6 * percentile(timings["plant"], 50)), file=sys.stderr)
+    return print_status(run.status, run.message)
+
+
 def run_calibrate(client, args):
     model = read_model(args.model)
     fit = [g for g in args.fit.split(",") if g]
@@ -361,6 +416,28 @@ def parser():
     cal.add_argument("--loss", default="", choices=["", "huber", "cauchy", "none"])
     cal.add_argument("--out", help="write the fitted model (JSON) here")
     cal.add_argument("--report", help="write the CalibrationReport (JSON) here (default: standard output)")
+    tr = sub.add_parser("track", help="closed loop on a simulated catheter through the Track RPC (calibration.md)")
+    tr.add_argument("model", help="the controller's model: a file (sent inline) or a model id")
+    tr.add_argument("--plant", required=True, help="the simulated true catheter: a file or a model id")
+    group = tr.add_mutually_exclusive_group()
+    group.add_argument("--trajectory", choices=list(TRAJECTORIES))
+    group.add_argument("--via", help="CSV of via points in the NOMINAL chart, one 'y1,y2' (m) a line")
+    tr.add_argument("--center", help="trajectory centre y1,y2 (m)")
+    tr.add_argument("--size", type=float, default=0.0, help="circle radius / polygon half-width (m); 0: the default")
+    tr.add_argument("--step", type=float, default=DEFAULT_STEP, help="the plan's sigma (m)")
+    tr.add_argument("--start-currents", help="currents at the start (A)")
+    tr.add_argument("--noise", type=float, default=2e-4, help="measurement noise per axis (m)")
+    tr.add_argument("--delay", type=int, default=1, help="measurement delay (control steps)")
+    tr.add_argument("--period-steps", type=int, default=1, help="a measurement every this many control steps")
+    tr.add_argument("--gain", type=float, default=None, help="feedback gain in [0, 1.5] (default: the server's 0.8)")
+    tr.add_argument("--bias-walk", type=float, default=None, help="the bias filter's random walk per step (m)")
+    tr.add_argument("--horizon", type=int, default=0, help="receding horizon of N steps (0: the one-step law)")
+    tr.add_argument("--no-delay-compensation", action="store_true")
+    tr.add_argument("--no-bias-filter", action="store_true")
+    tr.add_argument("--open-loop", action="store_true", help="replay the nominal plan's currents")
+    tr.add_argument("--seed", type=int, default=1, help="the noise's seed")
+    tr.add_argument("--max-current", type=float, default=0.0, help="bound on every coil's current (A); 0: none")
+    tr.add_argument("--out", help="write the TrackRun JSON here instead of standard output")
     put = sub.add_parser("put-model", help="store a model on the server; prints its model_id")
     put.add_argument("model")
     get = sub.add_parser("get-model", help="print a model the server holds")
@@ -390,6 +467,8 @@ def main(argv=None):
                 return run_equilibrium(client, args, args.command == "jacobian")
             if args.command == "plan":
                 return run_plan(client, args)
+            if args.command == "track":
+                return run_track(client, args)
             if args.command == "calibrate":
                 return run_calibrate(client, args)
             if args.command == "put-model":

@@ -1,0 +1,293 @@
+#include "server/track_service.h"
+
+#include <chrono>
+#include <cmath>
+#include <vector>
+
+#include "model/model_io.h"
+#include "planner/plan_output.h"
+#include "solver/proto_conversions.h"
+#include "tracking/controller.h"
+
+namespace cathplan::server {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+grpc::Status Invalid(const std::string& message) {
+  return {grpc::StatusCode::INVALID_ARGUMENT, message};
+}
+
+void AddVec(google::protobuf::RepeatedField<double>* f, const Vec3& v) {
+  for (int i = 0; i < 3; ++i) f->Add(v[i]);
+}
+
+void SetPoint(const Eigen::Vector2d& y, v1::Point2* p) {
+  p->set_y1(y[0]);
+  p->set_y2(y[1]);
+}
+
+bool FiniteNonNegative(double x) { return x >= 0.0 && std::isfinite(x); }
+
+// A session: the nominal model (the controller holds it by reference), the path, the
+// options, and the controller's state. Counted while it exists.
+struct Session {
+  explicit Session(std::atomic<int>* counter) : counter(counter) { counter->fetch_add(1); }
+  ~Session() { counter->fetch_sub(1); }
+  Session(const Session&) = delete;
+  Session& operator=(const Session&) = delete;
+
+  std::atomic<int>* counter;
+  std::shared_ptr<const Model> model;
+  std::vector<Eigen::Vector2d> via;
+  VectorXd u0;
+  TrackingOptions options;
+  TrackingController controller;
+};
+
+// The via points of a TrackOpen: the plan's, or a named trajectory as `cathplan track`
+// makes it (spacing 2 sigma).
+grpc::Status ReadPath(const ServerOptions& limits, const v1::TrackOpen& open, double step,
+                      std::vector<Eigen::Vector2d>* via) {
+  const auto& points = open.plan().via_points();
+  auto over = [&](size_t count) {
+    return Invalid("open: the path has " + std::to_string(count) + " via points, more than this server's limit of " +
+                   std::to_string(limits.max_via_points) + " (--max-via-points)");
+  };
+  if (open.trajectory().empty()) {
+    if (points.empty()) return Invalid("open.plan.via_points must not be empty (or name open.trajectory)");
+    if (points.size() > limits.max_via_points) return over(points.size());
+    for (int i = 0; i < points.size(); ++i) {
+      const v1::Point2& p = points[i];
+      if (!std::isfinite(p.y1()) || !std::isfinite(p.y2())) {
+        return Invalid("open.plan.via_points[" + std::to_string(i) + "] must be finite (y1, y2 in metres)");
+      }
+      via->emplace_back(p.y1(), p.y2());
+    }
+    return grpc::Status::OK;
+  }
+  if (!points.empty()) return Invalid("give open.trajectory or open.plan.via_points, not both");
+  Eigen::Vector2d center = DefaultTrajectoryCenter();
+  if (open.has_center()) center = {open.center().y1(), open.center().y2()};
+  if (!center.allFinite()) return Invalid("open.center must be finite (y1, y2 in metres)");
+  const double size = open.size() != 0.0 ? open.size() : kDefaultTrajectorySize;
+  if (!(size > 0.0) || !std::isfinite(size)) return Invalid("open.size must be a finite number > 0 (m; 0: the default)");
+  // Every path has at least size / (2 sigma) points: refuse before making millions.
+  if (size / (2.0 * step) > limits.max_via_points) return over(static_cast<size_t>(std::min(1e18, size / (2.0 * step))));
+  *via = Trajectory(open.trajectory(), center, size, 2.0 * step);
+  if (via->empty()) {
+    return Invalid("open.trajectory '" + open.trajectory().substr(0, 32) +
+                   "' is not one of circle, rectangle, rhomboid, star, figure-eight");
+  }
+  if (via->size() > static_cast<size_t>(limits.max_via_points)) return over(via->size());
+  return grpc::Status::OK;
+}
+
+// The controller's options of a TrackOpen: a field left out reads as TrackingOptions'
+// default; then the server's limits and every rule.
+grpc::Status ReadOptions(const ServerOptions& limits, const v1::TrackOpen& open, int num_currents,
+                         TrackingOptions* out) {
+  TrackingOptions o;
+  std::string why;
+  if (!FromProto(open.plan(), &o.plan, &why)) return Invalid("open.plan." + why);
+  const v1::PlanRequest& plan = open.plan();
+  if (plan.max_steps() > static_cast<uint32_t>(limits.max_steps)) {
+    return Invalid("open.plan.max_steps = " + std::to_string(plan.max_steps()) +
+                   " is more than this server's limit of " + std::to_string(limits.max_steps) + " (--max-steps)");
+  }
+  if (plan.max_steps() == 0) o.plan.max_steps = std::min(o.plan.max_steps, limits.max_steps);
+  if (!o.plan.IsValid(&why)) return Invalid("open.plan." + why);
+  if (open.has_gain()) o.gain = open.gain();
+  if (open.delay() > 1000) return Invalid("open.delay = " + std::to_string(open.delay()) + " must be at most 1000 steps");
+  o.delay = static_cast<int>(open.delay());
+  o.compensate_delay = !open.no_delay_compensation();
+  if (open.has_measurement_noise()) o.measurement_noise = open.measurement_noise();
+  if (open.has_bias_walk()) o.bias_walk = open.bias_walk();
+  if (open.has_bias_walk_per_motion()) o.bias_walk_per_motion = open.bias_walk_per_motion();
+  o.estimate_bias = !open.no_bias_filter();
+  o.max_correction = open.max_correction();
+  if (open.has_along_share()) o.along_share = open.along_share();
+  if (!(o.along_share >= 0.0 && o.along_share <= 1.0)) return Invalid("open.along_share must lie in [0, 1]");
+  o.open_loop = open.open_loop();
+  if (open.horizon() > 100) return Invalid("open.horizon = " + std::to_string(open.horizon()) + " must be at most 100 steps");
+  o.horizon = static_cast<int>(open.horizon());
+  if (o.horizon * num_currents > kMaxTrackHorizonUnknowns) {
+    return Invalid("open.horizon = " + std::to_string(o.horizon) + " steps of " + std::to_string(num_currents) +
+                   " currents is more than this server's limit of " + std::to_string(kMaxTrackHorizonUnknowns) +
+                   " unknowns a horizon solve");
+  }
+  if (open.has_horizon_smoothing()) o.horizon_smoothing = open.horizon_smoothing();
+  if (open.horizon_iterations() > static_cast<uint32_t>(kMaxTrackHorizonIterations)) {
+    return Invalid("open.horizon_iterations = " + std::to_string(open.horizon_iterations()) +
+                   " is more than this server's limit of " + std::to_string(kMaxTrackHorizonIterations));
+  }
+  if (open.horizon_iterations() != 0) o.horizon_iterations = static_cast<int>(open.horizon_iterations());
+  if (!FiniteNonNegative(o.max_correction)) return Invalid("open.max_correction must be a finite number >= 0 (m)");
+  if (!o.IsValid(&why)) return Invalid("open." + why);
+  *out = o;
+  return grpc::Status::OK;
+}
+
+// Opens the session of a TrackOpen: the model, the path, the start currents, the options.
+grpc::Status ReadOpen(const ServerOptions& limits, const TrackCall& call, const v1::TrackOpen& open,
+                      Session* session) {
+  if (!open.has_plan()) {
+    return Invalid("open.plan is required (the nominal model or model_id, the path, the planner's options)");
+  }
+  const v1::PlanRequest& plan = open.plan();
+  grpc::Status s = call.resolve_model(plan.has_model(), plan.model(), plan.model_id(), &session->model);
+  if (!s.ok()) {
+    return s.error_code() == grpc::StatusCode::INVALID_ARGUMENT ? Invalid("open.plan: " + s.error_message()) : s;
+  }
+  const Model& model = *session->model;
+  if (!model.has_surface() || !model.chart) {
+    return Invalid("open.plan: the nominal model needs a surface with a chart to track on");
+  }
+  if (!(s = ReadOptions(limits, open, model.num_currents(), &session->options)).ok()) return s;
+  if (!(s = ReadPath(limits, open, session->options.plan.step, &session->via)).ok()) return s;
+  std::string why;
+  if (plan.start_currents().empty()) {
+    session->u0 = VectorXd::Zero(model.num_currents());
+  } else if (!CheckVector(plan.start_currents(), model.num_currents(), "open.plan.start_currents", &why)) {
+    return Invalid(why);
+  } else {
+    session->u0 = ToVector(plan.start_currents());
+  }
+  return grpc::Status::OK;
+}
+
+void FillStarted(const Session& session, double plan_seconds, v1::TrackStarted* out) {
+  const TrackingController& c = session.controller;
+  out->set_status(v1::STATUS_OK);
+  out->set_num_steps(static_cast<uint32_t>(c.num_steps()));
+  out->set_first_path_step(c.plan().first_path_step);
+  for (const Eigen::Vector2d& y : session.via) SetPoint(y, out->add_via_points());
+  for (int i = 0; i < session.u0.size(); ++i) out->add_start_currents(session.u0[i]);
+  const SurfaceChart& chart = *session.model->chart;
+  AddVec(out->mutable_chart_origin(), chart.origin);
+  AddVec(out->mutable_chart_e1(), chart.e1);
+  AddVec(out->mutable_chart_e2(), chart.e2);
+  out->set_plan_seconds(plan_seconds);
+  out->set_sigma(session.options.plan.step);
+  SetPoint(c.plan().steps[0].surface, out->mutable_start_desired());
+}
+
+// A measurement's fields, checked. *tip null: none arrived this step.
+grpc::Status ReadMeasurement(const v1::TrackMeasurement& m, int step, Vec3* tip, bool* has_tip) {
+  if (m.has_step() && m.step() != static_cast<uint32_t>(step)) {
+    return Invalid("measurement.step = " + std::to_string(m.step()) + ", but the session's next step is " +
+                   std::to_string(step));
+  }
+  if (!std::isfinite(m.timestamp())) return Invalid("measurement.timestamp must be a finite number (s)");
+  *has_tip = false;
+  if (m.tip().empty()) return grpc::Status::OK;
+  std::string why;
+  if (!CheckVector(m.tip(), 3, "measurement.tip", &why)) {
+    return Invalid(why + " (the measured tip in metres, spatial; none: no measurement this step)");
+  }
+  *tip = Vec3(m.tip(0), m.tip(1), m.tip(2));
+  *has_tip = true;
+  return grpc::Status::OK;
+}
+
+}  // namespace
+
+grpc::Status ServeTrack(const ServerOptions& options, const TrackCall& call,
+                        grpc::ServerReaderWriterInterface<v1::TrackReply, v1::TrackRequest>* stream,
+                        std::atomic<int>* sessions, v1::Status* result) {
+  *result = v1::STATUS_UNSPECIFIED;
+  v1::TrackRequest request;
+  if (!stream->Read(&request)) {
+    if (call.stopped()) return call.stopped_status("the track session (before its first message)");
+    return Invalid("the stream ended before its first message (open: a TrackOpen)");
+  }
+  if (request.request_case() != v1::TrackRequest::kOpen) {
+    return Invalid(request.request_case() == v1::TrackRequest::kMeasurement
+                       ? "the first message must be open (a TrackOpen), not a measurement"
+                       : "the first message must be open (a TrackOpen): request is not set");
+  }
+  Session session(sessions);
+  grpc::Status s = ReadOpen(options, call, request.open(), &session);
+  if (!s.ok()) return s;
+
+  const auto t0 = Clock::now();
+  bool cancelled = false;
+  std::string why;
+  Status status = Status::kOk;
+  const bool started = session.controller.Start(
+      *session.model, session.u0, session.via, session.options, &why, &status, [&](const PlanProgress&) {
+        if (call.stopped()) cancelled = true;
+        return !cancelled;
+      });
+  if (cancelled || call.stopped()) return call.stopped_status("the track session's nominal plan");
+  if (!started && status == Status::kInvalidRequest) return Invalid("open: " + why);
+
+  v1::TrackReply reply;
+  v1::TrackStarted* st = reply.mutable_started();
+  if (started) {
+    FillStarted(session, std::chrono::duration<double>(Clock::now() - t0).count(), st);
+  } else {
+    st->set_status(ToProto(status));
+    st->set_message(why);
+  }
+  *result = st->status();
+  if (reply.ByteSizeLong() > static_cast<size_t>(options.max_message_bytes)) {
+    return {grpc::StatusCode::RESOURCE_EXHAUSTED, "the session's start would take more than this server's limit of " +
+                                                      std::to_string(options.max_message_bytes) +
+                                                      " bytes (--max-message-bytes): send fewer via points"};
+  }
+  if (!stream->Write(reply)) return call.stopped_status("sending the session's start");
+  if (!started || session.controller.done()) return grpc::Status::OK;  // nothing (more) to control
+
+  TrackingController& controller = session.controller;
+  const int n = controller.num_steps();
+  auto where = [&]() { return " (after " + std::to_string(controller.step()) + " of " + std::to_string(n) + " steps)"; };
+  while (true) {
+    if (!stream->Read(&request)) {
+      if (call.stopped()) return call.stopped_status("the track session" + where());
+      return grpc::Status::OK;  // the client closed its session early
+    }
+    if (call.stopped()) return call.stopped_status("the track session" + where());
+    if (request.request_case() == v1::TrackRequest::kOpen) {
+      return Invalid("open: this stream's session is open already (one TrackOpen a stream)");
+    }
+    if (request.request_case() != v1::TrackRequest::kMeasurement) {
+      return Invalid("request is not set: send measurement (a TrackMeasurement)");
+    }
+    const v1::TrackMeasurement& m = request.measurement();
+    Vec3 tip;
+    bool has_tip = false;
+    if (!(s = ReadMeasurement(m, controller.step(), &tip, &has_tip)).ok()) return s;
+    ControlOutput out;
+    reply.Clear();
+    v1::TrackCommand* cmd = reply.mutable_command();
+    cmd->set_timestamp(m.timestamp());
+    const int k = controller.step();
+    if (!controller.Update(has_tip ? &tip : nullptr, &out, &why)) {
+      cmd->set_status(v1::STATUS_NOT_CONVERGED);
+      cmd->set_message("step " + std::to_string(k + 1) + ": " + why);
+      cmd->set_step(static_cast<uint32_t>(k + 1));
+      cmd->set_done(true);
+      *result = cmd->status();
+      if (!stream->Write(reply)) return call.stopped_status("sending the command of step " + std::to_string(k + 1));
+      return grpc::Status::OK;
+    }
+    cmd->set_status(v1::STATUS_OK);
+    cmd->set_step(static_cast<uint32_t>(out.step));
+    for (int i = 0; i < out.currents.size(); ++i) cmd->add_currents(out.currents[i]);
+    SetPoint(out.desired, cmd->mutable_desired());
+    SetPoint(out.estimate, cmd->mutable_estimate());
+    SetPoint(out.bias, cmd->mutable_bias());
+    cmd->set_via_index(static_cast<uint32_t>(std::max(0, out.via_index)));
+    cmd->set_on_path(out.via_index >= 0);
+    cmd->set_feedback(out.feedback);
+    cmd->set_done(controller.done());
+    cmd->set_update_seconds(out.update_seconds);
+    cmd->set_nominal_seconds(out.nominal_seconds);
+    *result = cmd->status();
+    if (!stream->Write(reply)) return call.stopped_status("sending the command of step " + std::to_string(out.step));
+    if (controller.done()) return grpc::Status::OK;
+  }
+}
+
+}  // namespace cathplan::server
