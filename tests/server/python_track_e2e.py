@@ -16,11 +16,10 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 import unittest
 
 import grpc
-from google.protobuf import json_format
-
 from cathplan.v1 import cathplan_pb2 as pb
 from cathplan_client import Client
 from cathplan_client.track import PortableNormal, TrackSession, open_message
@@ -31,7 +30,7 @@ import python_e2e  # noqa: E402  (its server launcher)
 ARGS = None
 SOURCE = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# The bundled catheter's nominal chart: e1 = x, e2 = y on its plane (models/paper-catheter.json).
+
 def shifted(model, t):
     """The model's base and plane translated by t (m): a plant whose offset is known."""
     m = json.loads(json.dumps(model))
@@ -192,7 +191,7 @@ class ServedTrack(unittest.TestCase):
         with self.assertRaises(grpc.RpcError) as caught:
             session.step([0.0, 0.0])
         self.assertEqual(caught.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
-        self.assertIn("measurement.tip must have 3", caught.exception.details())
+        self.assertIn("measurement.tip must have exactly 3", caught.exception.details())
         session = TrackSession(c, open_message("paper-catheter", trajectory="circle"))
         session.step(None)
         session.cancel()
@@ -201,8 +200,36 @@ class ServedTrack(unittest.TestCase):
         self.assertGreater(session.started.num_steps, 10)
         session.step([-0.025, 0.018, 0.0])
         session.close()
-        log = self.log
-        log.flush()
+
+    def test_a_client_that_dies_mid_run_ends_its_session(self):
+        # A client process killed mid-run (no cancel, no close): the server's session ends
+        # CANCELLED (its log line), and the server serves on.
+        script = ("import sys, time\n"
+                  "from cathplan_client import Client\n"
+                  "from cathplan_client.track import TrackSession, open_message\n"
+                  "c = Client(sys.argv[1])\n"
+                  "s = TrackSession(c, open_message('paper-catheter', trajectory='circle'))\n"
+                  "for k in range(3):\n"
+                  "    s.step([-0.025, 0.018, 0.0])\n"
+                  "print('stepped', flush=True)\n"
+                  "time.sleep(60)\n")
+        child = subprocess.Popen([sys.executable, "-c", script, self.target], stdout=subprocess.PIPE, text=True)
+        self.assertEqual(child.stdout.readline().strip(), "stepped")
+        child.kill()
+        child.wait(timeout=30)
+        deadline = time.time() + 20
+        text = ""
+        while time.time() < deadline:
+            with open(os.path.join(self.tmp, "server.log")) as f:  # not self.log: its offset is the server's
+                text = f.read()
+            if "the client cancelled the track session (after 3 of" in text:
+                break
+            time.sleep(0.05)
+        self.assertIn("Track 0 B CANCELLED", text)
+        self.assertIn("the client cancelled the track session (after 3 of", text)
+        session = TrackSession(self.client, open_message("paper-catheter", trajectory="circle"))
+        self.assertEqual(session.started.status, pb.STATUS_OK)
+        session.cancel()
 
 
 if __name__ == "__main__":

@@ -9,10 +9,12 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <thread>
 
 #include "clients/cpp/track_session.h"
 #include "model/model_io.h"
+#include "solver/proto_conversions.h"
 #include "tests/server/server_fixture.h"
 #include "tests/tracking/mismatch.h"
 #include "tracking/track.h"
@@ -47,8 +49,8 @@ TrackRunOptions Options(double noise, int delay) {
   return o;
 }
 
-// A 12-joint catheter of our own: the bundled one's links shortened and stiffened, its
-// plane 3 mm closer; the path a small rectangle near the bundled centre.
+// A catheter of our own: the bundled one with its links 7 % shorter and its joints 10 %
+// stiffer; its path three via points near the bundled centre.
 v1::Model StiffShortCatheter() {
   v1::Model m = PaperCatheterProto();
   m.set_name("stiff-short");
@@ -334,7 +336,7 @@ TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
          o->mutable_plan()->add_via_points()->set_y1(INFINITY);
        }, grpc::StatusCode::INVALID_ARGUMENT, "open.plan.via_points[0] must be finite"},
       {"start currents", [](v1::TrackOpen* o) { o->mutable_plan()->add_start_currents(0.1); },
-       grpc::StatusCode::INVALID_ARGUMENT, "open.plan.start_currents must have 6"},
+       grpc::StatusCode::INVALID_ARGUMENT, "open.plan.start_currents must have exactly 6"},
       {"step", [](v1::TrackOpen* o) { o->mutable_plan()->set_step(-1.0); }, grpc::StatusCode::INVALID_ARGUMENT,
        "open.plan.step must be"},
       {"max steps", [](v1::TrackOpen* o) { o->mutable_plan()->set_max_steps(1000000); }, grpc::StatusCode::INVALID_ARGUMENT,
@@ -354,7 +356,7 @@ TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
   }
   // After a good open: bad measurements.
   const std::vector<std::pair<std::function<void(v1::TrackRequest*)>, std::string>> steps = {
-      {[](v1::TrackRequest* r) { r->mutable_measurement()->add_tip(0.0); }, "measurement.tip must have 3"},
+      {[](v1::TrackRequest* r) { r->mutable_measurement()->add_tip(0.0); }, "measurement.tip must have exactly 3"},
       {[](v1::TrackRequest* r) {
          for (double x : {0.0, NAN, 0.0}) r->mutable_measurement()->add_tip(x);
        }, "measurement.tip[1] must be a finite number"},

@@ -128,11 +128,17 @@ class TrackSession:
         try:
             return next(self._replies)
         except StopIteration:
-            self.done = True
+            self._end()
             raise RuntimeError("the Track stream ended without an answer")
         except grpc.RpcError:
-            self.done = True
+            self._end()
             raise
+
+    def _end(self):
+        # The stream is over: the request iterator (on gRPC's thread) ends too.
+        if not self.done:
+            self.done = True
+            self._requests.put(self._END)
 
     def step(self, tip, timestamp=0.0):
         """Sends the measured tip (3 numbers, m; None: no measurement this step) and returns
@@ -150,16 +156,14 @@ class TrackSession:
     def close(self):
         """Half-closes the stream (ends the session when it is still open) and waits for
         the server's status; raises grpc.RpcError when it is not OK."""
-        self.done = True
-        self._requests.put(self._END)
+        self._end()
         for _ in self._replies:
             pass
 
     def cancel(self):
         """Cancels the call: the server ends the session and frees its state."""
-        self.done = True
         self._replies.cancel()
-        self._requests.put(self._END)
+        self._end()
 
 
 def open_message(nominal, via=None, trajectory=None, center=None, size=0.0, step=0.0, start_currents=(),
