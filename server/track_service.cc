@@ -32,7 +32,7 @@ bool FiniteNonNegative(double x) { return x >= 0.0 && std::isfinite(x); }
 // A session: the nominal model (the controller holds it by reference), the path, the
 // options, and the controller's state. Counted while it exists.
 struct Session {
-  explicit Session(std::atomic<int>* counter) : counter(counter) { counter->fetch_add(1); }
+  explicit Session(std::atomic<int>* open_sessions) : counter(open_sessions) { counter->fetch_add(1); }
   ~Session() { counter->fetch_sub(1); }
   Session(const Session&) = delete;
   Session& operator=(const Session&) = delete;

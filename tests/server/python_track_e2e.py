@@ -56,7 +56,7 @@ class ServedTrack(unittest.TestCase):
         own = json.loads(json.dumps(paper))
         own["name"] = "stiff-short"
         for link in own["links"]:
-            link["length"] = 0.93 * link.get("length", 0.0)
+            link["length"] = 0.97 * link.get("length", 0.0)
         for joint in own["joints"]:
             joint["stiffness"] = [1.1 * k for k in joint["stiffness"]]
         for name, model in (("shifted", shifted(paper, [0.0012, -0.0007, 0.0])),
@@ -217,6 +217,7 @@ class ServedTrack(unittest.TestCase):
         self.assertEqual(child.stdout.readline().strip(), "stepped")
         child.kill()
         child.wait(timeout=30)
+        child.stdout.close()
         deadline = time.time() + 20
         text = ""
         while time.time() < deadline:

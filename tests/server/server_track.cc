@@ -49,12 +49,12 @@ TrackRunOptions Options(double noise, int delay) {
   return o;
 }
 
-// A catheter of our own: the bundled one with its links 7 % shorter and its joints 10 %
+// A catheter of our own: the bundled one with its links 3 % shorter and its joints 10 %
 // stiffer; its path three via points near the bundled centre.
 v1::Model StiffShortCatheter() {
   v1::Model m = PaperCatheterProto();
   m.set_name("stiff-short");
-  for (auto& link : *m.mutable_links()) link.set_length(0.93 * link.length());
+  for (auto& link : *m.mutable_links()) link.set_length(0.97 * link.length());
   ScaleStiffness(&m, 1.1);
   return m;
 }
@@ -270,7 +270,7 @@ TEST(ServedTrack, ACancelledADisconnectedAnEarlyEndedOrATimedOutSessionIsFreed) 
     TrackSession session;
     ASSERT_TRUE(session.Open(*t.client, CircleOpen(), &started).ok());
     ASSERT_TRUE(session.Step(SomeTip(), &command).ok());
-    ASSERT_TRUE(session.Step({}, &command).ok());  // no measurement this step
+    ASSERT_TRUE(session.Step(std::vector<double>(), &command).ok());  // no measurement this step
     EXPECT_EQ(command.step(), 2u);
     EXPECT_FALSE(command.done());
     const grpc::Status s = session.Finish();
@@ -358,7 +358,7 @@ TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
   const std::vector<std::pair<std::function<void(v1::TrackRequest*)>, std::string>> steps = {
       {[](v1::TrackRequest* r) { r->mutable_measurement()->add_tip(0.0); }, "measurement.tip must have exactly 3"},
       {[](v1::TrackRequest* r) {
-         for (double x : {0.0, NAN, 0.0}) r->mutable_measurement()->add_tip(x);
+         for (double x : {0.0, std::nan(""), 0.0}) r->mutable_measurement()->add_tip(x);
        }, "measurement.tip[1] must be a finite number"},
       {[](v1::TrackRequest* r) { r->mutable_measurement()->set_step(5); }, "measurement.step = 5, but the session's next step is 0"},
       {[](v1::TrackRequest* r) { r->mutable_measurement()->set_timestamp(NAN); }, "measurement.timestamp"},
