@@ -4,11 +4,11 @@
 // against a server in this process (or --server), each with the plant simulated in its
 // client thread (tracking/plant.h), so that the round trip measured is the server's alone:
 // from writing a measurement to reading its command. With --sessions 1,2,4 that many run at
-// once. Prints p50 / p99 of the round trip and of the server's own time in the controller
+// once, each running --each sessions in turn. Prints p50 / p99 of the round trip and of the server's own time in the controller
 // (TrackCommand.update_seconds + nominal_seconds), a Markdown table, medians of --repeat runs.
 //
 //   cathplan_track_load [--server HOST:PORT [--token-file ...]] [--sessions 1,2,4]
-//                       [--trajectory circle] [--repeat 3]
+//                       [--trajectory circle] [--each 5] [--repeat 3]
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -91,13 +91,14 @@ int main(int argc, char** argv) {
   CLI::App app{"cathplan_track_load: the Track RPC's time per control step on loopback"};
   std::string server_address, trajectory = "circle";
   std::vector<int> sessions = {1, 2, 4};
-  int repeat = 3;
+  int repeat = 3, each = 5;
   client::ConnectFlags connect;
   app.add_option("--server", server_address, "host:port of a running server; none: start one in this process");
   client::AddConnectFlags(&app, &connect);
   app.add_option("--sessions", sessions, "sessions at once")->delimiter(',')->check(CLI::Range(1, 64));
   app.add_option("--trajectory", trajectory, "circle|rectangle|rhomboid")->capture_default_str()
       ->check(CLI::IsMember({"circle", "rectangle", "rhomboid"}));
+  app.add_option("--each", each, "sessions each client thread runs in turn, a run")->capture_default_str()->check(CLI::Range(1, 1000));
   app.add_option("--repeat", repeat, "runs of each row; the table shows medians")->capture_default_str()->check(CLI::Range(1, 99));
   CLI11_PARSE(app, argc, argv);
 
@@ -147,7 +148,7 @@ int main(int argc, char** argv) {
 
   std::fprintf(stderr, "cathplan_track_load: %s, %s, %d run(s) a row, %u hardware threads\n", server_address.c_str(),
                trajectory.c_str(), repeat, std::thread::hardware_concurrency());
-  std::printf("| sessions at once | steps a session | round trip p50 (µs) | p99 (µs) | server's controller p50 (µs) | p99 (µs) | errors |\n");
+  std::printf("| sessions at once | control steps a client thread | round trip p50 (µs) | p99 (µs) | server's controller p50 (µs) | p99 (µs) | errors |\n");
   std::printf("|---|---|---|---|---|---|---|\n");
   int total_errors = 0;
   for (int n : sessions) {
@@ -164,7 +165,7 @@ int main(int argc, char** argv) {
             ++times[k].errors;
             return;
           }
-          RunSession(*c, open, truth, 1 + k, &times[k]);
+          for (int i = 0; i < each; ++i) RunSession(*c, open, truth, 1 + k + 64 * i, &times[k]);
         });
       }
       for (std::thread& th : pool) th.join();
