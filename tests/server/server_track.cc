@@ -409,6 +409,20 @@ TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
   EXPECT_EQ(command.status(), v1::STATUS_OK);
 }
 
+TEST(ServedTrack, TheServersDeadlineStopsASessionsPlan) {
+  server::ServerOptions o = TestOptions();
+  o.default_deadline_seconds = 0.005;  // the circle's plan takes tens of milliseconds
+  TestServer t(o);
+  ASSERT_TRUE(t.server);
+  TrackSession session;
+  v1::TrackStarted started;
+  const grpc::Status s = session.Open(*t.client, CircleOpen(), &started);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED) << s.error_message();
+  EXPECT_NE(s.error_message().find("passed during the track session's nominal plan"), std::string::npos)
+      << s.error_message();
+  EXPECT_TRUE(SessionsReach(*t.server, 0));
+}
+
 TEST(ServedTrack, APlanThatFailsIsAnOkStreamWhoseStartSaysWhy) {
   TestServer t;
   ASSERT_TRUE(t.server);
