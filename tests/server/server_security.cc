@@ -210,7 +210,8 @@ TEST(MethodTable, HasEveryMethodOfTheServiceAndTheOnesToCome) {
     EXPECT_EQ(roles.count(name), 1u) << name << " has no role: every token would be refused";
   }
   const std::string p = "/cathplan.v1.CatheterPlanner/";
-  for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel"}) {
+  for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel",
+                        "DesignExperiment"}) {
     EXPECT_EQ(roles.at(p + m), Role::kQuery) << m;
   }
   EXPECT_EQ(roles.at(p + "PutModel"), Role::kAdmin);
@@ -389,6 +390,10 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   track_open.set_trajectory("circle");
   v1::TrackStarted track_started;
   client::TrackSession track;
+  v1::DesignExperimentRequest design_request;
+  design_request.set_model_id("paper-catheter");
+  design_request.set_count(2);
+  v1::DesignExperimentResponse designed;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
       admin->Jacobian(client::ModelRef::Id("paper-catheter"), PressedCurrents(), &jacobians, kCall),
@@ -398,9 +403,10 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->EquilibriumBatch(batch_request, &batch, kCall),
       admin->Calibrate(calibrate_request, &calibrated, kCall),
       admin->Replay(client::ModelRef::Id("paper-catheter"), plan, &replayed, kCall),
+      admin->DesignExperiment(design_request, &designed, kCall),
       track.Open(*admin, track_open, &track_started, kCall),
   };
-  ASSERT_EQ(service->method_count(), 9) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 10) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();
