@@ -21,6 +21,7 @@
 
 #include <gtest/gtest.h>
 
+#include "clients/cpp/track_session.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/access.h"
 #include "server/tls.h"
@@ -420,9 +421,15 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   for (int k = 0; k < 3; ++k) observation->add_tip(0.0);
   v1::CalibrateResponse calibrated;
   v1::Plan replayed;
+  v1::TrackOpen track_open;
+  track_open.mutable_plan()->set_model_id("paper-catheter");
+  track_open.set_trajectory("circle");
+  v1::TrackStarted track_started;
+  client::TrackSession track;
   v1::DesignExperimentRequest design_request;
   design_request.set_model_id("paper-catheter");
   design_request.add_fit("stiffness");
+  design_request.set_count(2);
   v1::DesignExperimentResponse designed;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
@@ -434,8 +441,9 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->Calibrate(calibrate_request, &calibrated, kCall),
       admin->Replay(client::ModelRef::Id("paper-catheter"), plan, &replayed, kCall),
       admin->DesignExperiment(design_request, &designed, kCall),
+      track.Open(*admin, track_open, &track_started, kCall),
   };
-  ASSERT_EQ(service->method_count(), 9) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 10) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();
