@@ -47,6 +47,12 @@ bool TrackingOptions::IsValid(std::string* why) const {
   if (!(bias_walk_per_motion >= 0.0) || !std::isfinite(bias_walk_per_motion)) {
     return bad("bias_walk_per_motion must be a finite number >= 0");
   }
+  if (!(jacobian_prior >= 0.0) || !std::isfinite(jacobian_prior) || !(jacobian_walk >= 0.0) ||
+      !std::isfinite(jacobian_walk)) {
+    return bad("jacobian_prior and jacobian_walk must be finite numbers >= 0");
+  }
+  if (!(press_margin >= 0.0) || !std::isfinite(press_margin)) return bad("press_margin must be a finite number >= 0 (m)");
+  if (!(tilt_prior >= 0.0) || !std::isfinite(tilt_prior)) return bad("tilt_prior must be a finite number >= 0 (m/m)");
   if (!(max_correction >= 0.0) || !std::isfinite(max_correction)) {
     return bad("max_correction must be a finite number >= 0 (m; 0: the plan's step)");
   }
@@ -125,18 +131,28 @@ bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
     *why = "the nominal plan: " + std::string(StatusName(plan_.status)) + ": " + plan_.message;
     return false;
   }
-  ws_ = std::make_unique<NewtonWorkspace>(nominal, options.plan.backend);
-  data_ = std::make_unique<Data>(nominal);
-  kkt_ = std::make_unique<KktSystem>(nominal, options.plan.backend);
+  working_ = std::make_unique<Model>(nominal);
+  auto surface = std::make_shared<EstimatedSurface>(nominal.surface, *nominal.chart);
+  surface_ = surface.get();
+  working_->surface = std::move(surface);
+  ws_ = std::make_unique<NewtonWorkspace>(*working_, options.plan.backend);
+  data_ = std::make_unique<Data>(*working_);
+  kkt_ = std::make_unique<KktSystem>(*working_, options.plan.backend);
   eq_ = EquilibriumResult();
   eq_.theta = VectorXd::Zero(nominal.num_dofs());
   have_jacobians_ = false;
   k_ = 0;
   u_ = u0;
   y_nominal_.clear();
-  b_.setZero();
-  P_ = 0.0;
+  nominal_contact_.clear();
+  x_.setZero();
+  P_.setZero();
+  jf_ = 0;
   filter_started_ = false;
+  s_.setZero();
+  Ps_.setZero();
+  js_ = 0;
+  normal_started_ = false;
   // The surface Jacobian along the plan, A^plan_k: the feedforward's first-order motion
   // where the plan was made (below).
   plan_A_.clear();
@@ -157,13 +173,14 @@ bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
     return false;
   }
   y_nominal_.push_back(eq_.surface_coords);
+  nominal_contact_.push_back(eq_.in_contact);
   *status = Status::kOk;
   return true;
 }
 
 bool TrackingController::SimulateNominal(const VectorXd& u, std::string* why) {
   EquilibriumResult r;
-  const VectorXd lambda = eq_.contacts.empty() ? VectorXd::Zero(model_->num_contacts()) : eq_.lambda();
+  const VectorXd lambda = eq_.contacts.empty() ? VectorXd::Zero(working_->num_contacts()) : eq_.lambda();
   if (have_jacobians_) {
     // The first-order prediction from u_k, as the planner's re-solve.
     const VectorXd du = u - u_;
@@ -171,12 +188,12 @@ bool TrackingController::SimulateNominal(const VectorXd& u, std::string* why) {
     for (size_t c = 0; c < J_.active.size(); ++c) {
       lam[J_.active[c]] = std::max(0.0, lam[J_.active[c]] + J_.dlambdas_du.row(c).dot(du));
     }
-    r = SolveWithNewton(*model_, u, eq_.theta + J_.dtheta_du * du, lam, eq_options_, *ws_);
+    r = SolveWithNewton(*working_, u, eq_.theta + J_.dtheta_du * du, lam, eq_options_, *ws_);
   }
-  if (!r.is_success()) r = SolveWithNewton(*model_, u, eq_.theta, lambda, eq_options_, *ws_);
+  if (!r.is_success()) r = SolveWithNewton(*working_, u, eq_.theta, lambda, eq_options_, *ws_);
   if (!r.is_success()) {
     WarmStart warm{lambda.size() > 0 && lambda.maxCoeff() > 0.0, lambda};
-    r = SolveWithIpopt(*model_, u, eq_.theta, eq_options_, warm);
+    r = SolveWithIpopt(*working_, u, eq_.theta, eq_options_, warm);
   }
   if (!r.is_success()) {
     *why = "the nominal model's equilibrium at step " + std::to_string(k_ + 1) + ": " +
@@ -185,7 +202,7 @@ bool TrackingController::SimulateNominal(const VectorXd& u, std::string* why) {
   }
   eq_ = std::move(r);
   std::string fail;
-  have_jacobians_ = ComputeJacobians(*model_, u, eq_, *data_, *kkt_, &J_, &fail);
+  have_jacobians_ = ComputeJacobians(*working_, u, eq_, *data_, *kkt_, &J_, &fail);
   if (!have_jacobians_) {
     *why = "the nominal model's Jacobians at step " + std::to_string(k_ + 1) + ": " + fail;
     return false;
@@ -200,18 +217,87 @@ void TrackingController::EstimateBias(const Vec3& measured_tip) {
   if (plan_.steps[j].via_index < 0) return;
   const Eigen::Vector2d z = model_->chart->Coordinates(measured_tip) - y_nominal_[j];
   const double r2 = std::max(1e-12, options_.measurement_noise * options_.measurement_noise);
+  if (options_.estimate_normal) EstimateNormal(measured_tip, j);
   if (!filter_started_ || !options_.estimate_bias) {
-    b_ = z;
-    P_ = r2;
+    x_.setZero();
+    x_.head<2>() = z;
+    P_.setZero();
+    P_.topLeftCorner<2, 2>() = r2 * Eigen::Matrix2d::Identity();
+    const double g2 = options_.estimate_jacobian ? options_.jacobian_prior * options_.jacobian_prior : 0.0;
+    P_.bottomRightCorner<4, 4>() = g2 * Eigen::Matrix4d::Identity();
+    jf_ = j;
     filter_started_ = true;
     return;
   }
-  const double motion = k_ > 0 ? (y_nominal_[k_] - y_nominal_[k_ - 1]).norm() : 0.0;
-  const double q = options_.bias_walk + options_.bias_walk_per_motion * motion;
-  P_ += q * q;
-  const double K = P_ / (P_ + r2);
-  b_ += K * (z - b_);
-  P_ *= 1.0 - K;
+  // Propagate from jf_ to j over the nominal motions: b += G dy (F = [I, dy^T (x) I; 0, I]).
+  const double qG = options_.estimate_jacobian ? options_.jacobian_walk : 0.0;
+  for (int i = jf_; i < j; ++i) {
+    const Eigen::Vector2d dy = y_nominal_[i + 1] - y_nominal_[i];
+    Eigen::Matrix<double, 6, 6> F = Eigen::Matrix<double, 6, 6>::Identity();
+    F.block<2, 2>(0, 2) = dy[0] * Eigen::Matrix2d::Identity();  // vec G = [G00 G10 G01 G11]
+    F.block<2, 2>(0, 4) = dy[1] * Eigen::Matrix2d::Identity();
+    x_ = F * x_;
+    P_ = F * P_ * F.transpose();
+    const double q = options_.bias_walk + options_.bias_walk_per_motion * dy.norm();
+    P_.topLeftCorner<2, 2>() += q * q * Eigen::Matrix2d::Identity();
+    P_.bottomRightCorner<4, 4>() += qG * qG * Eigen::Matrix4d::Identity();
+  }
+  jf_ = std::max(jf_, j);
+  // Update with z = b + v.
+  const Eigen::Matrix2d S = P_.topLeftCorner<2, 2>() + r2 * Eigen::Matrix2d::Identity();
+  const Eigen::Matrix<double, 6, 2> K = P_.leftCols<2>() * S.inverse();
+  x_ += K * (z - x_.head<2>());
+  P_ -= K * P_.topRows<2>();
+  P_ = 0.5 * (P_ + P_.transpose()).eval();
+}
+
+Eigen::Vector2d TrackingController::BiasNow() const {
+  if (!filter_started_) return Eigen::Vector2d::Zero();
+  Eigen::Vector2d b = x_.head<2>();
+  const Eigen::Matrix2d G = Eigen::Map<const Eigen::Matrix2d>(x_.data() + 2);
+  for (int i = jf_; i < k_; ++i) b += G * (y_nominal_[i + 1] - y_nominal_[i]);
+  return b;
+}
+
+void TrackingController::EstimateNormal(const Vec3& measured_tip, int j) {
+  // Only where the nominal tip is on its surface (then the true tip is taken to be on its).
+  if (!nominal_contact_[j]) return;
+  const double z = -model_->surface->Value(measured_tip);
+  const Eigen::Vector2d y = model_->chart->Coordinates(measured_tip);
+  const double r2 = std::max(1e-12, options_.measurement_noise * options_.measurement_noise);
+  if (!normal_started_) {
+    s_ = Eigen::Vector3d(z, 0.0, 0.0);
+    Ps_ = Eigen::Vector3d(r2, options_.tilt_prior * options_.tilt_prior, options_.tilt_prior * options_.tilt_prior)
+              .asDiagonal();
+    y_ref_ = y;
+    js_ = j;
+    normal_started_ = true;
+    return;
+  }
+  const double q = options_.bias_walk * std::max(0, j - js_);
+  Ps_(0, 0) += q * q;
+  js_ = std::max(js_, j);
+  const Eigen::Vector3d H(1.0, y[0] - y_ref_[0], y[1] - y_ref_[1]);
+  const double S = H.dot(Ps_ * H) + r2;
+  const Eigen::Vector3d K = Ps_ * H / S;
+  s_ += K * (z - H.dot(s_));
+  Ps_ -= K * (H.transpose() * Ps_);
+}
+
+double TrackingController::NormalOffset(const Eigen::Vector2d& y) const {
+  if (!normal_started_) return 0.0;
+  return s_[0] + s_.tail<2>().dot(y - y_ref_);
+}
+
+double TrackingController::NormalStiffness() const {
+  // k_n = 1 / (n^T J_k K^-1 J_k^T n): the force that pressing the tip a metre into the
+  // surface costs the joints' stiffness (the planner's force scale, planner.h).
+  const VectorXd v = J_.J_tip_theta.transpose() * working_->surface->FreeNormal(eq_.tip);
+  double compliance = 0.0;
+  for (int j = 0; j < model_->num_joints(); ++j) {
+    compliance += v.segment<3>(3 * j).cwiseAbs2().cwiseQuotient(model_->stiffness[j]).sum();
+  }
+  return compliance > 0.0 ? 1.0 / compliance : 0.0;
 }
 
 Eigen::Vector2d TrackingController::PathError(const Eigen::Vector2d& estimate, const PlanStep& now) const {
@@ -240,26 +326,41 @@ Eigen::Vector2d TrackingController::PathError(const Eigen::Vector2d& estimate, c
   return across + options_.along_share * tangent.dot(to_plan) * tangent;
 }
 
-VectorXd TrackingController::OneStepCorrection(const Eigen::Vector2d& e, const VectorXd& base) {
+VectorXd TrackingController::OneStepCorrection(const Eigen::Vector2d& e, const VectorXd& base,
+                                               const VectorXd& du_ff, double lambda_hat, double k_n) {
   const double sigma = options_.max_correction > 0.0 ? options_.max_correction : options_.plan.step;
+  const Eigen::Matrix2d G = Eigen::Map<const Eigen::Matrix2d>(x_.data() + 2);
   Eigen::Vector2d dy = options_.gain * e;
   if (dy.norm() > sigma) dy *= sigma / dy.norm();
+  // The nominal task's target: (I + G) A du = dy.
+  const Eigen::Matrix2d IG = Eigen::Matrix2d::Identity() + G;
+  if (std::abs(IG.determinant()) > 0.25) dy = IG.lu().solve(dy).eval();
   const int M = static_cast<int>(u_.size());
   VectorXd du = VectorXd::Zero(M);
-  double internal = 0.0;
   std::string why;
   const bool force = J_.contact_active && J_.dlambda_du.squaredNorm() > 0.0;
-  for (int attempt = 0; attempt < 6; ++attempt, dy *= 0.5) {
-    if (force) {
-      // Slide without pressing harder: dlambda/du du = 0 (the row scaled like A's).
-      MatrixXd task(3, M);
-      task.topRows(2) = J_.J_surface_u;
-      task.row(2) = J_.dlambda_du.transpose() * (J_.J_surface_u.norm() / J_.dlambda_du.norm());
-      VectorXd target = VectorXd::Zero(3);
-      target.head<2>() = dy;
-      if (ActuationUpdate(task, J_, target, base, options_.plan, &du, &internal, &why)) return du;
+  PrepareUpdate(J_, options_.plan.gamma, &update_ws_);
+  // The force row on dlambda/du du^fb: towards the floor at the rate (the feedforward's own
+  // change counted), else no change.
+  UpdateTerms terms;
+  if (force && !(options_.press_margin > 0.0)) {
+    terms.dlambda_min = terms.dlambda_max = 0.0;  // slide without pressing harder
+  } else if (force) {
+    // Two floors: the estimated true force above k_n press_margin, and the nominal model's
+    // own above the planner's half a step of press (k_n sigma / 2), so that the model the
+    // loop linearises stays on its surface.
+    const double dl_ff = J_.dlambda_du.dot(du_ff);
+    const double need = k_n * std::max(options_.press_margin, 0.5 * options_.plan.step) - lambda_hat;
+    double d = 0.0;
+    if (need > dl_ff) {
+      const double rate = options_.press_rate * k_n * options_.plan.step;
+      d = std::max(dl_ff, std::min(need, rate)) - dl_ff;
     }
-    if (ActuationUpdate(J_.J_surface_u, J_, dy, base, options_.plan, &du, &internal, &why)) return du;
+    terms.dlambda_min = terms.dlambda_max = d;
+  }
+  for (int attempt = 0; attempt < 6; ++attempt, dy *= 0.5) {
+    if (force && SolveUpdate(J_.J_surface_u, J_, dy, base, options_.plan, terms, update_ws_, &du, &why)) return du;
+    if (SolveUpdate(J_.J_surface_u, J_, dy, base, options_.plan, UpdateTerms(), update_ws_, &du, &why)) return du;
   }
   return VectorXd::Zero(M);
 }
@@ -299,9 +400,21 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
   }
   const auto t0 = Clock::now();
   if (measured_tip) EstimateBias(*measured_tip);
-  const Eigen::Vector2d estimate = y_nominal_[k_] + b_;
+  if (options_.estimate_normal && normal_started_) {
+    // The working model's surface follows the estimate, by at most half a step a step.
+    const double half = 0.5 * options_.plan.step;
+    const double offset = surface_->offset() + std::clamp(s_[0] - surface_->offset(), -half, half);
+    surface_->Set(offset, s_.tail<2>(), y_ref_);
+  }
+  const Eigen::Vector2d b_now = BiasNow();
+  const Eigen::Vector2d estimate = y_nominal_[k_] + b_now;
   const PlanStep& now = plan_.steps[k_];
   const PlanStep& next = plan_.steps[k_ + 1];
+  const double k_n = eq_.in_contact && J_.contact_active ? NormalStiffness() : 0.0;
+  const double delta = NormalOffset(estimate);
+  // The working model is on the estimated surface: its force is the estimate of the true one.
+  const double lambda_hat = eq_.in_contact ? eq_.contact_force : 0.0;
+  const Eigen::Matrix2d G = Eigen::Map<const Eigen::Matrix2d>(x_.data() + 2);
   VectorXd u_next;
   bool feedback = false;
   if (options_.open_loop) {
@@ -311,12 +424,23 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
     VectorXd du_fb = VectorXd::Zero(u_.size());
     feedback = now.via_index >= 0 && filter_started_ && options_.gain > 0.0;
     if (feedback) {
-      // Relative to the plan's own point, so that an exact model feeds nothing back.
-      // Relative to the plan's own point, so that an exact model feeds nothing back; and
-      // the feedforward's motion from u_k, not from where the plan made it: (A^plan_k - A_k) du^ff.
-      const Eigen::Vector2d e = PathError(estimate, now) - PathError(now.surface, now) +
-                                (plan_A_[k_] - J_.J_surface_u) * du_ff / std::max(options_.gain, 1e-3);
-      du_fb = options_.horizon > 0 ? HorizonCorrection(e) : OneStepCorrection(e, u_ + du_ff);
+      // The tip predicted after the feedforward, relative to the plan's point, so that an
+      // exact model feeds nothing back.
+      const Eigen::Vector2d predicted = next.surface + (estimate - now.surface) +
+                                        ((Eigen::Matrix2d::Identity() + G) * J_.J_surface_u - plan_A_[k_]) * du_ff;
+      // Before the plan reaches via point 0 (its slide from where the approach landed) the
+      // loop only presses: the path is measured from there on.
+      Eigen::Vector2d e;
+      if (options_.estimate_jacobian) {
+        e = PathError(predicted, next) - PathError(next.surface, next);
+      } else {
+        // The same at G = 0 read at step k: the plan's own error there, and the
+        // feedforward's motion from u_k, not from where the plan made it.
+        e = PathError(estimate, now) - PathError(now.surface, now) +
+            (plan_A_[k_] - J_.J_surface_u) * du_ff / std::max(options_.gain, 1e-3);
+      }
+      if (options_.press_only_before_path && k_ + 1 < plan_.first_path_step) e.setZero();
+      du_fb = options_.horizon > 0 ? HorizonCorrection(e) : OneStepCorrection(e, u_ + du_ff, du_ff, lambda_hat, k_n);
     }
     u_next = ClampCurrents(u_ + du_ff + du_fb, options_.plan.max_current);
   }
@@ -327,11 +451,16 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
   u_ = u_next;
   ++k_;
   y_nominal_.push_back(eq_.surface_coords);
+  nominal_contact_.push_back(eq_.in_contact);
   out->currents = u_;
   out->step = k_;
   out->desired = next.surface;
   out->estimate = estimate;
-  out->bias = b_;
+  out->bias = b_now;
+  out->jacobian_correction = G;
+  out->normal_offset = delta;
+  out->estimated_force = lambda_hat;
+  out->force_floor = k_n * options_.press_margin;
   out->via_index = next.via_index;
   out->feedback = feedback;
   return true;

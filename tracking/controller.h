@@ -5,34 +5,47 @@
 // Feedforward: the nominal plan (Algorithm 1 on the nominal model from the start
 // currents): u_{k+1} = u_k + (u^plan_{k+1} - u^plan_k) + du^fb_k.
 //
-// Estimate: the tip's surface coordinates are y = y_nom(u) + b, with y_nom the nominal
-// model's equilibrium at the currents actually sent and b the model's offset in the
-// nominal chart (calibration.md: the error is read there). b is estimated by a Kalman
-// filter on a random walk,
+// Estimate (a Kalman filter, closed form, in the time the measurements were taken): the
+// tip's surface coordinates are y = y_nom(u) + b, y_nom the nominal model's equilibrium at
+// the currents actually sent, b the model's offset in the nominal chart (calibration.md:
+// the error is read there); and the true motion of a step is (I + G) times the nominal one,
+// G a 2 x 2 correction of the task Jacobian (Jacobian adaptation):
 //
-//   b_k = b_{k-1} + w,  w ~ N(0, q_k^2 I),  q_k = q_0 + epsilon |y_nom(u_k) - y_nom(u_{k-1})|;    z_k = Y(x_meas) - y_nom(u_{k-d}) = b + v,  v ~ N(0, r^2 I)
+//   b_{j+1} = b_j + G dy_j + w_b,   G_{j+1} = G_j + w_G,   dy_j = y_nom(u_{j+1}) - y_nom(u_j)
+//   z_j = Y(x_meas) - y_nom(u_j) = b_j + v,   v ~ N(0, r^2 I)
+//
+// (w_b ~ N(0, q_j^2 I), q_j = q_0 + epsilon |dy_j|; w_G ~ N(0, q_G^2 I)): linear in the state
+// [b; vec G] given the known dy_j, so the filter is exact, six numbers. Why G on the chart
+// and not a Broyden update of the full 2 x 3m Jacobian or a re-calibration of a parameter
+// group: the measured motions (2 mm steps under 0.2 mm noise) along one path excite only a
+// few directions of the currents, so 2 x 3m numbers are not identifiable from them, while
+// the four of G are (a closed path turns through every direction of the chart) and absorb,
+// to first order, what the issue's mismatches do to the motion (a softer catheter moves
+// farther, a tilted surface turns it); and the update costs microseconds, with no
+// derivatives with respect to parameters.
+//
+// The normal (the force policy, applied with the estimated contact state): the measured
+// tip's height above the nominal surface, -h_nom(x_meas), is where the true surface is when
+// the tip is on it, a plane offset delta(y) = delta_0 + g^T (y - y_ref) (a second, three-
+// number filter: a recursive re-calibration of the surface's offset and tilt). The plant
+// presses with about lambda^ = lambda_nom + k_n delta (k_n the tip's normal stiffness, the
+// planner's). The feedback keeps lambda^ above a floor of k_n press_margin (a depth, the
+// same on every catheter): what keeps the tip on a surface whose distance the model does
+// not know (an initial deflection or a softer catheter lifts it by what delta cannot see).
 //
 // Delay compensation is the pairing of the measurement with the currents it was taken
-// under (u_{k-d}, a Smith predictor): the nominal model carries the estimate over the d
-// steps since, y^_k = y_nom(u_k) + b^. Without it (compensate_delay = false) the delayed
-// measurement is read as the present one.
+// under (u_{k-d}, a Smith predictor): the filter is propagated over the d steps since with
+// the nominal motions, b^_k = b_{k-d} + G sum dy. Without it (compensate_delay = false) the
+// delayed measurement is read as the present one.
 //
-// Why a filter on the surface-coordinate bias, not a recursive re-calibration of the
-// `surface` group: the bias absorbs, to first order and locally along the path, every
-// mismatch the issue names (surface pose, stiffness, rest deflection), not only the
-// surface; it is two numbers with a closed-form update (microseconds, no derivatives with
-// respect to parameters, no conditioning problem from points that all lie along one
-// path); and its random walk, scaled by the nominal motion of each step (a model that is
-// wrong by a share epsilon of every motion adds that share to the offset as the tip moves),
-// follows the offset where it changes and averages the noise where it does not.
-//
-// Feedback (eq. 12 on the nominal Jacobians at u_k): du^fb = the minimiser of
-// 1/2 du^T W du subject to A_k du = gain e_k + (A^plan_k - A_k) du^ff, e_k the path error
-// of y^_k (across the via polyline, and a share along it towards d_k: along_share) less the
-// plan's own, and the second term the feedforward's first-order motion where the plan made
-// it less its motion from u_k (both zero on an exact model: the plan is reproduced) (its length at most `max_correction`)
-// and dlambda/du du = 0 (the correction slides the tip without pressing harder, at first
-// order), within the current limits around u_k + du^ff.
+// Feedback (eq. 12 on the nominal Jacobians at u_k, the task A_k corrected to (I + G) A_k):
+// du^fb is the minimiser of 1/2 du^T W du subject to (I + G) A_k du = gain e, e the path
+// error (across the via polyline, and a share along it: along_share) of the tip predicted
+// after the feedforward, y^_k + (I + G) A_k du^ff - A^plan_k du^ff + (y^plan_{k+1} - y^plan_k),
+// less the plan's own (zero on an exact model: the plan is reproduced); |gain e| at most
+// `max_correction`; and on dlambda/du (du^ff + du^fb) the force row: towards the floor at
+// force_rate k_n sigma a step when lambda^ is below it, else dlambda/du du^fb = 0 (slide
+// without pressing harder, at first order); within the current limits around u_k + du^ff.
 //
 // Receding horizon (horizon = N > 0): instead of the one-step law, the corrections over the
 // next N steps minimise, on the model linearised at u_k with the bias held,
@@ -51,6 +64,7 @@
 #include "kkt/jacobians.h"
 #include "kkt/newton.h"
 #include "planner/planner.h"
+#include "tracking/estimated_surface.h"
 
 namespace cathplan {
 
@@ -70,6 +84,22 @@ struct TrackingOptions {
   double bias_walk = 2e-5;
   double bias_walk_per_motion = 0.3;
   bool estimate_bias = true;
+  /// Jacobian adaptation: G's prior standard deviation (per entry) and random walk per step.
+  bool estimate_jacobian = false;
+  double jacobian_prior = 0.3;
+  double jacobian_walk = 0.02;
+  /// The normal: estimate the true surface's offset and tilt, and hold the estimated force
+  /// above k_n press_margin (m of press; 0: no floor). tilt_prior: the slope's prior
+  /// standard deviation (m/m).
+  bool estimate_normal = false;
+  double press_margin = 0.0;
+  /// Below the floor the force rises by at most press_rate k_n sigma a step.
+  double press_rate = 0.25;
+  double tilt_prior = 0.1;
+  /// Off by default (README § Closed-loop tracking: on the issue's realistic plants they do
+  /// not yet hold the tip): estimate_jacobian, estimate_normal, press_margin > 0 and
+  /// press_only_before_path (no path correction on the plan's slide to via point 0).
+  bool press_only_before_path = false;
   /// A correction asks for at most this surface motion in one step (m); 0: the plan's sigma.
   double max_correction = 0.0;
   /// The error fed back is the estimate's distance across the via polyline (the measure of
@@ -94,6 +124,10 @@ struct ControlOutput {
   Eigen::Vector2d desired = Eigen::Vector2d::Zero();    // d_{k+1} (m)
   Eigen::Vector2d estimate = Eigen::Vector2d::Zero();   // y^_k (m)
   Eigen::Vector2d bias = Eigen::Vector2d::Zero();       // b^ (m)
+  Eigen::Matrix2d jacobian_correction = Eigen::Matrix2d::Zero();  // G^
+  double normal_offset = 0.0;    // delta^ at the tip (m, towards the catheter > 0)
+  double estimated_force = 0.0;  // lambda^ at u_k (N)
+  double force_floor = 0.0;      // k_n press_margin (N)
   int via_index = -1;
   bool feedback = false;         // a correction was applied (the path phase, closed loop)
   double update_seconds = 0.0;   // estimate + update (+ horizon solve)
@@ -131,7 +165,9 @@ class TrackingController {
   const PlanResult& plan() const { return plan_; }
   const std::vector<Eigen::Vector2d>& via() const { return via_; }
   const Model& nominal() const { return *model_; }
-  Eigen::Vector2d bias() const { return b_; }
+  /// The nominal model on the estimated surface (the surface's offset and tilt so far).
+  const Model& working_model() const { return *working_; }
+  Eigen::Vector2d bias() const { return BiasNow(); }
   const TrackingOptions& options() const { return options_; }
 
   /// One control step: `measured_tip` (m, spatial) was taken `delay` steps ago; null when no
@@ -143,11 +179,19 @@ class TrackingController {
  private:
   bool SimulateNominal(const VectorXd& u, std::string* why);
   void EstimateBias(const Vec3& measured_tip);
+  void EstimateNormal(const Vec3& measured_tip, int j);
+  Eigen::Vector2d BiasNow() const;
+  double NormalOffset(const Eigen::Vector2d& y) const;
+  double NormalStiffness() const;
   Eigen::Vector2d PathError(const Eigen::Vector2d& estimate, const PlanStep& now) const;
-  VectorXd OneStepCorrection(const Eigen::Vector2d& e, const VectorXd& base);
+  VectorXd OneStepCorrection(const Eigen::Vector2d& e, const VectorXd& base, const VectorXd& du_ff,
+                             double lambda_hat, double k_n);
   VectorXd HorizonCorrection(const Eigen::Vector2d& e);
 
   const Model* model_ = nullptr;
+  // The model the loop simulates and linearises: the nominal one on the estimated surface.
+  std::unique_ptr<Model> working_;
+  EstimatedSurface* surface_ = nullptr;  // working_'s
   TrackingOptions options_;
   std::vector<Eigen::Vector2d> via_;
   PlanResult plan_;
@@ -162,9 +206,19 @@ class TrackingController {
   VectorXd u_;
   std::vector<MatrixXd> plan_A_;           // A^plan_k along the plan
   std::vector<Eigen::Vector2d> y_nominal_;  // y_nom(u_j), j = 0..k
-  Eigen::Vector2d b_ = Eigen::Vector2d::Zero();
-  double P_ = 0.0;                // the filter's variance (isotropic: q, r are)
+  std::vector<bool> nominal_contact_;       // the nominal tip on the surface at u_j
+  // The filter on [b; vec G] at the time of its last measurement, jf_.
+  Eigen::Matrix<double, 6, 1> x_ = Eigen::Matrix<double, 6, 1>::Zero();
+  Eigen::Matrix<double, 6, 6> P_ = Eigen::Matrix<double, 6, 6>::Zero();
+  int jf_ = 0;
   bool filter_started_ = false;
+  // The normal filter on [delta_0; g] about y_ref_.
+  Eigen::Vector3d s_ = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d Ps_ = Eigen::Matrix3d::Zero();
+  Eigen::Vector2d y_ref_ = Eigen::Vector2d::Zero();
+  int js_ = 0;
+  bool normal_started_ = false;
+  UpdateWorkspace update_ws_;
 };
 
 }  // namespace cathplan

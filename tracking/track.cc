@@ -111,13 +111,19 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
   if (!plant.Start(start_currents, &why)) return finish(Status::kNotConverged, "the start: " + why);
   PortableNormal normal(options.seed);
   std::vector<Vec3> true_tips;
-  auto record = [&](int k, const VectorXd& u, const Eigen::Vector2d& bias) {
+  auto record = [&](int k, const VectorXd& u, const ControlOutput* out) {
     TrackStepRecord s;
     s.currents = u;
+    if (out) {
+      s.bias = out->bias;
+      s.jacobian_correction = out->jacobian_correction;
+      s.normal_offset = out->normal_offset;
+      s.estimated_force = out->estimated_force;
+    }
+    s.sticking = !plant.state().contacts.empty() && plant.state().contacts[0].sticking;
     s.true_tip = plant.state().tip;
     s.true_surface = plant.SurfaceCoordinates(chart);
     s.desired = plan.steps[k].surface;
-    s.bias = bias;
     s.error = DistanceToPolyline(via, s.true_surface);
     s.in_contact = plant.state().in_contact;
     s.contact_force = plant.state().contact_force;
@@ -125,7 +131,11 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
     true_tips.push_back(s.true_tip);
     run.steps.push_back(std::move(s));
   };
-  record(0, start_currents, Eigen::Vector2d::Zero());
+  record(0, start_currents, nullptr);
+  // The plant must stay on the surface from its first touch on the path (or the plan's
+  // first path step) on: before, a plant whose surface is farther than the model's is still
+  // on its way to it.
+  bool touched = false;
   const int delay = options.controller.delay;
   const double sigma = options.controller.plan.step;
   for (int k = 0; k < controller.num_steps(); ++k) {
@@ -141,16 +151,22 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
     ++run.control_steps;
     const auto ts = Clock::now();
     if (!plant.Step(out.currents, &why)) {
-      return finish(Status::kNotConverged, "step " + std::to_string(k + 1) + ": " + why);
+      return finish(Status::kNotConverged, "the plant's step " + std::to_string(k + 1) + " (heading for via point " +
+                                               std::to_string(std::max(0, plan.steps[k + 1].via_index)) + ", desired " +
+                                               Millimetres(plan.steps[k + 1].surface) + ", from the true tip at " +
+                                               Millimetres(run.steps.back().true_surface) + ", " +
+                                               plant.DescribeTip() + "): " + why);
     }
     run.plant_seconds += Seconds(ts);
     const Eigen::Vector2d before = run.steps.back().true_surface;
-    record(k + 1, out.currents, out.bias);
+    record(k + 1, out.currents, &out);
     const TrackStepRecord& now = run.steps.back();
     const std::string where = "step " + std::to_string(k + 1) + " (heading for via point " +
                               std::to_string(std::max(0, now.via_index)) + ", desired " +
                               Millimetres(now.desired) + ")";
-    if (now.via_index >= 0 && !now.in_contact) {
+    if (now.via_index >= 0 && now.in_contact) touched = true;
+    const bool must_touch = touched || (run.first_path_step >= 0 && k + 1 >= run.first_path_step);
+    if (must_touch && !now.in_contact) {
       return finish(Status::kUnreachable, "the plant's tip left the surface at " + where + ": the true tip is at " +
                                               Millimetres(now.true_surface) + ", " +
                                               std::to_string(1e3 * -plant.state().contact_gap) + " mm off it");
@@ -195,7 +211,8 @@ std::string TrackCsv(const TrackResult& run) {
   os.precision(12);
   const int m = run.steps.empty() ? 0 : static_cast<int>(run.steps[0].currents.size());
   os << "step,via_index,in_contact,contact_force,desired_y1,desired_y2,true_y1,true_y2,error,"
-        "true_x,true_y,true_z,measured_x,measured_y,measured_z,bias_y1,bias_y2";
+        "true_x,true_y,true_z,measured_x,measured_y,measured_z,bias_y1,bias_y2,G11,G21,G12,G22,normal_offset,"
+        "estimated_force,sticking";
   for (int k = 0; k < m; ++k) os << ",u_" << k + 1;
   os << "\n";
   for (size_t i = 0; i < run.steps.size(); ++i) {
@@ -206,6 +223,8 @@ std::string TrackCsv(const TrackResult& run) {
     for (int a = 0; a < 3; ++a) os << "," << s.true_tip[a];
     for (int a = 0; a < 3; ++a) os << "," << s.measured_tip[a];
     os << "," << s.bias[0] << "," << s.bias[1];
+    for (int a = 0; a < 4; ++a) os << "," << s.jacobian_correction.data()[a];
+    os << "," << s.normal_offset << "," << s.estimated_force << "," << (s.sticking ? 1 : 0);
     for (int k = 0; k < m; ++k) os << "," << s.currents[k];
     os << "\n";
   }

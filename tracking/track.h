@@ -47,6 +47,10 @@ struct TrackStepRecord {
   Vec3 measured_tip = Vec3::Zero();   // what the controller was given at this step
   Eigen::Vector2d desired = Eigen::Vector2d::Zero();
   Eigen::Vector2d bias = Eigen::Vector2d::Zero();  // the controller's estimate after it
+  Eigen::Matrix2d jacobian_correction = Eigen::Matrix2d::Zero();  // its G^
+  double normal_offset = 0.0;         // its delta^ (m)
+  double estimated_force = 0.0;       // its lambda^ (N)
+  bool sticking = false;              // the plant's tip sticks (friction)
   double error = 0.0;                 // distance to the via polyline (m)
   bool in_contact = false;
   double contact_force = 0.0;
@@ -81,7 +85,8 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
 /// The TrackRun message (calibration.md).
 void ToProto(const TrackResult& run, v1::TrackRun* out);
 /// step,via_index,in_contact,contact_force,desired_y1,desired_y2,true_y1,true_y2,error,
-/// true_x,true_y,true_z,measured_x,measured_y,measured_z,bias_y1,bias_y2,u_1..u_3m
+/// true_x,true_y,true_z,measured_x,measured_y,measured_z,bias_y1,bias_y2,G11,G21,G12,G22,
+/// normal_offset,estimated_force,sticking,u_1..u_3m
 std::string TrackCsv(const TrackResult& run);
 /// The desired path, the true tip and the measurements (closed loop, and `open_loop` when
 /// given) on the surface, and the error against the step, with gnuplot (.svg or .png).
