@@ -200,7 +200,18 @@ void ToProto(const TrackResult& run, v1::TrackRun* out) {
     p->set_in_contact(s.in_contact);
     p->set_contact_force(s.contact_force);
     p->set_via_index(static_cast<uint32_t>(std::max(0, s.via_index)));
+    p->set_sticking(s.sticking);
+    p->mutable_bias()->set_y1(s.bias[0]);
+    p->mutable_bias()->set_y2(s.bias[1]);
+    p->set_normal_offset(s.normal_offset);
+    p->set_estimated_force(s.estimated_force);
+    for (int a = 0; a < 4; ++a) p->add_jacobian_correction(s.jacobian_correction.data()[a]);
   }
+  const double n = std::max(1, run.control_steps);
+  out->set_control_step_seconds(run.control_seconds / n);
+  out->set_plant_step_seconds(run.plant_seconds / n);
+  out->set_plan_step_seconds(run.plan_step_seconds);
+  out->set_first_path_step(run.first_path_step);
   out->set_rms_error(run.rms_error);
   out->set_max_error(run.max_error);
   out->set_solve_seconds(run.solve_seconds);

@@ -332,3 +332,62 @@ TEST(HorizonTest, MeetsTheBoundedQpsOptimalityConditions) {
 
 }  // namespace
 }  // namespace cathplan
+
+namespace cathplan {
+namespace {
+
+// Friction in the plant (kkt/sequence.h): the bundled catheter shifted rigidly, with the
+// issue's mu_s = 0.3, mu_k = 0.2.
+Model FrictionPlant(const Rig& s) {
+  v1::Model t = Perturbed(s, Kind::kShift);
+  t.mutable_surface()->mutable_friction()->set_static_(0.3);
+  t.mutable_surface()->mutable_friction()->set_kinetic(0.2);
+  return Validated(t);
+}
+
+TEST(TrackingFrictionTest, ThePlantCarriesStickSlipAndAReplayReproducesItsTips) {
+  for (int r = 0; r < 3; ++r) {
+    const Rig s = Rigs()[r];
+    const Model nominal = Validated(s.nominal), truth = FrictionPlant(s);
+    ASSERT_TRUE(truth.friction.enabled());
+    for (bool open_loop : {true, false}) {
+      const TrackResult run = RunRig(nominal, truth, s, Options(2e-4, 1, open_loop));
+      // A run that ends early (a snap, a slip that does not converge) says where.
+      if (!run.is_success()) {
+        EXPECT_TRUE(run.message.find("step ") != std::string::npos) << run.message;
+      }
+      ASSERT_GT(run.steps.size(), 10u) << s.name << ": " << run.message;
+      int sticking = 0;
+      for (const TrackStepRecord& k : run.steps) sticking += k.sticking;
+      // mu_s = 0.3 holds the tip on some steps of every run (the frictionless plant never).
+      EXPECT_GT(sticking, 0) << s.name;
+      // Honesty: the recorded currents on a fresh plant give the recorded true tips (the
+      // stick/slip history included). A failed run's last step has no recorded currents
+      // that failed: only the steps kept are replayed.
+      QuasistaticPlant replay(truth);
+      std::string why;
+      ASSERT_TRUE(replay.Start(run.steps[0].currents, &why)) << why;
+      double worst = (replay.state().tip - run.steps[0].true_tip).norm();
+      for (size_t k = 1; k < run.steps.size(); ++k) {
+        ASSERT_TRUE(replay.Step(run.steps[k].currents, &why)) << s.name << " step " << k << ": " << why;
+        worst = std::max(worst, (replay.state().tip - run.steps[k].true_tip).norm());
+        EXPECT_EQ(replay.state().contacts[0].sticking, run.steps[k].sticking) << s.name << " step " << k;
+      }
+      EXPECT_LT(worst, 1e-6) << s.name;
+      std::printf("%s friction %s: %s, %zu steps, %d sticking, rms %.3f mm\n", s.name.c_str(),
+                  open_loop ? "open" : "closed", StatusName(run.status), run.steps.size(), sticking,
+                  1e3 * run.rms_error);
+    }
+  }
+}
+
+TEST(TrackingFrictionTest, AFrictionlessPlantNeverSticks) {
+  const Rig s = Rigs()[0];
+  const Model nominal = Validated(s.nominal), truth = Validated(Perturbed(s, Kind::kShift));
+  const TrackResult run = RunRig(nominal, truth, s, Options(2e-4, 1, false));
+  ASSERT_TRUE(run.is_success()) << run.message;
+  for (const TrackStepRecord& k : run.steps) EXPECT_FALSE(k.sticking);
+}
+
+}  // namespace
+}  // namespace cathplan

@@ -1,0 +1,71 @@
+// Closed-loop tracking on catheters and surfaces of our own: the planner's five set-ups
+// (tests/planner/setups, through their shared fixture), each plant moved rigidly by an
+// offset in proportion to its path, so that the truth is known (the chart offset is exact).
+#include <fstream>
+#include <sstream>
+
+#include "tests/fixtures.h"
+#include "tests/planner/setups/setups.h"
+#include "tests/tracking/mismatch.h"
+#include "tracking/track.h"
+
+namespace cathplan {
+namespace {
+
+struct Loaded {
+  v1::Model proto;
+  Model model;
+};
+
+Loaded Load(const setups::Setup& s) {
+  Loaded l;
+  std::ifstream f(setups::Path(s));
+  std::stringstream text;
+  text << f.rdbuf();
+  std::string error;
+  EXPECT_TRUE(ParseModelJson(text.str(), &l.proto, &l.model, &error)) << s.name << ": " << error;
+  return l;
+}
+
+class SetUpTrackingTest : public ::testing::TestWithParam<int> {};
+
+TEST_P(SetUpTrackingTest, ClosedLoopRemovesARigidOffset) {
+  const setups::Setup& s = setups::All()[GetParam()];
+  const Loaded nominal = Load(s);
+  // The offset, the noise and sigma scale with the path (the bundled catheter's 8 mm circle:
+  // (1.2, -0.7) mm, 0.2 mm, 2 mm).
+  const double scale = s.size / 0.008;
+  v1::Model shifted = nominal.proto;
+  const Eigen::Vector2d b_true = scale * Eigen::Vector2d(0.0012, -0.0007);
+  testing::TranslateRigidly(&shifted, b_true[0] * nominal.model.chart->e1 + b_true[1] * nominal.model.chart->e2);
+  const Model truth = testing::Validated(shifted);
+  TrackRunOptions o;
+  o.controller.plan.step = setups::Step(s.size);
+  o.noise = o.controller.measurement_noise = 2e-4 * scale;
+  o.controller.delay = 1;
+  const auto via = Trajectory("circle", s.center, s.size, 2.0 * o.controller.plan.step);
+  const TrackResult closed = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
+  o.controller.open_loop = true;
+  const TrackResult open = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
+  ASSERT_TRUE(closed.is_success()) << s.name << ": " << closed.message;
+  std::printf("%s: open %s rms %.3f mm max %.3f mm, closed rms %.3f mm max %.3f mm\n", s.name,
+              StatusName(open.status), 1e3 * open.rms_error, 1e3 * open.max_error, 1e3 * closed.rms_error,
+              1e3 * closed.max_error);
+  // The open loop carries the offset across the path (when it stays on the surface).
+  if (open.is_success()) EXPECT_LT(2.0 * closed.rms_error, open.rms_error) << s.name;
+  EXPECT_LT(closed.rms_error, 0.3e-3 * scale) << s.name;
+  // The estimate converges to the offset: the last ten steps' mean within the noise.
+  Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+  for (size_t k = closed.steps.size() - 10; k < closed.steps.size(); ++k) mean += closed.steps[k].bias / 10.0;
+  EXPECT_LT((mean - b_true).norm(), 0.5 * o.noise + 0.1 * b_true.norm()) << s.name;
+}
+
+INSTANTIATE_TEST_SUITE_P(PlannerSetUps, SetUpTrackingTest, ::testing::Range(0, 5),
+                         [](const ::testing::TestParamInfo<int>& i) {
+                           std::string n = setups::All()[i.param].name;
+                           for (char& c : n) c = std::isalnum(static_cast<unsigned char>(c)) ? c : '_';
+                           return n;
+                         });
+
+}  // namespace
+}  // namespace cathplan
