@@ -52,8 +52,11 @@ TEST_P(SetUpTrackingTest, ClosedLoopRemovesARigidOffset) {
               StatusName(open.status), 1e3 * open.rms_error, 1e3 * open.max_error, 1e3 * closed.rms_error,
               1e3 * closed.max_error);
   // The open loop carries the offset across the path (when it stays on the surface).
-  if (open.is_success()) EXPECT_LT(2.0 * closed.rms_error, open.rms_error) << s.name;
-  EXPECT_LT(closed.rms_error, 0.3e-3 * scale) << s.name;
+  if (open.is_success()) {
+    EXPECT_LT(2.0 * closed.rms_error, open.rms_error) << s.name;
+  }
+  // The bound (the paths are 8 to 16 mm across, the noise 0.1 to 0.2 mm).
+  EXPECT_LT(closed.rms_error, 0.3e-3) << s.name;
   // The estimate converges to the offset: the last ten steps' mean within the noise.
   Eigen::Vector2d mean = Eigen::Vector2d::Zero();
   for (size_t k = closed.steps.size() - 10; k < closed.steps.size(); ++k) mean += closed.steps[k].bias / 10.0;
