@@ -69,7 +69,7 @@ def cell(path, model, loop):
         r = json.load(open("%s/%s-%s-%s.json" % (out, path, model, loop)))
     except (OSError, ValueError):
         return "(no run)"
-    s = "%.3f / %.3f" % (1e3 * r.get("rmsError", 0.0), 1e3 * r.get("maxError", 0.0))
+    s = "%.3f / %.3f" % (1e3 * r.get("rms_error", 0.0), 1e3 * r.get("max_error", 0.0))
     if r.get("status", "STATUS_OK") != "STATUS_OK":
         s = "%s at step %d" % (r["status"].replace("STATUS_", ""), len(r.get("steps", [])) - 1)
     return s
