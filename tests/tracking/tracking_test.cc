@@ -391,3 +391,56 @@ TEST(TrackingFrictionTest, AFrictionlessPlantNeverSticks) {
 
 }  // namespace
 }  // namespace cathplan
+
+#include "calibration/calibrate.h"
+
+namespace cathplan {
+namespace {
+
+// The experiment's pipeline reduced (scripts/track_experiment.sh in full): observations
+// designed on the nominal model, simulated on the plant (in sequence, noisy), a calibration
+// of the `base` group, then open and closed loop on both models. On the rigid shift the
+// calibrated model is the truth up to the noise: its open loop falls under the bound too.
+TEST(TrackingExperimentTest, CalibratedAndClosedLoopsOnARigidShift) {
+  const Rig s = Rigs()[0];
+  const Model nominal = Validated(s.nominal);
+  const Model truth = Validated(Perturbed(s, Kind::kShift));
+  DesignOptions d;
+  d.groups = {"base"};
+  d.count = 12;
+  d.candidates = 60;
+  const ExperimentDesign design = DesignExperiment(s.nominal, nominal, d);
+  ASSERT_EQ(design.status, Status::kOk) << design.message;
+  QuasistaticPlant plant(truth);
+  PortableNormal normal(3);
+  std::vector<TipObservation> obs;
+  std::string why;
+  for (size_t i = 0; i < design.currents.size(); ++i) {
+    const bool ok = i == 0 ? plant.Start(design.currents[i], &why) : plant.Step(design.currents[i], &why);
+    ASSERT_TRUE(ok) << why;
+    obs.push_back({design.currents[i], plant.state().tip + normal.Next3(2e-4), 2e-4, 0});
+  }
+  CalibrationOptions c;
+  c.groups = {"base"};
+  c.noise = 2e-4;
+  const CalibrationResult fit = Calibrate(s.nominal, nominal, obs, c);
+  ASSERT_EQ(fit.status, Status::kOk) << fit.message;
+  const Model calibrated = Validated(fit.fitted);
+  const TrackResult open_nominal = RunRig(nominal, truth, s, Options(2e-4, 1, true));
+  const TrackResult open_calibrated = RunRig(calibrated, truth, s, Options(2e-4, 1, true));
+  const TrackResult closed_nominal = RunRig(nominal, truth, s, Options(2e-4, 1, false));
+  const TrackResult closed_calibrated = RunRig(calibrated, truth, s, Options(2e-4, 1, false));
+  for (const TrackResult* r : {&open_nominal, &open_calibrated, &closed_nominal, &closed_calibrated}) {
+    ASSERT_TRUE(r->is_success()) << r->message;
+  }
+  std::printf("open nominal %.3f, open calibrated %.3f, closed nominal %.3f, closed calibrated %.3f mm rms\n",
+              1e3 * open_nominal.rms_error, 1e3 * open_calibrated.rms_error, 1e3 * closed_nominal.rms_error,
+              1e3 * closed_calibrated.rms_error);
+  EXPECT_GT(open_nominal.rms_error, 1e-3);
+  EXPECT_LT(closed_nominal.rms_error, 0.3e-3);
+  EXPECT_LT(closed_calibrated.rms_error, 0.3e-3);
+  EXPECT_LT(open_calibrated.rms_error, 0.5 * open_nominal.rms_error);
+}
+
+}  // namespace
+}  // namespace cathplan
