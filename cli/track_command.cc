@@ -18,6 +18,8 @@ struct TrackArgs {
   int delay = TrackingOptions().delay, period_steps = 1, horizon = 0;
   double gain = TrackingOptions().gain, bias_walk = TrackingOptions().bias_walk;
   bool open_loop = false, no_delay_compensation = false, no_bias_filter = false;
+  bool estimate_jacobian = false, estimate_normal = false, press_only_before_path = false;
+  double press_margin = 0.0, bias_walk_per_motion = TrackingOptions().bias_walk_per_motion;
   uint64_t seed = 1;
   CLI::App* cmd = nullptr;
 };
@@ -48,6 +50,13 @@ CLI::App* AddTrackCommand(CLI::App* app) {
   t->add_option("--horizon", a.horizon, "receding horizon of N steps (0: the one-step law)")->capture_default_str();
   t->add_flag("--no-delay-compensation", a.no_delay_compensation, "read the delayed measurement as the present one");
   t->add_flag("--no-bias-filter", a.no_bias_filter, "use each measurement's offset unfiltered");
+  t->add_option("--bias-walk-per-motion", a.bias_walk_per_motion, "the bias walk's share of each step's nominal motion")
+      ->capture_default_str();
+  t->add_flag("--estimate-jacobian", a.estimate_jacobian, "adapt a 2x2 correction of the task Jacobian (README § Closed-loop tracking)");
+  t->add_flag("--estimate-normal", a.estimate_normal, "estimate the true surface's offset and tilt; the controller's model follows it");
+  t->add_option("--press-margin", a.press_margin, "hold the estimated contact force above k_n times this depth (m); 0: off")
+      ->capture_default_str();
+  t->add_flag("--press-only-before-path", a.press_only_before_path, "no path correction before the plan reaches via point 0");
   t->add_flag("--open-loop", a.open_loop, "replay the nominal plan's currents (the paper's experiment)");
   t->add_option("--seed", a.seed, "the noise's seed")->capture_default_str();
   t->add_option("--max-current", a.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
@@ -101,6 +110,11 @@ int RunTrackCommand() {
   c.estimate_bias = !a.no_bias_filter;
   c.open_loop = a.open_loop;
   c.horizon = a.horizon;
+  c.estimate_jacobian = a.estimate_jacobian;
+  c.bias_walk_per_motion = a.bias_walk_per_motion;
+  c.estimate_normal = a.estimate_normal;
+  c.press_margin = a.press_margin;
+  c.press_only_before_path = a.press_only_before_path;
   if (!c.IsValid(&why)) throw BadInput(why);
   if (!(a.noise >= 0.0) || !std::isfinite(a.noise)) throw BadInput("--noise must be a finite number >= 0 (m)");
   if (a.period_steps < 1) throw BadInput("--period-steps must be >= 1");
