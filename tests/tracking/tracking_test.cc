@@ -22,28 +22,6 @@ v1::Model PaperProto() {
   return proto;
 }
 
-// A catheter of our own: a uniform 10-joint rod with three actuators (9 currents) in a
-// 3 T field, above a plane tilted by 0.3 rad (the planner tests' rod, bent towards it).
-v1::Model ThreeActuatorRodProto() {
-  v1::Model proto = testing::UniformRodProto(10, 0.08, 3e-5, 2e-5);
-  proto.set_name("three-actuator-rod");
-  const int links[3] = {4, 7, 10};
-  for (int k = 0; k < 3; ++k) {
-    auto* a = proto.add_actuators();
-    a->set_link(links[k]);
-    const double c = std::cos(0.5 * k), s = std::sin(0.5 * k);
-    testing::SetVec(a->mutable_coil_axes(), {c, -s, 0, s, c, 0, 0, 0, 1});
-    testing::SetVec(a->mutable_turns_area(), {1.2e-3, 1.0e-3, 0.8e-3});
-  }
-  testing::SetVec(proto.mutable_field(), {0.0, 0.3, 3.0});
-  auto* pl = proto.mutable_surface()->mutable_plane();
-  testing::SetVec(pl->mutable_point(), {0, 0, 0.07});
-  const double cn = std::cos(0.3), sn = std::sin(0.3);
-  testing::SetVec(pl->mutable_normal(), {sn, 0, -cn});
-  testing::SetVec(pl->mutable_axis(), {cn, 0, sn});
-  return proto;
-}
-
 struct Rig {
   std::string name;
   v1::Model nominal;
@@ -247,7 +225,7 @@ TEST(TrackingTest, APlantThatLosesContactEndsSayingWhere) {
 
 TEST(TrackingTest, BadInputNamesWhatIsWrong) {
   const Rig s = Rigs()[0];
-  const Model nominal = Validated(s.nominal), other = Validated(ThreeActuatorRodProto());  // 10 joints
+  const Model nominal = Validated(s.nominal), other = Validated(testing::UniformRodProto(10));  // 10 joints
   TrackResult run = RunRig(nominal, other, s, Options(0.0, 1, false));
   EXPECT_EQ(run.status, Status::kInvalidRequest);
   EXPECT_NE(run.message.find("joints"), std::string::npos) << run.message;
