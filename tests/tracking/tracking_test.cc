@@ -22,28 +22,6 @@ v1::Model PaperProto() {
   return proto;
 }
 
-// A catheter of our own: a uniform 10-joint rod with three actuators (9 currents) in a
-// 3 T field, above a plane tilted by 0.3 rad (the planner tests' rod, bent towards it).
-v1::Model ThreeActuatorRodProto() {
-  v1::Model proto = testing::UniformRodProto(10, 0.08, 3e-5, 2e-5);
-  proto.set_name("three-actuator-rod");
-  const int links[3] = {4, 7, 10};
-  for (int k = 0; k < 3; ++k) {
-    auto* a = proto.add_actuators();
-    a->set_link(links[k]);
-    const double c = std::cos(0.5 * k), s = std::sin(0.5 * k);
-    testing::SetVec(a->mutable_coil_axes(), {c, -s, 0, s, c, 0, 0, 0, 1});
-    testing::SetVec(a->mutable_turns_area(), {1.2e-3, 1.0e-3, 0.8e-3});
-  }
-  testing::SetVec(proto.mutable_field(), {0.0, 0.3, 3.0});
-  auto* pl = proto.mutable_surface()->mutable_plane();
-  testing::SetVec(pl->mutable_point(), {0, 0, 0.07});
-  const double cn = std::cos(0.3), sn = std::sin(0.3);
-  testing::SetVec(pl->mutable_normal(), {sn, 0, -cn});
-  testing::SetVec(pl->mutable_axis(), {cn, 0, sn});
-  return proto;
-}
-
 struct Rig {
   std::string name;
   v1::Model nominal;
@@ -247,7 +225,7 @@ TEST(TrackingTest, APlantThatLosesContactEndsSayingWhere) {
 
 TEST(TrackingTest, BadInputNamesWhatIsWrong) {
   const Rig s = Rigs()[0];
-  const Model nominal = Validated(s.nominal), other = Validated(ThreeActuatorRodProto());  // 10 joints
+  const Model nominal = Validated(s.nominal), other = Validated(testing::UniformRodProto(10));  // 10 joints
   TrackResult run = RunRig(nominal, other, s, Options(0.0, 1, false));
   EXPECT_EQ(run.status, Status::kInvalidRequest);
   EXPECT_NE(run.message.find("joints"), std::string::npos) << run.message;
@@ -328,6 +306,118 @@ TEST(HorizonTest, MeetsTheBoundedQpsOptimalityConditions) {
       EXPECT_GT(at_bound, 0) << "trial " << trial << " tests no bound";
     }
   }
+}
+
+}  // namespace
+}  // namespace cathplan
+
+namespace cathplan {
+namespace {
+
+// Friction in the plant (kkt/sequence.h): the bundled catheter shifted rigidly, with the
+// issue's mu_s = 0.3, mu_k = 0.2.
+Model FrictionPlant(const Rig& s) {
+  v1::Model t = Perturbed(s, Kind::kShift);
+  t.mutable_surface()->mutable_friction()->set_static_(0.3);
+  t.mutable_surface()->mutable_friction()->set_kinetic(0.2);
+  return Validated(t);
+}
+
+TEST(TrackingFrictionTest, ThePlantCarriesStickSlipAndAReplayReproducesItsTips) {
+  for (int r = 0; r < 3; ++r) {
+    const Rig s = Rigs()[r];
+    const Model nominal = Validated(s.nominal), truth = FrictionPlant(s);
+    ASSERT_TRUE(truth.friction.enabled());
+    for (bool open_loop : {true, false}) {
+      const TrackResult run = RunRig(nominal, truth, s, Options(2e-4, 1, open_loop));
+      // A run that ends early (a snap, a slip that does not converge) says where.
+      if (!run.is_success()) {
+        EXPECT_TRUE(run.message.find("step ") != std::string::npos) << run.message;
+      }
+      ASSERT_GT(run.steps.size(), 10u) << s.name << ": " << run.message;
+      int sticking = 0;
+      for (const TrackStepRecord& k : run.steps) sticking += k.sticking;
+      // mu_s = 0.3 holds the tip on some steps of every run (the frictionless plant never).
+      EXPECT_GT(sticking, 0) << s.name;
+      // Honesty: the recorded currents on a fresh plant give the recorded true tips (the
+      // stick/slip history included). A failed run's last step has no recorded currents
+      // that failed: only the steps kept are replayed.
+      QuasistaticPlant replay(truth);
+      std::string why;
+      ASSERT_TRUE(replay.Start(run.steps[0].currents, &why)) << why;
+      double worst = (replay.state().tip - run.steps[0].true_tip).norm();
+      for (size_t k = 1; k < run.steps.size(); ++k) {
+        ASSERT_TRUE(replay.Step(run.steps[k].currents, &why)) << s.name << " step " << k << ": " << why;
+        worst = std::max(worst, (replay.state().tip - run.steps[k].true_tip).norm());
+        EXPECT_EQ(replay.state().contacts[0].sticking, run.steps[k].sticking) << s.name << " step " << k;
+      }
+      EXPECT_LT(worst, 1e-6) << s.name;
+      std::printf("%s friction %s: %s, %zu steps, %d sticking, rms %.3f mm\n", s.name.c_str(),
+                  open_loop ? "open" : "closed", StatusName(run.status), run.steps.size(), sticking,
+                  1e3 * run.rms_error);
+    }
+  }
+}
+
+TEST(TrackingFrictionTest, AFrictionlessPlantNeverSticks) {
+  const Rig s = Rigs()[0];
+  const Model nominal = Validated(s.nominal), truth = Validated(Perturbed(s, Kind::kShift));
+  const TrackResult run = RunRig(nominal, truth, s, Options(2e-4, 1, false));
+  ASSERT_TRUE(run.is_success()) << run.message;
+  for (const TrackStepRecord& k : run.steps) EXPECT_FALSE(k.sticking);
+}
+
+}  // namespace
+}  // namespace cathplan
+
+#include "calibration/calibrate.h"
+
+namespace cathplan {
+namespace {
+
+// The experiment's pipeline reduced (scripts/track_experiment.sh in full): observations
+// designed on the nominal model, simulated on the plant (in sequence, noisy), a calibration
+// of the `base` group, then open and closed loop on both models. On the rigid shift the
+// calibrated model is the truth up to the noise: its open loop falls under the bound too.
+TEST(TrackingExperimentTest, CalibratedAndClosedLoopsOnARigidShift) {
+  const Rig s = Rigs()[0];
+  const Model nominal = Validated(s.nominal);
+  const Model truth = Validated(Perturbed(s, Kind::kShift));
+  DesignOptions d;
+  d.groups = {"base"};
+  d.count = 12;
+  d.candidates = 60;
+  const ExperimentDesign design = DesignExperiment(s.nominal, nominal, d);
+  ASSERT_EQ(design.status, Status::kOk) << design.message;
+  QuasistaticPlant plant(truth);
+  PortableNormal normal(3);
+  std::vector<TipObservation> obs;
+  std::string why;
+  for (size_t i = 0; i < design.currents.size(); ++i) {
+    const bool ok = i == 0 ? plant.Start(design.currents[i], &why) : plant.Step(design.currents[i], &why);
+    ASSERT_TRUE(ok) << why;
+    obs.push_back({design.currents[i], plant.state().tip + normal.Next3(2e-4), 2e-4, 0});
+  }
+  CalibrationOptions c;
+  c.groups = {"base"};
+  c.noise = 2e-4;
+  const CalibrationResult fit = Calibrate(s.nominal, nominal, obs, c);
+  ASSERT_EQ(fit.status, Status::kOk) << fit.message;
+  const Model calibrated = Validated(fit.fitted);
+  const TrackResult open_nominal = RunRig(nominal, truth, s, Options(2e-4, 1, true));
+  const TrackResult open_calibrated = RunRig(calibrated, truth, s, Options(2e-4, 1, true));
+  const TrackResult closed_nominal = RunRig(nominal, truth, s, Options(2e-4, 1, false));
+  const TrackResult closed_calibrated = RunRig(calibrated, truth, s, Options(2e-4, 1, false));
+  for (const TrackResult* r : {&open_nominal, &open_calibrated, &closed_nominal, &closed_calibrated}) {
+    ASSERT_TRUE(r->is_success()) << r->message;
+  }
+  std::printf("open nominal %.3f, open calibrated %.3f, closed nominal %.3f, closed calibrated %.3f mm rms\n",
+              1e3 * open_nominal.rms_error, 1e3 * open_calibrated.rms_error, 1e3 * closed_nominal.rms_error,
+              1e3 * closed_calibrated.rms_error);
+  EXPECT_GT(open_nominal.rms_error, 1e-3);
+  EXPECT_LT(closed_nominal.rms_error, 0.3e-3);
+  EXPECT_LT(closed_calibrated.rms_error, 0.3e-3);
+  EXPECT_LT(open_calibrated.rms_error, 0.5 * open_nominal.rms_error);
 }
 
 }  // namespace
