@@ -61,7 +61,7 @@ elif [ "$TARGET" != model ]; then
 fi
 
 BIN="$BUILD/model_fuzzer"
-SOURCES=(model/model_io.cc model/kinematics.cc model/surface.cc model/mesh_surface.cc proto/json.cc
+SOURCES=(model/model_io.cc model/kinematics.cc model/surface.cc model/mesh_surface.cc model/posed_surface.cc proto/json.cc
          tests/fuzz/model_fuzzer.cc)
 stale=0
 [ -x "$BIN" ] || stale=1
