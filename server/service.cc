@@ -35,7 +35,6 @@ grpc::Status Invalid(const std::string& message) {
   return {grpc::StatusCode::INVALID_ARGUMENT, message};
 }
 
-// A string from a request, cut short for a message.
 // The methods whose handlers go through Call::Run (CheckedByHandler).
 constexpr const char* kMethods[] = {"Equilibrium", "Jacobian",  "Plan",   "PutModel",        "GetModel",
                                     "EquilibriumBatch", "Calibrate", "Replay", "DesignExperiment"};
@@ -45,6 +44,7 @@ std::string FullName(const char* method) {
   return "/" + std::string(v1::CatheterPlanner::service_full_name()) + "/" + method;
 }
 
+// A string from a request, cut short for a message.
 std::string Quoted(const std::string& s) {
   return "'" + (s.size() <= 64 ? s : s.substr(0, 64) + "...") + "'";
 }
@@ -247,7 +247,7 @@ class CatheterPlannerService::Call {
   template <typename Request>
   grpc::Status SolveRequested(const Request& request, std::shared_ptr<const Model>* model,
                               VectorXd* u, EquilibriumResult* result) const {
-    grpc::Status s = ResolveModel(request.has_model(), request.model(), request.model_id(), model);
+    grpc::Status s = ResolveRequestModel(request, model);
     if (!s.ok()) return s;
     if (!(s = CheckSolver(request.solver())).ok()) return s;
     std::string why;
@@ -267,6 +267,13 @@ class CatheterPlannerService::Call {
   /// Resolves the model of a request: inline (validated now) or held (validated when put).
   grpc::Status ResolveModel(bool has_model, const v1::Model& inline_model,
                             const std::string& model_id, std::shared_ptr<const Model>* out) const {
+    const v1::Model* proto = nullptr;
+    return ResolveModelAndProto(has_model, inline_model, model_id, out, &proto);
+  }
+  /// The same, and the model's proto (*proto: the request's inline one, or the held one,
+  /// which *out keeps alive), for what needs the model file's form too (a calibration).
+  grpc::Status ResolveModelAndProto(bool has_model, const v1::Model& inline_model, const std::string& model_id,
+                                    std::shared_ptr<const Model>* out, const v1::Model** proto) const {
     if (has_model && !model_id.empty()) return Invalid("give either model or model_id, not both");
     if (!has_model && model_id.empty()) return Invalid("model or model_id is required");
     if (!model_id.empty()) {
@@ -275,14 +282,25 @@ class CatheterPlannerService::Call {
         return {grpc::StatusCode::NOT_FOUND,
                 "model_id " + Quoted(model_id) + " is not held by this server (PutModel it first)"};
       }
+      *proto = &stored->proto;
       *out = std::shared_ptr<const Model>(stored, &stored->model);
       return grpc::Status::OK;
     }
     auto model = std::make_shared<Model>();
     grpc::Status status = ValidateModel(inline_model, "model", model.get());
     if (!status.ok()) return status;
+    *proto = &inline_model;
     *out = std::move(model);
     return grpc::Status::OK;
+  }
+  /// The model of a request that carries `model` or `model_id` (most do); `proto`, when
+  /// not null, as ResolveModelAndProto's.
+  template <typename Request>
+  grpc::Status ResolveRequestModel(const Request& request, std::shared_ptr<const Model>* out,
+                                   const v1::Model** proto = nullptr) const {
+    const v1::Model* unused = nullptr;
+    return ResolveModelAndProto(request.has_model(), request.model(), request.model_id(), out,
+                                proto ? proto : &unused);
   }
 
   /// The limits first (cheap, and before any work sized by the model), then every rule.
@@ -370,7 +388,7 @@ grpc::Status CatheterPlannerService::Equilibrium(grpc::ServerContext* context,
     EquilibriumResult r;
     if (request->has_previous()) {
       // A step of a sequence from an earlier answer's contact state: friction acts.
-      grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+      grpc::Status s = call.ResolveRequestModel(*request, &model);
       if (!s.ok()) return s;
       if (!(s = CheckSolver(request->solver())).ok()) return s;
       std::string why;
@@ -418,7 +436,7 @@ grpc::Status CatheterPlannerService::Plan(grpc::ServerContext* context, const v1
   v1::Status result = v1::STATUS_UNSPECIFIED;
   return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    grpc::Status s = call.ResolveRequestModel(*request, &model);
     if (!s.ok()) return s;
     if (!model->has_surface()) return Invalid("model has no surface to plan on");
     const auto& via_points = request->via_points();
@@ -534,7 +552,7 @@ grpc::Status CatheterPlannerService::EquilibriumBatch(grpc::ServerContext* conte
   Call call(this, context, "EquilibriumBatch", *request);
   return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    grpc::Status s = call.ResolveRequestModel(*request, &model);
     if (!s.ok()) return s;
     if (!(s = CheckSolver(request->solver())).ok()) return s;
     const int count = request->currents_size();
@@ -589,14 +607,9 @@ grpc::Status CatheterPlannerService::Calibrate(grpc::ServerContext* context,
   Call call(this, context, "Calibrate", *request);
   return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    const v1::Model* proto = nullptr;
+    grpc::Status s = call.ResolveRequestModel(*request, &model, &proto);
     if (!s.ok()) return s;
-    v1::Model proto = request->model();
-    if (!request->has_model()) {
-      const std::shared_ptr<const StoredModel> stored = models_->Find(request->model_id());
-      if (!stored) return {grpc::StatusCode::NOT_FOUND, "model_id is no longer held"};
-      proto = stored->proto;
-    }
     const int count = request->observations_size();
     if (count == 0) return Invalid("observations must not be empty");
     if (count > options_.max_batch) {
@@ -622,7 +635,7 @@ grpc::Status CatheterPlannerService::Calibrate(grpc::ServerContext* context,
     if (request->noise() != 0.0) options.noise = request->noise();
     if (!request->loss().empty()) options.loss = request->loss();
     options.equilibrium = RequestOptions(v1::SOLVER_UNSPECIFIED, call.SecondsLeft());
-    const CalibrationResult r = cathplan::Calibrate(proto, *model, obs, options);
+    const CalibrationResult r = cathplan::Calibrate(*proto, *model, obs, options);
     if (r.status == Status::kInvalidRequest) return Invalid(r.message);
     if (call.Expired()) return call.StoppedStatus("the calibration");
     response->set_status(ToProto(r.status));
@@ -641,19 +654,14 @@ grpc::Status CatheterPlannerService::DesignExperiment(grpc::ServerContext* conte
   Call call(this, context, "DesignExperiment", *request);
   return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    const v1::Model* proto = nullptr;
+    grpc::Status s = call.ResolveRequestModel(*request, &model, &proto);
     if (!s.ok()) return s;
-    v1::Model proto = request->model();
-    if (!request->has_model()) {
-      const std::shared_ptr<const StoredModel> stored = models_->Find(request->model_id());
-      if (!stored) return {grpc::StatusCode::NOT_FOUND, "model_id is no longer held"};
-      proto = stored->proto;
-    }
     DesignOptions options;
     std::string why;
     if (!DesignOptionsFromRequest(*request, *model, &options, &why)) return Invalid(why);
     options.equilibrium = RequestOptions(v1::SOLVER_UNSPECIFIED, call.SecondsLeft());
-    const ExperimentDesign d = cathplan::DesignExperiment(proto, *model, options);
+    const ExperimentDesign d = cathplan::DesignExperiment(*proto, *model, options);
     if (d.status == Status::kInvalidRequest) return Invalid(d.message);
     if (call.Expired()) return call.StoppedStatus("the experiment design");
     ToProto(d, response);
@@ -666,7 +674,7 @@ grpc::Status CatheterPlannerService::Replay(grpc::ServerContext* context,
   Call call(this, context, "Replay", *request);
   return call.Run([&]() -> grpc::Status {
     std::shared_ptr<const Model> model;
-    grpc::Status s = call.ResolveModel(request->has_model(), request->model(), request->model_id(), &model);
+    grpc::Status s = call.ResolveRequestModel(*request, &model);
     if (!s.ok()) return s;
     if (!(s = CheckSolver(request->solver())).ok()) return s;
     if (request->plan().steps_size() > options_.max_steps) {
