@@ -48,6 +48,25 @@ inline v1::Model UniformRodProto(int n, double L = 0.1, double EI = 2e-5, double
   return m;
 }
 
+/// Two coil triples on a rod of n joints: at mid-length (axes the frame's) and at the tip
+/// (rotated 0.3 rad about z), and a point `force` (N) at the middle of link n - 1.
+inline void AddTwoActuatorsAndForce(v1::Model* m, std::initializer_list<double> force) {
+  const int n = m->joints_size();
+  auto* a1 = m->add_actuators();
+  a1->set_link(n / 2);
+  SetVec(a1->mutable_coil_axes(), {1, 0, 0, 0, 1, 0, 0, 0, 1});
+  SetVec(a1->mutable_turns_area(), {1.4e-3, 1.4e-3, 1.1e-3});
+  auto* a2 = m->add_actuators();
+  a2->set_link(n);
+  const double c = std::cos(0.3), s = std::sin(0.3);
+  SetVec(a2->mutable_coil_axes(), {c, -s, 0, s, c, 0, 0, 0, 1});
+  SetVec(a2->mutable_turns_area(), {1.2e-3, 1.0e-3, 0.9e-3});
+  auto* f = m->add_forces();
+  f->set_link(n - 1);
+  f->set_distance(0.5 * m->links(n - 1).length());
+  SetVec(f->mutable_force(), force);
+}
+
 /// Everything at once: gravity, point forces, rest angles, two actuators (one with
 /// rotated coils), a tilted base and a plane. For derivative tests.
 inline v1::Model RichProto(int n = 6) {
@@ -61,19 +80,7 @@ inline v1::Model RichProto(int n = 6) {
     SetVec(m.mutable_joints(i)->mutable_stiffness(), {2e-4 * (1 + 0.1 * i), 2.5e-4, 1.7e-4});
     SetVec(m.mutable_joints(i)->mutable_rest(), {0.05 * i, -0.03, 0.02 * (i % 2)});
   }
-  auto* a1 = m.add_actuators();
-  a1->set_link(n / 2);
-  SetVec(a1->mutable_coil_axes(), {1, 0, 0, 0, 1, 0, 0, 0, 1});
-  SetVec(a1->mutable_turns_area(), {1.4e-3, 1.4e-3, 1.1e-3});
-  auto* a2 = m.add_actuators();
-  a2->set_link(n);
-  const double c2 = std::cos(0.3), s2 = std::sin(0.3);
-  SetVec(a2->mutable_coil_axes(), {c2, -s2, 0, s2, c2, 0, 0, 0, 1});
-  SetVec(a2->mutable_turns_area(), {1.2e-3, 1.0e-3, 0.9e-3});
-  auto* f = m.add_forces();
-  f->set_link(n - 1);
-  f->set_distance(0.5 * m.links(n - 1).length());
-  SetVec(f->mutable_force(), {0.003, -0.002, 0.001});
+  AddTwoActuatorsAndForce(&m, {0.003, -0.002, 0.001});
   SetVec(m.mutable_field(), {0.2, 3.0, -0.4});
   SetVec(m.mutable_gravity(), {0, 0, -9.81});
   auto* pl = m.mutable_surface()->mutable_plane();

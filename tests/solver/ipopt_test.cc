@@ -9,7 +9,7 @@
 #include "kkt/solve.h"
 #include "solver/backends.h"
 #include "tests/fixtures.h"
-#include "tests/solver/catheters.h"
+#include "tests/contact_fixtures.h"
 
 namespace cathplan {
 namespace {

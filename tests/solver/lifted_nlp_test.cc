@@ -8,7 +8,7 @@
 #include <utility>
 
 #include "tests/fixtures.h"
-#include "tests/solver/catheters.h"
+#include "tests/contact_fixtures.h"
 
 namespace cathplan {
 namespace {
