@@ -202,24 +202,36 @@ def run_equilibrium(client, args, jacobian):
     return print_status(eq.status, eq.message)
 
 
-def run_plan(client, args):
-    model = read_model(args.model)
+def read_via(args, command):
+    """The via points of --via (a list of (y1, y2) in metres), or None when --trajectory
+    names the path instead; BadInput (naming `command`) with neither."""
     if args.via:
         try:
-            via = read_via_csv(args.via)
+            return read_via_csv(args.via)
         except OSError:
             raise BadInput("cannot read file '%s'" % args.via)
         except ValueError as e:
             raise BadInput(str(e))
-    elif args.trajectory:
+    if args.trajectory:
+        return None
+    raise BadInput("%s: give --trajectory %s or --via FILE.csv" % (command, "|".join(TRAJECTORIES)))
+
+
+def fit_groups(args):
+    """--fit's comma-separated parameter groups (calibrate, design-experiment)."""
+    return [g for g in args.fit.split(",") if g]
+
+
+def run_plan(client, args):
+    model = read_model(args.model)
+    via = read_via(args, "plan")
+    if via is None:
         center = numbers(args.center, "--center") if args.center is not None else list(DEFAULT_CENTER)
         if len(center) != 2:
             raise BadInput("--center must have 2 numbers (y1,y2 in metres)")
         if not (args.size > 0 and math.isfinite(args.size)):
             raise BadInput("--size must be a number > 0 (m)")
         via = trajectory(args.trajectory, center, args.size, 2.0 * args.step)
-    else:
-        raise BadInput("plan: give --trajectory %s or --via FILE.csv" % "|".join(TRAJECTORIES))
     policy = args.force_policy
     band = []
     if args.force_band is not None:
@@ -298,18 +310,8 @@ def read_observations(path):
 
 def run_track(client, args):
     nominal, truth = read_model(args.model), read_model(args.plant)
-    via, trajectory_name = None, None
-    if args.via:
-        try:
-            via = read_via_csv(args.via)
-        except OSError:
-            raise BadInput("cannot read file '%s'" % args.via)
-        except ValueError as e:
-            raise BadInput(str(e))
-    elif args.trajectory:
-        trajectory_name = args.trajectory
-    else:
-        raise BadInput("track: give --trajectory circle|rectangle|rhomboid or --via FILE.csv")
+    via = read_via(args, "track")
+    trajectory_name = args.trajectory if via is None else None
     center = numbers(args.center, "--center") if args.center is not None else None
     if center is not None and len(center) != 2:
         raise BadInput("--center must have 2 numbers (y1,y2 in metres)")
@@ -344,11 +346,10 @@ def run_track(client, args):
 
 def run_calibrate(client, args):
     model = read_model(args.model)
-    fit = [g for g in args.fit.split(",") if g]
-    r = client.calibrate(model, read_observations(args.observations), fit=fit, noise=args.noise, loss=args.loss)
+    r = client.calibrate(model, read_observations(args.observations), fit=fit_groups(args), noise=args.noise,
+                         loss=args.loss)
     if r.status != pb.STATUS_OK:
-        print("cathplan_client: %s: %s" % (pb.Status.Name(r.status), r.message), file=sys.stderr)
-        return EXIT_NOT_OK
+        return print_status(r.status, r.message)
     if args.out:
         with open(args.out, "w") as f:
             f.write(to_json(r.model) + "\n")
@@ -363,12 +364,10 @@ def run_calibrate(client, args):
 
 def run_design(client, args):
     model = read_model(args.model)
-    fit = [g for g in args.fit.split(",") if g]
-    r = client.design_experiment(model, args.count, fit=fit, max_current=args.max_current, seed=args.seed,
-                                 noise=args.noise, candidates=args.candidates)
+    r = client.design_experiment(model, args.count, fit=fit_groups(args), max_current=args.max_current,
+                                 seed=args.seed, noise=args.noise, candidates=args.candidates)
     if r.status != pb.STATUS_OK:
-        print("cathplan_client: %s: %s" % (pb.Status.Name(r.status), r.message), file=sys.stderr)
-        return EXIT_NOT_OK
+        return print_status(r.status, r.message)
     width = len(r.currents[0].values) if r.currents else 0
     lines = [",".join("u%d" % (i + 1) for i in range(width))]
     lines += [",".join(repr(v) for v in u.values) for u in r.currents]
