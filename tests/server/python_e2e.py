@@ -8,7 +8,6 @@ from scripts/make-certs.sh).
         --server build/server/cathplan_test_server --cli build/cli/cathplan
 """
 
-import argparse
 import json
 import math
 import os
@@ -27,37 +26,19 @@ from cathplan.v1 import cathplan_pb2 as pb
 from cathplan_client import Client, PlanCancelled, read_token_file
 from grpc_std import reflection_pb2, reflection_pb2_grpc
 
-ARGS = None
-SOURCE = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import served
+from served import SOURCE, ServedTestCase, start_server
 PRESSED = [0.05, -0.05, 0, 0.05, -0.05, 0.02]  # the tip on the plane, 0.78 mN
-
-
-def start_server(tmp, *flags):
-    """The server on port 0; returns (process, "127.0.0.1:port", stderr file)."""
-    port_file = os.path.join(tmp, "port")
-    if os.path.exists(port_file):
-        os.remove(port_file)
-    log = open(os.path.join(tmp, "server.log"), "w+")
-    proc = subprocess.Popen([ARGS.server, "--listen", "127.0.0.1:0", "--port-file", port_file] + list(flags),
-                            stdout=subprocess.DEVNULL, stderr=log)
-    deadline = time.time() + 20
-    while not os.path.exists(port_file):
-        if proc.poll() is not None or time.time() > deadline:
-            log.seek(0)
-            raise RuntimeError("the server did not start: " + log.read())
-        time.sleep(0.01)
-    with open(port_file) as f:
-        return proc, "127.0.0.1:" + f.read().strip(), log
 
 
 def without_times(text):
     return "\n".join(line for line in text.splitlines() if '"solve_seconds"' not in line)
 
 
-class PythonEndToEnd(unittest.TestCase):
+class PythonEndToEnd(ServedTestCase):
     @classmethod
     def setUpClass(cls):
-        cls.tmp = tempfile.mkdtemp(prefix="cathplan-py-e2e-")
+        cls.make_tmp("cathplan-py-e2e-")
         models = os.path.join(cls.tmp, "models")
         os.mkdir(models)
         with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:
@@ -83,19 +64,11 @@ class PythonEndToEnd(unittest.TestCase):
         cls.via = os.path.join(cls.tmp, "via.csv")
         with open(cls.via, "w") as f:
             f.write("# y1,y2 (m)\n-0.017,0.018\n-0.019,0.020\n-0.021,0.018\n")
-        cls.proc, cls.target, cls.log = start_server(cls.tmp, "--models", models)
-        cls.client = Client(cls.target, timeout=30)
-
-    @classmethod
-    def tearDownClass(cls):
-        cls.client.close()
-        cls.proc.send_signal(signal.SIGTERM)
-        cls.proc.wait(timeout=30)
-        cls.log.close()
-        shutil.rmtree(cls.tmp, ignore_errors=True)
+        cls.serve("--models", models)
+        cls.client = cls.own(Client(cls.target, timeout=30))
 
     def cli(self, *args):
-        return subprocess.run([ARGS.cli] + list(args), capture_output=True, text=True, timeout=120)
+        return subprocess.run([served.ARGS.cli] + list(args), capture_output=True, text=True, timeout=120)
 
     def py_cli(self, *args):
         return subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target] + list(args),
@@ -257,29 +230,22 @@ class PythonEndToEnd(unittest.TestCase):
         self.assertEqual(c.equilibrium("paper-catheter", PRESSED).status, pb.STATUS_OK)
 
 
-class MutualTlsAndTokens(unittest.TestCase):
+class MutualTlsAndTokens(ServedTestCase):
     """The server with --tls-cert/--tls-key/--tls-client-ca and --token-file, from the
     Python package and its command line."""
 
     @classmethod
     def setUpClass(cls):
-        cls.tmp = tempfile.mkdtemp(prefix="cathplan-py-tls-")
+        cls.make_tmp("cathplan-py-tls-")
         cls.pki = os.path.join(cls.tmp, "pki")
         subprocess.run(["bash", os.path.join(SOURCE, "scripts", "make-certs.sh"), cls.pki, "--test"],
                        check=True, capture_output=True)
         p = lambda name: os.path.join(cls.pki, name)  # noqa: E731
         cls.p = staticmethod(p)
-        cls.proc, cls.target, cls.log = start_server(
-            cls.tmp, "--tls-cert", p("server.pem"), "--tls-key", p("server.key"), "--tls-client-ca", p("ca.pem"),
+        cls.serve(
+            "--tls-cert", p("server.pem"), "--tls-key", p("server.key"), "--tls-client-ca", p("ca.pem"),
             "--token-file", p("tokens"))
         cls.tls = ["--tls-ca", p("ca.pem"), "--tls-cert", p("client.pem"), "--tls-key", p("client.key")]
-
-    @classmethod
-    def tearDownClass(cls):
-        cls.proc.send_signal(signal.SIGTERM)
-        cls.proc.wait(timeout=30)
-        cls.log.close()
-        shutil.rmtree(cls.tmp, ignore_errors=True)
 
     def client(self, token, ca="ca.pem", cert="client.pem", key="client.key"):
         return Client(self.target, timeout=10, tls_ca=self.p(ca), tls_cert=self.p(cert), tls_key=self.p(key),
@@ -375,8 +341,4 @@ class GracefulShutdown(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--server", required=True, help="cathplan_test_server")
-    parser.add_argument("--cli", required=True, help="cathplan")
-    ARGS, rest = parser.parse_known_args()
-    unittest.main(argv=[sys.argv[0]] + rest, verbosity=2)
+    served.main()

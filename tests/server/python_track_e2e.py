@@ -8,27 +8,19 @@ session API's bad input and its ends (cancel: the server's session freed).
         --server build/server/cathplan_test_server --cli build/cli/cathplan
 """
 
-import argparse
 import json
 import os
-import shutil
-import signal
 import subprocess
 import sys
-import tempfile
 import time
-import unittest
 
 import grpc
 from cathplan.v1 import cathplan_pb2 as pb
 from cathplan_client import Client
 from cathplan_client.track import PortableNormal, TrackSession, open_message
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import python_e2e  # noqa: E402  (its server launcher)
-
-ARGS = None
-SOURCE = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import served
+from served import SOURCE, ServedTestCase
 
 
 def shifted(model, t):
@@ -43,10 +35,10 @@ def shifted(model, t):
     return m
 
 
-class ServedTrack(unittest.TestCase):
+class ServedTrack(ServedTestCase):
     @classmethod
     def setUpClass(cls):
-        cls.tmp = tempfile.mkdtemp(prefix="cathplan-py-track-")
+        cls.make_tmp("cathplan-py-track-")
         with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:
             paper = json.load(f)
         cls.paper = paper
@@ -69,21 +61,13 @@ class ServedTrack(unittest.TestCase):
         cls.via = os.path.join(cls.tmp, "via.csv")
         with open(cls.via, "w") as f:
             f.write("-0.021,0.018\n-0.025,0.021\n-0.029,0.018\n")
-        cls.proc, cls.target, cls.log = python_e2e.start_server(cls.tmp)
-        cls.client = Client(cls.target, timeout=60)
-
-    @classmethod
-    def tearDownClass(cls):
-        cls.client.close()
-        cls.proc.send_signal(signal.SIGTERM)
-        cls.proc.wait(timeout=30)
-        cls.log.close()
-        shutil.rmtree(cls.tmp, ignore_errors=True)
+        cls.serve()
+        cls.client = cls.own(Client(cls.target, timeout=60))
 
     def both(self, *args):
         """`cathplan track ARGS` and `python3 -m cathplan_client track ARGS`: their runs."""
         cli_out, py_out = os.path.join(self.tmp, "cli.json"), os.path.join(self.tmp, "py.json")
-        expected = subprocess.run([ARGS.cli, "track"] + list(args) + ["--out", cli_out],
+        expected = subprocess.run([served.ARGS.cli, "track"] + list(args) + ["--out", cli_out],
                                   capture_output=True, text=True, timeout=120)
         got = subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target, "track"] + list(args) +
                              ["--out", py_out], capture_output=True, text=True, timeout=240)
@@ -165,7 +149,7 @@ class ServedTrack(unittest.TestCase):
         args = ["paper-catheter", "--plant", "paper-catheter", "--trajectory", "circle", "--noise", "1e-4",
                 "--delay", "0", "--seed", "42"]
         out = os.path.join(self.tmp, "draws.json")
-        r = subprocess.run([ARGS.cli, "track"] + args + ["--out", out], capture_output=True, text=True, timeout=120)
+        r = subprocess.run([served.ARGS.cli, "track"] + args + ["--out", out], capture_output=True, text=True, timeout=120)
         self.assertEqual(r.returncode, 0, r.stderr)
         with open(out) as f:
             run = json.load(f)
@@ -234,9 +218,4 @@ class ServedTrack(unittest.TestCase):
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--server", required=True, help="cathplan_test_server")
-    parser.add_argument("--cli", required=True, help="cathplan")
-    ARGS, rest = parser.parse_known_args()
-    python_e2e.ARGS = ARGS
-    unittest.main(argv=[sys.argv[0]] + rest, verbosity=2)
+    served.main()
