@@ -19,6 +19,7 @@ constexpr double kNoise = 1e-4;
 using testing::Observe;
 using testing::Sweep;
 using testing::PredictionRms;
+using testing::SyntheticExperiment;
 using testing::Truth;
 using testing::TrueModel;
 using testing::Weighted;
@@ -47,13 +48,12 @@ std::vector<Truth> Truths() {
 TEST(Calibration, RecoversSyntheticTruthOnSeveralCatheters) {
   for (const Truth& t : Truths()) {
     SCOPED_TRACE(t.name);
-    CalibrationParameters params;
-    VectorXd p_true;
-    const v1::Model truth = TrueModel(t, &params, &p_true);
-    const Model nominal = testing::Validated(t.nominal);
-    std::mt19937 rng(11);
-    const auto obs = Observe(truth, Sweep(nominal, 50, t.random_part, rng, t.sweep_max), kNoise, rng);
-    const auto held_out = Observe(truth, Sweep(nominal, 20, t.random_part, rng, t.sweep_max), kNoise, rng);
+    SyntheticExperiment e(t, 11);
+    const CalibrationParameters& params = e.params;
+    const VectorXd& p_true = e.p_true;
+    const Model& nominal = e.nominal;
+    const auto obs = e.Observed(50, kNoise);
+    const auto held_out = e.Observed(20, kNoise);
     CalibrationOptions options;
     options.groups = t.groups;
     const CalibrationResult r = Calibrate(t.nominal, nominal, obs, options);
@@ -83,13 +83,11 @@ TEST(Calibration, StandardErrorsAgreeWithTheScatterOverRedraws) {
   // 200 noisy redraws of one experiment: the spread of each estimate against the mean
   // reported standard error.
   const Truth t = Truths()[0];
-  CalibrationParameters params;
-  VectorXd p_true;
-  const v1::Model truth = TrueModel(t, &params, &p_true);
-  const Model nominal = testing::Validated(t.nominal);
-  std::mt19937 rng(5);
-  const auto currents = Sweep(nominal, 20, t.random_part, rng, t.sweep_max);
-  const auto clean = Observe(truth, currents, 0.0, rng);
+  SyntheticExperiment e(t, 5);
+  const CalibrationParameters& params = e.params;
+  const Model& nominal = e.nominal;
+  std::mt19937& rng = e.rng;
+  const auto clean = e.Observed(20, 0.0);
   CalibrationOptions options;
   options.groups = t.groups;
   options.loss = "none";
@@ -153,13 +151,11 @@ TEST(Calibration, FreeSpaceDataCannotDetermineTheSurface) {
 
 TEST(Calibration, OutliersAreDownWeightedAndNamed) {
   const Truth t = Truths()[0];
-  CalibrationParameters params;
-  VectorXd p_true;
-  const v1::Model truth = TrueModel(t, &params, &p_true);
-  const Model nominal = testing::Validated(t.nominal);
-  std::mt19937 rng(17);
-  auto obs = Observe(truth, Sweep(nominal, 60, t.random_part, rng), kNoise, rng);
-  const auto held_out = Observe(truth, Sweep(nominal, 20, t.random_part, rng, t.sweep_max), kNoise, rng);
+  SyntheticExperiment e(t, 17);
+  const Model& nominal = e.nominal;
+  std::mt19937& rng = e.rng;
+  auto obs = e.Observed(60, kNoise);
+  const auto held_out = e.Observed(20, kNoise);
   // 5 % of the observations replaced by 5 mm errors in random directions.
   const std::vector<int> outliers = {7, 29, 48};
   std::normal_distribution<double> g;

@@ -165,6 +165,28 @@ inline v1::Model TrueModel(const Truth& t, CalibrationParameters* params, Vector
   return params->ApplyToProto(*p_true);
 }
 
+/// One synthetic experiment on a Truth: the true model and the true parameters, the nominal
+/// model, and the seeded generator that every sweep and every noise draw of it takes from
+/// (in the order of the calls, so that a test is reproducible).
+struct SyntheticExperiment {
+  SyntheticExperiment(const Truth& t, unsigned seed)
+      : truth(TrueModel(t, &params, &p_true)), nominal(Validated(t.nominal)), rng(seed),
+        random_part(t.random_part), sweep_max(t.sweep_max) {}
+
+  /// The true tips of `count` currents of a sweep (Sweep, up to the truth's sweep_max of
+  /// Pressing()) with Gaussian noise of `noise` (m) on every axis.
+  std::vector<TipObservation> Observed(int count, double noise) {
+    return Observe(truth, Sweep(nominal, count, random_part, rng, sweep_max), noise, rng);
+  }
+
+  CalibrationParameters params;  // before `truth`: TrueModel fills it
+  VectorXd p_true;
+  const v1::Model truth;
+  const Model nominal;
+  std::mt19937 rng;
+  const double random_part, sweep_max;
+};
+
 // Weight on the links: without gravity (or another load that does not scale with them)
 // scaling every stiffness and every moment together leaves each equilibrium unchanged, so
 // stiffness and moment could not both be determined.

@@ -23,14 +23,13 @@ struct MeshCase {
 void ExpectPoseRecovered(const MeshCase& c) {
   const testing::Truth& t = c.truth;
   SCOPED_TRACE(t.name);
-  CalibrationParameters params;
-  VectorXd p_true;
-  const v1::Model truth = testing::TrueModel(t, &params, &p_true);
-  const Model nominal = testing::Validated(t.nominal);
+  testing::SyntheticExperiment e(t, 31);
+  const CalibrationParameters& params = e.params;
+  const VectorXd& p_true = e.p_true;
+  const Model& nominal = e.nominal;
   ASSERT_STREQ(nominal.surface->kind(), "mesh");
-  std::mt19937 rng(31);
-  const auto obs = testing::Observe(truth, testing::Sweep(nominal, 50, t.random_part, rng, t.sweep_max), kNoise, rng);
-  const auto held_out = testing::Observe(truth, testing::Sweep(nominal, 20, t.random_part, rng, t.sweep_max), kNoise, rng);
+  const auto obs = e.Observed(50, kNoise);
+  const auto held_out = e.Observed(20, kNoise);
   CalibrationOptions options;
   options.groups = t.groups;
   const CalibrationResult r = Calibrate(t.nominal, nominal, obs, options);
