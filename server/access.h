@@ -53,8 +53,7 @@ using MethodRoles = std::map<std::string, Role>;
 
 /// The server's table: query: Equilibrium, Jacobian, Plan, EquilibriumBatch, Replay, Track,
 /// DesignExperiment, GetModel, health Watch, reflection; admin: those and PutModel, Calibrate; public: health
-/// Check. (Replay, Track and Calibrate are listed before they exist, so that they are
-/// covered when they land.)
+/// Check.
 const MethodRoles& DefaultMethodRoles();
 
 using Digest = std::array<unsigned char, 32>;  // SHA-256

@@ -35,9 +35,10 @@ grpc::Status Invalid(const std::string& message) {
   return {grpc::StatusCode::INVALID_ARGUMENT, message};
 }
 
-// The methods whose handlers go through Call::Run (CheckedByHandler).
-constexpr const char* kMethods[] = {"Equilibrium", "Jacobian",  "Plan",   "PutModel",        "GetModel",
-                                    "EquilibriumBatch", "Calibrate", "Replay", "DesignExperiment"};
+// The methods whose handlers go through Call::Run (CheckedByHandler): every one of the
+// service's, the Track stream included (its session counts as a request in flight).
+constexpr const char* kMethods[] = {"Equilibrium", "Jacobian",  "Plan",   "PutModel",         "GetModel",
+                                    "EquilibriumBatch", "Calibrate", "Replay", "DesignExperiment", "Track"};
 
 // "/cathplan.v1.CatheterPlanner/Equilibrium" of "Equilibrium".
 std::string FullName(const char* method) {

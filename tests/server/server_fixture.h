@@ -73,6 +73,14 @@ inline v1::PlanRequest CirclePlanRequest(const std::string& model_id = "paper-ca
   return r;
 }
 
+/// The first message of a Track session on the paper's circle (the held bundled model).
+inline v1::TrackOpen CircleOpen() {
+  v1::TrackOpen open;
+  open.mutable_plan()->set_model_id("paper-catheter");
+  open.set_trajectory("circle");
+  return open;
+}
+
 /// Wall-clock fields differ from run to run: zero them before comparing answers.
 inline void ClearTimes(v1::Equilibrium* e) { e->set_solve_seconds(0.0); }
 inline void ClearTimes(v1::Jacobians* j) { ClearTimes(j->mutable_equilibrium()); }

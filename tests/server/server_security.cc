@@ -24,6 +24,7 @@
 #include "clients/cpp/track_session.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/access.h"
+#include "server/service.h"
 #include "server/tls.h"
 #include "tests/server/server_fixture.h"
 
@@ -138,6 +139,30 @@ std::string ServerCommonName(const std::string& address, const Credentials& c) {
   return names.empty() ? "" : std::string(names.front().data(), names.front().size());
 }
 
+// A Track session of `c` on the circle, opened and one step taken: OK, or the first status
+// that was not (a refusal).
+grpc::Status OpenAndStep(client::Client& c, client::TrackSession* session) {
+  v1::TrackStarted started;
+  grpc::Status s = session->Open(c, CircleOpen(), &started, kCall);
+  if (!s.ok()) return s;
+  if (started.status() != v1::STATUS_OK) return {grpc::StatusCode::INTERNAL, "the plan: " + started.message()};
+  v1::TrackCommand command;
+  s = session->Step({-0.025, 0.018, 0.0}, &command);
+  if (s.ok() && command.status() != v1::STATUS_OK) return {grpc::StatusCode::INTERNAL, "the step: " + command.message()};
+  return s;
+}
+
+// Whether one line of `log` holds every one of `parts`.
+bool LineWith(const std::string& log, std::initializer_list<std::string> parts) {
+  std::istringstream lines(log);
+  for (std::string line; std::getline(lines, line);) {
+    bool all = true;
+    for (const std::string& part : parts) all = all && line.find(part) != std::string::npos;
+    if (all) return true;
+  }
+  return false;
+}
+
 // A variant of the catheter with a content id of its own.
 v1::Model CatheterVariant(int k) {
   v1::Model m = PaperCatheterProto();
@@ -208,6 +233,10 @@ TEST(MethodTable, HasEveryMethodOfTheServiceAndTheOnesToCome) {
   for (int i = 0; i < service->method_count(); ++i) {
     const std::string name = "/" + service->full_name() + "/" + service->method(i)->name();
     EXPECT_EQ(roles.count(name), 1u) << name << " has no role: every token would be refused";
+    // Its handler decides (Call::Run): the constant-time check, the refusal's log line and
+    // the token's requests in flight held exactly as long as the call, streams too.
+    EXPECT_EQ(server::CatheterPlannerService::CheckedByHandler().count(name), 1u)
+        << name << " is left to the interceptor";
   }
   const std::string p = "/cathplan.v1.CatheterPlanner/";
   for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel",
@@ -421,9 +450,7 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   for (int k = 0; k < 3; ++k) observation->add_tip(0.0);
   v1::CalibrateResponse calibrated;
   v1::Plan replayed;
-  v1::TrackOpen track_open;
-  track_open.mutable_plan()->set_model_id("paper-catheter");
-  track_open.set_trajectory("circle");
+  const v1::TrackOpen track_open = CircleOpen();
   v1::TrackStarted track_started;
   client::TrackSession track;
   v1::DesignExperimentRequest design_request;
@@ -503,6 +530,56 @@ TEST(Security, ATokenAtItsLimitOfStreamsDoesNotBlockAnotherToken) {
   EXPECT_TRUE(Equilibrium(*query).ok());  // the slots came back
 }
 
+// The same with Track sessions (bidirectional streams, admitted by their handler as every
+// other call of the service): a token holding its limit of sessions open is refused another
+// session and any request, naming the limit, while another token opens a session and is
+// answered again and again; the sessions held keep stepping, and their slots come back.
+TEST(Security, ATokenAtItsLimitOfTrackSessionsDoesNotBlockAnotherToken) {
+  const Pki& pki = Pki::Get();
+  server::ServerOptions o = SecureOptions();
+  o.max_threads = 8;
+  o.token_max_in_flight = 2;
+  TestServer ts(o);
+  ASSERT_TRUE(ts.server);
+  const std::string address = ts.server->address();
+  auto query = ConnectWith(address, Good(pki.query_token));
+  client::TrackSession held[2];
+  for (client::TrackSession& session : held) {
+    const grpc::Status s = OpenAndStep(*query, &session);
+    ASSERT_TRUE(s.ok()) << s.error_message();
+  }
+  EXPECT_EQ(ts.server->track_sessions(), 2);
+  const std::string limit = "token 'query' has 2 requests in flight, its limit (2, --token-max-in-flight)";
+  client::TrackSession third;
+  grpc::Status s = OpenAndStep(*query, &third);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << s.error_message();
+  EXPECT_EQ(s.error_message(), limit);
+  s = Equilibrium(*query);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << s.error_message();
+  EXPECT_EQ(s.error_message(), limit);
+
+  auto admin = ConnectWith(address, Good(pki.admin_token));
+  client::TrackSession other;
+  s = OpenAndStep(*admin, &other);
+  EXPECT_TRUE(s.ok()) << s.error_message();
+  for (int i = 0; i < 5; ++i) {
+    s = Equilibrium(*admin);
+    EXPECT_TRUE(s.ok()) << s.error_message();
+  }
+  EXPECT_EQ(ts.server->track_sessions(), 3);
+  for (client::TrackSession* session : {&held[0], &held[1], &other}) {
+    v1::TrackCommand command;
+    s = session->Step({-0.025, 0.018, 0.0}, &command);
+    EXPECT_TRUE(s.ok() && command.status() == v1::STATUS_OK) << s.error_message() << command.message();
+    s = session->Finish();
+    EXPECT_TRUE(s.ok()) << s.error_message();
+  }
+  // A handler gives its slot back before its status leaves: the next call is admitted.
+  s = Equilibrium(*query);
+  EXPECT_TRUE(s.ok()) << s.error_message();
+  EXPECT_EQ(ts.server->in_flight(), 0);
+}
+
 TEST(Security, ATokenMayPutItsLimitOfModelsAndAnotherTokenMore) {
   const Pki& pki = Pki::Get();
   const std::string dir = pki.dir + "/models-limit";
@@ -575,6 +652,15 @@ TEST(Security, AReloadKeepsLiveStreamsAndNewHandshakesSeeTheNewCertificate) {
                         "/live.key is not the key of --tls-cert " + dir + "/live.pem"),
             std::string::npos)
       << report;
+  // An expired certificate (of the same CA): refused, nothing changes.
+  fs::copy_file(pki("expired-client.pem"), dir + "/live.pem", fs::copy_options::overwrite_existing);
+  fs::copy_file(pki("expired-client.key"), dir + "/live.key", fs::copy_options::overwrite_existing);
+  EXPECT_FALSE(ts.server->Reload(&report));
+  EXPECT_NE(report.find("TLS: not reloaded, the certificate in use stays: --tls-cert " + dir +
+                        "/live.pem: the certificate expired (Jan  2 00:00:00 2020 GMT)"),
+            std::string::npos)
+      << report;
+  EXPECT_EQ(ServerCommonName(address, good), "cathplan-server");
   // Then the second certificate.
   fs::copy_file(pki("server2.pem"), dir + "/live.pem", fs::copy_options::overwrite_existing);
   fs::copy_file(pki("server2.key"), dir + "/live.key", fs::copy_options::overwrite_existing);
@@ -802,6 +888,16 @@ TEST(ServerProgram, TheLogNamesTheTokenNeverShowsIt) {
   EXPECT_EQ(Equilibrium(*ConnectWith(address, Good(wrong))).error_code(), grpc::StatusCode::UNAUTHENTICATED);
   EXPECT_EQ(Equilibrium(*ConnectWith(address, Good("Bearer " + wrong))).error_code(), grpc::StatusCode::UNAUTHENTICATED);
   EXPECT_EQ(Equilibrium(*ConnectWith(address, Good(""))).error_code(), grpc::StatusCode::UNAUTHENTICATED);
+  // A stream too: a Track session of the query token, one refused to a wrong token.
+  {
+    auto tracker = ConnectWith(address, Good(pki.query_token));
+    client::TrackSession session;
+    const grpc::Status s = OpenAndStep(*tracker, &session);
+    EXPECT_TRUE(s.ok()) << s.error_message();
+    EXPECT_TRUE(session.Finish().ok());
+    client::TrackSession refused;
+    EXPECT_EQ(OpenAndStep(*ConnectWith(address, Good(wrong)), &refused).error_code(), grpc::StatusCode::UNAUTHENTICATED);
+  }
   p.Signal(SIGHUP);
   EXPECT_TRUE(p.WaitForLog("cathplan serve: SIGHUP: tokens: reloaded 2 (1 query, 1 admin) from " + pki("tokens")));
   p.Signal(SIGTERM);
@@ -815,6 +911,8 @@ TEST(ServerProgram, TheLogNamesTheTokenNeverShowsIt) {
             std::string::npos) << log;
   EXPECT_NE(log.find(" token query: token 'query' has the role query; PutModel needs admin"), std::string::npos) << log;
   EXPECT_NE(log.find("refused UNAUTHENTICATED"), std::string::npos) << log;
+  EXPECT_TRUE(LineWith(log, {"cathplan serve: Track ", " OK ", " token=query"})) << log;
+  EXPECT_TRUE(LineWith(log, {"/cathplan.v1.CatheterPlanner/Track refused UNAUTHENTICATED from ipv4:127.0.0.1:"})) << log;
   for (const std::string& token : {pki.admin_token, pki.query_token, wrong}) {
     EXPECT_EQ(log.find(token), std::string::npos) << "a token in the log:\n" << log;
     EXPECT_EQ(log.find(token.substr(0, 12)), std::string::npos) << "a part of a token in the log:\n" << log;
@@ -833,10 +931,24 @@ TEST(ServerProgram, SighupReloadsTheCertificate) {
   const std::string address = "127.0.0.1:" + std::to_string(port);
   const Credentials good{pki("ca.pem"), "", "", pki.query_token};
   EXPECT_EQ(ServerCommonName(address, good), "cathplan-server");
+  // A live stream across the signal: a Track session opened on the old certificate.
+  auto live = ConnectWith(address, good);
+  client::TrackSession session;
+  grpc::Status s = OpenAndStep(*live, &session);
+  ASSERT_TRUE(s.ok()) << s.error_message();
   fs::copy_file(pki("server2.pem"), dir + "/live.pem", fs::copy_options::overwrite_existing);
   fs::copy_file(pki("server2.key"), dir + "/live.key", fs::copy_options::overwrite_existing);
   p.Signal(SIGHUP);
   EXPECT_TRUE(p.WaitForLog("cathplan serve: SIGHUP: TLS: reloaded CN = cathplan-server-2")) << p.Log();
+  // The session goes on where it was: its next steps are answered, then it ends OK.
+  for (int k = 0; k < 3; ++k) {
+    v1::TrackCommand command;
+    s = session.Step({-0.025, 0.018, 0.0}, &command);
+    EXPECT_TRUE(s.ok() && command.status() == v1::STATUS_OK) << s.error_message() << command.message();
+  }
+  s = session.Finish();
+  EXPECT_TRUE(s.ok()) << s.error_message();
+  EXPECT_TRUE(Equilibrium(*live).ok());  // and its connection still serves
   const auto until = std::chrono::steady_clock::now() + kPatience;
   std::string seen;
   while ((seen = ServerCommonName(address, good)) != "cathplan-server-2" && std::chrono::steady_clock::now() < until) {

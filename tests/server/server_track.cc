@@ -230,13 +230,6 @@ bool SessionsReach(const server::Server& s, int count) {
   return s.track_sessions() == count;
 }
 
-v1::TrackOpen CircleOpen() {
-  v1::TrackOpen open;
-  open.mutable_plan()->set_model_id("paper-catheter");
-  open.set_trajectory("circle");
-  return open;
-}
-
 std::vector<double> SomeTip() { return {-0.025, 0.018, 0.0}; }
 
 TEST(ServedTrack, ACancelledADisconnectedAnEarlyEndedOrATimedOutSessionIsFreed) {
