@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The server under ThreadSanitizer and AddressSanitizer (+ UBSan): builds the server tests
 # in build-tsan/ and build-asan/ (separate from build/, Debug-like -O1 -g) and runs the
-# concurrency test (8 client threads, mixed requests) and the other server tests in each.
+# concurrency test (8 client threads, mixed requests), the other server tests (the Track
+# stream's included) and the request fuzzer's seeds (every RPC, tests/fuzz/request_corpus)
+# in each.
 # Not in the default CI path: a sanitizer build of the whole chain takes several minutes.
 #
 #   bash scripts/sanitize.sh [tsan|asan ...]     (default: both)
@@ -15,7 +17,8 @@ cd "$(dirname "$0")/.."
 ROOT="$(pwd)"
 KINDS=("$@")
 [ ${#KINDS[@]} -gt 0 ] || KINDS=(tsan asan)
-TARGETS=(server_concurrency_tests server_e2e_tests server_bad_requests_tests server_security_tests)
+TARGETS=(server_concurrency_tests server_e2e_tests server_bad_requests_tests server_security_tests
+         server_track_tests)
 JOBS="$(nproc)"
 
 for kind in "${KINDS[@]}"; do
@@ -30,7 +33,7 @@ for kind in "${KINDS[@]}"; do
   echo "sanitize: $kind: building in $DIR" >&2
   cmake -S . -B "$DIR" -DCMAKE_BUILD_TYPE=None -DCMAKE_CXX_FLAGS="$FLAGS" \
     -DCMAKE_EXE_LINKER_FLAGS="${FLAGS%% *}" -DCATHPLAN_BUILD_BENCHMARKS=OFF >/dev/null
-  cmake --build "$DIR" -j"$JOBS" --target "${TARGETS[@]}" >/dev/null
+  cmake --build "$DIR" -j"$JOBS" --target "${TARGETS[@]}" request_fuzzer_replay >/dev/null
   if [ "$kind" = tsan ]; then
     SUPP="$DIR/tsan.supp"
     cp tests/server/tsan.supp "$SUPP"
@@ -42,5 +45,7 @@ for kind in "${KINDS[@]}"; do
     echo "sanitize: $kind: $t" >&2
     CATHPLAN_CONCURRENCY_ROUNDS=2 "$DIR/server/$t" --gtest_brief=1
   done
+  echo "sanitize: $kind: request_fuzzer_replay" >&2
+  "$DIR/server/request_fuzzer_replay" tests/fuzz/request_corpus
 done
 echo "sanitize: no reports from ${KINDS[*]}" >&2

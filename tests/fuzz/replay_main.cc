@@ -14,6 +14,8 @@
 
 extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv);
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size);
+// A target's own verdict on the whole run, when it has one (its exit status; 0: passed).
+extern "C" int CathplanFuzzReplayFinished() __attribute__((weak));
 
 int main(int argc, char** argv) {
   namespace fs = std::filesystem;
@@ -44,5 +46,5 @@ int main(int argc, char** argv) {
     LLVMFuzzerTestOneInput(reinterpret_cast<const uint8_t*>(bytes.data()), bytes.size());
   }
   std::fprintf(stderr, "replay: %zu inputs, no finding\n", inputs.size());
-  return 0;
+  return CathplanFuzzReplayFinished ? CathplanFuzzReplayFinished() : 0;
 }

@@ -16,7 +16,8 @@
 //
 // Built with libFuzzer by scripts/fuzz.sh --target request (clang, a CMake build of its
 // own); built with g++ as request_fuzzer_replay, which runs the seeds of
-// tests/fuzz/request_corpus/ once (CTest: request_fuzz_replay).
+// tests/fuzz/request_corpus/ once (CTest: request_fuzz_replay), and fails unless every
+// method was answered OK to one of them (CathplanFuzzReplayFinished).
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
@@ -50,6 +51,9 @@ struct Harness {
   std::unique_ptr<grpc::GenericStub> stub;
   const google::protobuf::ServiceDescriptor* service = nullptr;
   std::string dir;
+  /// By method index: an input of the method's request type, from a token allowed it, was
+  /// answered OK (its handler ran to the end). CathplanFuzzReplayFinished checks it.
+  std::vector<bool> answered;
 };
 
 Harness* g_harness = nullptr;
@@ -92,6 +96,7 @@ void Start() {
   h->service = google::protobuf::DescriptorPool::generated_pool()->FindServiceByName(
       cathplan::v1::CatheterPlanner::service_full_name());
   if (!h->service || h->service->method_count() == 0) std::abort();
+  h->answered.assign(h->service->method_count(), false);
   g_harness = h;
 }
 
@@ -154,8 +159,9 @@ extern "C" int LLVMFuzzerInitialize(int*, char***) {
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size < 2) return 0;
-  const Harness& h = *g_harness;
-  const google::protobuf::MethodDescriptor* method = h.service->method(data[0] % h.service->method_count());
+  Harness& h = *g_harness;
+  const int method_index = data[0] % h.service->method_count();
+  const google::protobuf::MethodDescriptor* method = h.service->method(method_index);
   const std::string name = "/" + h.service->full_name() + "/" + method->name();
   size_t at = 2;
   std::string authorization;
@@ -208,6 +214,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   }
   const bool allowed = needed != roles.end() && role >= needed->second && role != cathplan::server::Role::kPublic;
   const grpc::StatusCode code = status.error_code();
+  if (parses && allowed && code == grpc::StatusCode::OK) h.answered[method_index] = true;
   if (parses && allowed &&
       (code == grpc::StatusCode::INTERNAL || code == grpc::StatusCode::UNKNOWN || code == grpc::StatusCode::DATA_LOSS)) {
     std::fprintf(stderr, "request_fuzzer: %s answered %d: %s\n", name.c_str(), static_cast<int>(code),
@@ -215,4 +222,22 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     std::abort();
   }
   return 0;
+}
+
+// The replay's verdict on its seeds (tests/fuzz/replay_main.cc): every method of the
+// service, whatever its kind (unary, server- or bidirectional-streaming), must have been
+// answered OK to at least one input, so that the corpus reaches every handler's body and
+// not only its refusals. 1, naming the methods, when one was not.
+extern "C" int CathplanFuzzReplayFinished() {
+  const Harness& h = *g_harness;
+  int missing = 0;
+  for (int i = 0; i < h.service->method_count(); ++i) {
+    if (h.answered[i]) continue;
+    std::fprintf(stderr, "request_fuzzer: no input of %s (%s) was answered OK: the seeds do not reach its handler\n",
+                 h.service->method(i)->name().c_str(), h.service->method(i)->input_type()->name().c_str());
+    ++missing;
+  }
+  std::fprintf(stderr, "request_fuzzer: %d of %d methods answered OK to a seed\n", h.service->method_count() - missing,
+               h.service->method_count());
+  return missing == 0 ? 0 : 1;
 }
