@@ -11,6 +11,7 @@
 #include "cli/calibrate_cmd.h"
 #include "cli/cli_common.h"
 #include "cli/replay_command.h"
+#include "cli/stabilize_command.h"
 #include "cli/track_command.h"
 #include "kkt/jacobians.h"
 #include "kkt/solve.h"
@@ -319,6 +320,8 @@ int Main(int argc, char** argv) {
 
   ReplayArgs replay_args;
   CLI::App* replay = AddReplayCommand(&app, &replay_args);
+  StabilizeArgs stabilize_args;
+  CLI::App* stabilize = AddStabilizeCommand(&app, &stabilize_args);
   CLI::App* track = AddTrackCommand(&app);
 
   bench::BenchOptions bench_options;
@@ -355,6 +358,7 @@ int Main(int argc, char** argv) {
     if (eq->parsed()) return RunEquilibrium(eq_args, eq);
     if (jac->parsed()) return RunJacobian(jac_args, jac);
     if (replay->parsed()) return RunReplay(replay_args);
+    if (stabilize->parsed()) return RunStabilize(stabilize_args);
     if (bench_cmd->parsed()) return bench::RunBench(bench_options);
     if (track->parsed()) return RunTrackCommand();
     if (const int rc = RunCalibrationCommands(calibration); rc >= 0) return rc;

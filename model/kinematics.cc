@@ -55,7 +55,7 @@ void ForwardKinematics(const Model& model, const VectorXd& theta, Data& data) {
 namespace {
 
 // Calls visit(link, distance s, force F) for every force (gravity at each link's centre,
-// the point forces) and visit_moment(link, mu) for every body-frame magnetic moment
+// the point forces, the flow's drag at each link's centre) and visit_moment(link, mu) for every body-frame magnetic moment
 // mu = C_k S_k u_k: the loads in their links' frames, independent of theta.
 template <typename ForceVisitor, typename MomentVisitor>
 void ForEachBodyLoad(const Model& model, const VectorXd& u, ForceVisitor&& visit,
@@ -67,6 +67,12 @@ void ForEachBodyLoad(const Model& model, const VectorXd& u, ForceVisitor&& visit
     }
   }
   for (const PointForce& f : model.forces) visit(f.link, f.distance, f.force);
+  if (model.flow.active()) {  // the flow's drag: a dead load at every link's midpoint
+    const Vec3 drag = model.flow.DragPerLength();
+    for (int j = 0; j <= n; ++j) {
+      if (model.link_length[j] > 0.0) visit(j, 0.5 * model.link_length[j], Vec3(drag * model.link_length[j]));
+    }
+  }
   for (size_t k = 0; k < model.actuators.size(); ++k) {
     const Actuator& a = model.actuators[k];
     visit_moment(a.link, Vec3(a.moment_map * u.segment<3>(3 * k)));

@@ -55,6 +55,23 @@ struct Friction {
   bool enabled() const { return mu_s > 0.0; }
 };
 
+/// A steady, uniform flow's drag (README § Contact stability): on every link j a dead load
+///   f_j = 1/2 rho C_D (d l_j) v |v|   (N)
+/// at its midpoint, the drag of a cylinder of diameter d held across the flow. A dead load
+/// is conservative (potential -f_j^T p_mid,j), so it enters the energy, its gradient, its
+/// Hessian and the Jacobians like gravity does.
+struct Flow {
+  Vec3 velocity = Vec3::Zero();     // v (m/s), spatial
+  double density = 1060.0;          // rho (kg/m^3): blood
+  double drag_coefficient = 1.2;    // C_D: a circular cylinder across the flow, Re ~ 1e2..1e4
+  double diameter = 0.0;            // d (m)
+  /// The drag per unit length (N/m): 1/2 rho C_D d v |v|.
+  Vec3 DragPerLength() const {
+    return 0.5 * density * drag_coefficient * diameter * velocity.norm() * velocity;
+  }
+  bool active() const { return diameter > 0.0 && !velocity.isZero(0.0); }
+};
+
 enum class ContactMode { kTip, kBody };
 
 struct Model {
@@ -80,6 +97,7 @@ struct Model {
   /// clamped (they cannot move) and are checked to lie on the free side instead.
   std::vector<ContactPoint> contacts;
   Friction friction;
+  Flow flow;  // no drag unless flow.active()
 
   int num_joints() const { return static_cast<int>(stiffness.size()); }
   int num_dofs() const { return 3 * num_joints(); }

@@ -50,6 +50,28 @@ bool OptionalVec3(const Repeated& v, const std::string& field, Vec3* out, std::s
   return true;
 }
 
+// The flow (README § Contact stability): zeros read as blood's defaults.
+bool FlowFromProto(const v1::Flow& p, Flow* flow, std::string* error) {
+  if (!OptionalVec3(p.velocity(), "flow.velocity", &flow->velocity, error)) return false;
+  const struct {
+    double value;
+    const char* name;
+    double fallback;
+    double* out;
+  } scalars[] = {{p.density(), "flow.density", 1060.0, &flow->density},
+                 {p.drag_coefficient(), "flow.drag_coefficient", 1.2, &flow->drag_coefficient},
+                 {p.diameter(), "flow.diameter", 0.0, &flow->diameter}};
+  for (const auto& s : scalars) {
+    if (!CheckFinite(s.value, s.name, error)) return false;
+    if (s.value < 0.0) return Fail(error, std::string(s.name) + " must be >= 0");
+    *s.out = s.value == 0.0 ? s.fallback : s.value;
+  }
+  if (!flow->velocity.isZero(0.0) && flow->diameter <= 0.0) {
+    return Fail(error, "flow.diameter must be > 0 (the catheter's outer diameter, m) when flow.velocity is not zero");
+  }
+  return true;
+}
+
 bool Rotation(const Repeated& v, const std::string& field, Mat3* out, std::string* error) {
   if (!CheckVector(v, 9, field, error)) return false;
   *out = ToMat3RowMajor(v);
@@ -318,6 +340,7 @@ bool ModelFromProto(const v1::Model& proto, Model* model, std::string* error,
 
   if (!OptionalVec3(proto.field(), "field", &m.field, error)) return false;
   if (!OptionalVec3(proto.gravity(), "gravity", &m.gravity, error)) return false;
+  if (proto.has_flow() && !FlowFromProto(proto.flow(), &m.flow, error)) return false;
 
   // Surface.
   if (proto.has_surface()) {

@@ -3,7 +3,7 @@
 # OpenSSL (libcrypto): SHA-256 and CRYPTO_memcmp for the tokens, X.509 checks of the TLS files.
 find_package(OpenSSL REQUIRED)
 add_library(cathplan_server server.cc service.cc design_experiment.cc model_store.cc server_options.cc access.cc access_interceptor.cc
-            tls.cc track_service.cc)
+            tls.cc track_service.cc stabilize_service.cc)
 add_library(cathplan::server ALIAS cathplan_server)
 cathplan_target(cathplan_server)
 target_link_libraries(cathplan_server PUBLIC cathplan::planner cathplan::calibration cathplan::tracking gRPC::grpc++

@@ -60,7 +60,7 @@ const MethodRoles& DefaultMethodRoles() {
     MethodRoles r;
     const std::string planner = "/cathplan.v1.CatheterPlanner/";
     for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track",
-                          "DesignExperiment"}) {
+                          "DesignExperiment", "Stabilize"}) {
       r[planner + m] = Role::kQuery;
     }
     // Read-only: a query client already computes with any model whose id it knows.

@@ -52,7 +52,7 @@ const char* RoleName(Role role);
 using MethodRoles = std::map<std::string, Role>;
 
 /// The server's table: query: Equilibrium, Jacobian, Plan, EquilibriumBatch, Replay, Track,
-/// DesignExperiment, GetModel, health Watch, reflection; admin: those and PutModel, Calibrate; public: health
+/// DesignExperiment, Stabilize, GetModel, health Watch, reflection; admin: those and PutModel, Calibrate; public: health
 /// Check. (Replay, Track and Calibrate are listed before they exist, so that they are
 /// covered when they land.)
 const MethodRoles& DefaultMethodRoles();

@@ -19,6 +19,7 @@
 #include "planner/planner.h"
 #include "planner/replay.h"
 #include "server/design_experiment.h"
+#include "server/stabilize_service.h"
 #include "server/track_service.h"
 #include "solver/proto_conversions.h"
 
@@ -38,7 +39,8 @@ grpc::Status Invalid(const std::string& message) {
 // A string from a request, cut short for a message.
 // The methods whose handlers go through Call::Run (CheckedByHandler).
 constexpr const char* kMethods[] = {"Equilibrium", "Jacobian",  "Plan",   "PutModel",        "GetModel",
-                                    "EquilibriumBatch", "Calibrate", "Replay", "DesignExperiment"};
+                                    "EquilibriumBatch", "Calibrate", "Replay", "DesignExperiment",
+                                    "Stabilize"};
 
 // "/cathplan.v1.CatheterPlanner/Equilibrium" of "Equilibrium".
 std::string FullName(const char* method) {
@@ -698,6 +700,21 @@ grpc::Status CatheterPlannerService::Track(grpc::ServerContext* context,
     hooks.stopped_status = [&](const std::string& what) { return call.StoppedStatus(what); };
     return ServeTrack(options_, hooks, stream, &track_sessions_, &result);
   }, [&](const grpc::Status&) { return result != v1::STATUS_UNSPECIFIED ? v1::Status_Name(result) : std::string(); });
+}
+
+grpc::Status CatheterPlannerService::Stabilize(grpc::ServerContext* context, const v1::StabilizeRequest* request,
+                                               v1::StabilizeResponse* response) {
+  Call call(this, context, "Stabilize", *request);
+  return call.Run([&]() -> grpc::Status {
+    StabilizeCall hooks;
+    hooks.resolve_model = [&](bool has_model, const v1::Model& model, const std::string& id,
+                              std::shared_ptr<const Model>* out) { return call.ResolveModel(has_model, model, id, out); };
+    hooks.seconds_left = [&]() { return call.SecondsLeft(); };
+    hooks.cancel = call.cancel_flag();
+    hooks.stopped = [&]() { return call.Stopped(); };
+    hooks.stopped_status = [&](const std::string& what) { return call.StoppedStatus(what); };
+    return ServeStabilize(options_, hooks, *request, response);
+  }, [&](const grpc::Status& status) { return status.ok() ? v1::Status_Name(response->status()) : std::string(); });
 }
 
 }  // namespace cathplan::server

@@ -59,6 +59,10 @@ class CatheterPlannerService final : public v1::CatheterPlanner::Service {
   grpc::Status Replay(grpc::ServerContext* context, const v1::ReplayRequest* request,
                       v1::Plan* response) override;
 
+  /// Contact stability (stabilize_service.h), as `cathplan stabilize`.
+  grpc::Status Stabilize(grpc::ServerContext* context, const v1::StabilizeRequest* request,
+                         v1::StabilizeResponse* response) override;
+
   /// The closed loop served (track_service.h): one session a stream.
   grpc::Status Track(grpc::ServerContext* context,
                      grpc::ServerReaderWriter<v1::TrackReply, v1::TrackRequest>* stream) override;

@@ -239,6 +239,13 @@ grpc::Status Client::Replay(const ModelRef& model, const v1::Plan& plan, v1::Pla
   return Replay(request, out, options);
 }
 
+grpc::Status Client::Stabilize(const v1::StabilizeRequest& request, v1::StabilizeResponse* out,
+                               const CallOptions& options) {
+  grpc::ClientContext context;
+  Configure(&context, options);
+  return stub_->Stabilize(&context, request, out);
+}
+
 grpc::Status Client::EquilibriumAfter(const ModelRef& model, const std::vector<double>& currents,
                                       const v1::Equilibrium& previous, v1::Equilibrium* out,
                                       const CallOptions& options) {

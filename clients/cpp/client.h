@@ -156,6 +156,10 @@ class Client {
   grpc::Status Replay(const v1::ReplayRequest& request, v1::Plan* out, const CallOptions& options = {});
   grpc::Status Replay(const ModelRef& model, const v1::Plan& plan, v1::Plan* out,
                       const CallOptions& options = {});
+  /// Stabilize: the currents that hold the tip where it is with the smallest contact ratio
+  /// (README § Contact stability); the query role.
+  grpc::Status Stabilize(const v1::StabilizeRequest& request, v1::StabilizeResponse* out,
+                         const CallOptions& options = {});
   /// One equilibrium continuing the contact state of `previous` (an earlier answer).
   grpc::Status EquilibriumAfter(const ModelRef& model, const std::vector<double>& currents,
                                 const v1::Equilibrium& previous, v1::Equilibrium* out,

@@ -53,6 +53,12 @@ def main():
                                                         candidates=6, seed=2),
                              pb.DesignExperimentRequest(model=small_model, fit=["stiffness", "moment"], count=2,
                                                         candidates=4, max_current=0.1)],
+        "Stabilize": [pb.StabilizeRequest(model_id="paper-catheter", currents=PRESSED, max_iterations=3),
+                      pb.StabilizeRequest(model_id="paper-catheter", currents=PRESSED, max_current=0.2,
+                                          flow_direction=[1, 0, 0], flow_diameter=0.003, max_flow_speed=0.5,
+                                          previous=pb.Equilibrium(theta=[0.0] * 27)),
+                      pb.StabilizeRequest(model=small_model, currents=[0.1, 0], flow_direction=[0, 0],
+                                          max_current=-1, solver=99)],
         # A stream of messages: open a session, then measurements (one a control step).
         "Track": [[pb.TrackRequest(open=pb.TrackOpen(plan=pb.PlanRequest(model_id="paper-catheter", via_points=via,
                                                                         max_steps=40), delay=1, gain=0.5)),

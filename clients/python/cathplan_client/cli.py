@@ -389,6 +389,37 @@ def run_design(client, args):
     return EXIT_OK
 
 
+def run_stabilize(client, args):
+    model = read_model(args.model)
+    currents = numbers(args.currents, "--currents") if args.currents is not None else []
+    previous = None
+    if args.previous:
+        try:
+            with open(args.previous) as f:
+                previous = json_format.Parse(f.read(), pb.Equilibrium())
+        except OSError:
+            raise BadInput("cannot read file '%s'" % args.previous)
+        except json_format.ParseError as e:
+            raise BadInput("--previous %s: not an Equilibrium JSON document (%s)" % (args.previous, e))
+    direction = numbers(args.flow_direction, "--flow-direction") if args.flow_direction is not None else []
+    if direction and len(direction) != 3:
+        raise BadInput("--flow-direction must have 3 numbers (x,y,z)")
+    if not (args.max_current >= 0 and math.isfinite(args.max_current)):
+        raise BadInput("--max-current must be >= 0")
+    r = client.stabilize(model, currents=currents, previous=previous, max_current=args.max_current,
+                         flow_direction=direction, flow_diameter=args.flow_diameter,
+                         max_flow_speed=args.max_flow_speed, max_iterations=args.max_iterations,
+                         solver=SOLVERS[args.solver])
+    text = to_json(r)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text)
+    else:
+        sys.stdout.write(text)
+    print("cathplan_client stabilize: %s" % r.message, file=sys.stderr)
+    return print_status(r.status, r.message)
+
+
 def parser():
     p = argparse.ArgumentParser(prog="python3 -m cathplan_client",
                                 description="cathplan's command line, answered by a cathplan server")
@@ -475,6 +506,17 @@ def parser():
     tr.add_argument("--seed", type=int, default=1, help="the noise's seed")
     tr.add_argument("--max-current", type=float, default=0.0, help="bound on every coil's current (A); 0: none")
     tr.add_argument("--out", help="write the TrackRun JSON here instead of standard output")
+    st = sub.add_parser("stabilize", help="currents that hold the tip with the smallest contact ratio |f_t|/f_n")
+    st.add_argument("model")
+    st.add_argument("--currents", help="start currents (A), comma-separated, 3 per actuator")
+    st.add_argument("--previous", help="an Equilibrium JSON answer whose contact state this continues")
+    st.add_argument("--max-current", type=float, default=0.0, help="|u_i| <= this (A); 0: unbounded")
+    st.add_argument("--max-iterations", type=int, default=30)
+    st.add_argument("--solver", default="default", choices=sorted(SOLVERS))
+    st.add_argument("--flow-direction", help="x,y,z: also the largest flow speed along it the contact survives")
+    st.add_argument("--flow-diameter", type=float, default=0.0, help="the drag's diameter (m); 0: the model's")
+    st.add_argument("--max-flow-speed", type=float, default=5.0, help="the flow search's ceiling (m/s)")
+    st.add_argument("--out", help="write the StabilizeResponse JSON here instead of standard output")
     put = sub.add_parser("put-model", help="store a model on the server; prints its model_id")
     put.add_argument("model")
     get = sub.add_parser("get-model", help="print a model the server holds")
@@ -514,6 +556,10 @@ def main(argv=None):
                 if args.seed < 0:
                     raise BadInput("--seed must be >= 0")
                 return run_design(client, args)
+            if args.command == "stabilize":
+                if args.max_iterations < 0:
+                    raise BadInput("--max-iterations must be >= 0")
+                return run_stabilize(client, args)
             if args.command == "put-model":
                 model = read_model(args.model)
                 if isinstance(model, str):

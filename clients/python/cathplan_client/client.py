@@ -197,6 +197,20 @@ class Client:
         _set_model(request, model)
         return self.stub.Replay(request, timeout=self._timeout(timeout), metadata=self.metadata)
 
+    def stabilize(self, model, currents=(), previous=None, max_current=0.0, flow_direction=(), flow_diameter=0.0,
+                  max_flow_speed=0.0, max_iterations=0, solver=pb.SOLVER_UNSPECIFIED, timeout=None):
+        """Stabilize (README § Contact stability): the currents that hold the tip where it is
+        with the smallest contact ratio |f_t|/f_n; `previous` an Equilibrium whose contact
+        state continues; with flow_direction also the survivable flow. Returns the
+        StabilizeResponse."""
+        request = pb.StabilizeRequest(currents=list(currents), max_current=max_current,
+                                      flow_direction=list(flow_direction), flow_diameter=flow_diameter,
+                                      max_flow_speed=max_flow_speed, max_iterations=max_iterations, solver=solver)
+        if previous is not None:
+            request.previous.CopyFrom(previous)
+        _set_model(request, model)
+        return self.stub.Stabilize(request, timeout=self._timeout(timeout), metadata=self.metadata)
+
     def health(self, service="", timeout=None):
         """grpc.health.v1 status name of `service` ("" for the whole server): "SERVING", ..."""
         stub = health_pb2_grpc.HealthStub(self.channel)
