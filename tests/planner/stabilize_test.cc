@@ -174,7 +174,7 @@ TEST(FlowDrag, EnergyGradientHessianAgainstClosedFormAndDifferences) {
 // re-solved equilibria; the flow changes them (the test tells flow from no flow).
 TEST(FlowDrag, JacobiansAgainstResolvedEquilibria) {
   const VectorXd paper_u = (VectorXd(6) << 0, 0.8, -0.9, 0, 0.5, -0.6).finished();
-  for (const FlowCase& c : FlowCases(0.3)) {
+  for (const FlowCase& c : FlowCases(0.05)) {
     const Model& m = c.model;
     const VectorXd u = c.name == "paper" ? paper_u : VectorXd(VectorXd::Constant(m.num_currents(), 0.01));
     EquilibriumOptions opts;
@@ -265,9 +265,10 @@ std::vector<StabilizeCase> StabilizeCases() {
     // The first step in contact, then a quarter of the way to the one 3 steps on: loaded.
     size_t k = 0;
     while (k + 3 < plan.steps.size() && !plan.steps[k].in_contact) ++k;
+    k = std::min(k + 6, plan.steps.size() - 4);  // pressed a little harder than at first touch
     StabilizeCase c{"paper-catheter", frictionless, plan.steps[k].currents, {}, Vec3(1, 0, 0)};
     c.model.friction = Friction{0.3, 0.2};
-    c.u0 = c.u_made + 0.1 * (plan.steps[k + 3].currents - c.u_made);
+    c.u0 = c.u_made + 0.02 * (plan.steps[k + 3].currents - c.u_made);
     cases.push_back(c);
   }
   {
@@ -317,6 +318,7 @@ TEST(Stabilize, LowersTheRatioWithTheTipHeld) {
     seq.set_state(SequenceSolver::StateFromResult(made));
     const EquilibriumResult at_u0 = seq.Step(c.u0);
     ASSERT_TRUE(at_u0.is_success());
+    EXPECT_TRUE(at_u0.contacts[0].sticking) << c.name << ": the case should stick at u0";
     EXPECT_NEAR(at_u0.contacts[0].tangential.norm() / at_u0.contacts[0].force, r.start_ratio, 1e-9) << c.name;
     const EquilibriumResult at_star = seq.Step(r.currents);
     ASSERT_TRUE(at_star.is_success());
@@ -339,15 +341,22 @@ TEST(Stabilize, KeepsTheCurrentLimits) {
     const EquilibriumResult made = Made(c);
     ASSERT_TRUE(made.is_success());
     StabilizeOptions o;
-    // A limit that binds: just above the largest start current.
-    o.max_current = 1.02 * c.u0.cwiseAbs().maxCoeff();
+    const StabilizeResult free = Stabilize(c.model, c.u0, &made, o);
+    // A limit that binds: half way between the largest start current and the largest
+    // current of the unbounded answer (when that is larger; else the start's).
+    const double start_max = c.u0.cwiseAbs().maxCoeff(), free_max = free.currents.cwiseAbs().maxCoeff();
+    o.max_current = std::max(start_max, 0.5 * (start_max + free_max));
+    const bool binds = free_max > o.max_current;
     const StabilizeResult r = Stabilize(c.model, c.u0, &made, o);
     ASSERT_NE(r.status, Status::kInvalidRequest) << r.message;
     EXPECT_LE(r.currents.cwiseAbs().maxCoeff(), o.max_current * (1 + 1e-12)) << c.name;
     EXPECT_LE(r.ratio, r.start_ratio) << c.name;
     EXPECT_LT(r.tip_displacement, kHoldBound) << c.name;
-    std::printf("[stabilize %s, |u| <= %.3f A] ratio %.4f -> %.3g\n", c.name.c_str(), o.max_current, r.start_ratio,
-                r.ratio);
+    std::printf("[stabilize %s, |u| <= %.4f A%s] ratio %.4f -> %.3g (unbounded: %.3g)\n", c.name.c_str(), o.max_current,
+                binds ? ", binding" : "", r.start_ratio, r.ratio, free.ratio);
+    if (binds) {
+      EXPECT_GT((r.currents - free.currents).norm(), 0.0) << c.name;  // another answer
+    }
     // Start currents beyond the limit are bad input.
     o.max_current = 0.5 * c.u0.cwiseAbs().maxCoeff();
     EXPECT_EQ(Stabilize(c.model, c.u0, &made, o).status, Status::kInvalidRequest);
