@@ -33,7 +33,7 @@ if(CATHPLAN_BUILD_TESTS)
   include(GoogleTest)
   set(_tests ${PROJECT_SOURCE_DIR}/tests/server)
   foreach(name server_e2e server_bad_requests server_concurrency server_security server_calibrate server_replay
-               server_design server_track)
+               server_design server_track server_stabilize)
     add_executable(${name}_tests ${_tests}/${name}.cc)
     cathplan_target(${name}_tests)
     target_link_libraries(${name}_tests PRIVATE cathplan::server cathplan::client cathplan_grpc_health

@@ -38,7 +38,19 @@ grpc::Status ServeStabilize(const ServerOptions& options, const StabilizeCall& c
   }
   VectorXd u0;
   StabilizeOptions o;
-  if (bad.empty() && !StabilizeInputFromProto(*model, request, &u0, &o, &why)) bad.push_back(why);
+  if (!StabilizeInputFromProto(*model, request, &u0, &o, &why)) {
+    // The library's findings, less those about a field named above already.
+    for (size_t at = 0; at != std::string::npos;) {
+      const size_t end = why.find("; ", at);
+      const std::string one = why.substr(at, end == std::string::npos ? std::string::npos : end - at);
+      const std::string field = one.substr(0, one.find(' '));
+      const bool named = std::any_of(bad.begin(), bad.end(), [&](const std::string& b) {
+        return b.compare(0, field.size() + 1, field + " ") == 0;
+      });
+      if (!named) bad.push_back(one);
+      at = end == std::string::npos ? end : end + 2;
+    }
+  }
   if (!bad.empty()) {
     std::string all = bad[0];
     for (size_t i = 1; i < bad.size(); ++i) all += "; " + bad[i];

@@ -246,6 +246,22 @@ run equilibrium "$TMP/friction.json" --currents 0.05,-0.048,0,0.05,-0.05,0.02 --
 expect_ok "--previous continues the contact state: friction acts" "
 assert d['frictional'] and d['contacts'][0]['ratio'] > 0"
 
+# --- Contact stability: stabilize (README § Contact stability) -----------------------------
+run stabilize "$TMP/friction.json" --currents=0.05,-0.0495,0,0.05,-0.05,0.02 --previous "$TMP/eq.json" \
+    --max-current 0.3 --flow-direction=1,0,0 --flow-diameter 0.003
+expect_ok "stabilize lowers the held ratio, the tip stays; the survivable flow" "
+assert d['status'] == 'STATUS_OK', d['message']
+assert d['start_ratio'] > 0 and d['ratio'] < 0.1 * d['start_ratio'], (d['start_ratio'], d['ratio'])
+assert d['tip_displacement'] < 1e-4 and d['sticking']
+assert max(abs(u) for u in d['currents']) <= 0.3
+assert d['flow']['start_speed'] > 0 and d['flow']['start_limit'] in ('slip', 'lift-off'), d['flow']"
+run stabilize "$TMP/friction.json" --currents=0.05,-0.05 --flow-direction=0,0,0
+expect_bad_input "stabilize with bad flags" "--currents"
+run stabilize "$TMP/friction.json" --currents=0.05,-0.05,0,0.05,-0.05,0.02 --flow-direction=1,0,0
+expect_bad_input "stabilize: a flow needs a diameter" "--flow-diameter"
+run stabilize "$TMP/friction.json" --currents=0.05,-0.05,0,0.05,-0.05,0.02 --max-current 0.01
+expect_bad_input "stabilize: start currents beyond the limit" "max_current"
+
 echo '{"theta": [1, 2]}' >"$TMP/bad_eq.json"
 run equilibrium "$TMP/friction.json" --previous "$TMP/bad_eq.json"
 expect_bad_input "--previous with the wrong theta" "--previous" "previous.theta"
