@@ -247,7 +247,7 @@ expect_ok "--previous continues the contact state: friction acts" "
 assert d['frictional'] and d['contacts'][0]['ratio'] > 0"
 
 # --- Contact stability: stabilize (README § Contact stability) -----------------------------
-run stabilize "$TMP/friction.json" --currents=0.05,-0.0495,0,0.05,-0.05,0.02 --previous "$TMP/eq.json" \
+run stabilize "$TMP/friction.json" --currents=0.05,-0.048,0,0.05,-0.05,0.02 --previous "$TMP/eq.json" \
     --max-current 0.3 --flow-direction=1,0,0 --flow-diameter 0.003
 expect_ok "stabilize lowers the held ratio, the tip stays; the survivable flow" "
 assert d['status'] == 'STATUS_OK', d['message']
