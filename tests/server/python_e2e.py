@@ -202,6 +202,44 @@ class PythonEndToEnd(unittest.TestCase):
             self.assertEqual(b.returncode, 2, b.stderr)
             self.assertIn(words, b.stderr)
 
+    def test_stabilize_answers_as_cathplan(self):
+        import tempfile
+        from google.protobuf import json_format
+        with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:
+            model = json.load(f)
+        model["surface"]["friction"] = {"static": 0.3, "kinetic": 0.2}
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "friction.json")
+            with open(path, "w") as f:
+                json.dump(model, f)
+            made = self.cli("equilibrium", path, "--currents=" + ",".join(map(str, PRESSED)))
+            self.assertEqual(made.returncode, 0, made.stderr)
+            eq = os.path.join(tmp, "eq.json")
+            with open(eq, "w") as f:
+                f.write(made.stdout)
+            args = ["stabilize", path, "--currents=0.05,-0.048,0,0.05,-0.05,0.02", "--previous", eq,
+                    "--flow-direction=1,0,0", "--flow-diameter", "0.003", "--max-current", "0.3"]
+            expected, got = self.cli(*args), self.py_cli(*args)
+            self.assertEqual(expected.returncode, 0, expected.stderr)
+            self.assertEqual(got.returncode, 0, got.stderr)
+            e, g = json.loads(expected.stdout), json.loads(got.stdout)
+            for d in (e, g):
+                d.pop("solve_seconds")
+                d.pop("message")
+                d["equilibrium"].pop("solve_seconds")
+            self.assertEqual(e, g)
+            self.assertLess(g["ratio"], 0.1 * g["start_ratio"])
+            self.assertLess(g["tip_displacement"], 1e-4)
+            self.assertGreater(g["flow"]["start_speed"], 0.0)
+            r = self.client.stabilize(json_format.Parse(json.dumps(model), pb.Model()),
+                                      currents=[0.05, -0.048, 0, 0.05, -0.05, 0.02], max_current=0.3,
+                                      previous=json_format.Parse(made.stdout, pb.Equilibrium()))
+            self.assertEqual(r.status, pb.STATUS_OK, r.message)
+            self.assertEqual(list(r.currents), g["currents"])
+            bad = self.py_cli("stabilize", path, "--currents=0.05,-0.05", "--flow-direction=1,0")
+            self.assertEqual(bad.returncode, 2, bad.stderr)
+            self.assertIn("--flow-direction", bad.stderr)
+
     def test_every_rpc(self):
         c = self.client
         with open(os.path.join(SOURCE, "models", "paper-catheter.json")) as f:
