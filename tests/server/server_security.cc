@@ -211,7 +211,7 @@ TEST(MethodTable, HasEveryMethodOfTheServiceAndTheOnesToCome) {
   }
   const std::string p = "/cathplan.v1.CatheterPlanner/";
   for (const char* m : {"Equilibrium", "Jacobian", "Plan", "EquilibriumBatch", "Replay", "Track", "GetModel",
-                        "DesignExperiment"}) {
+                        "DesignExperiment", "Stabilize"}) {
     EXPECT_EQ(roles.at(p + m), Role::kQuery) << m;
   }
   EXPECT_EQ(roles.at(p + "PutModel"), Role::kAdmin);
@@ -431,6 +431,10 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
   design_request.add_fit("stiffness");
   design_request.set_count(2);
   v1::DesignExperimentResponse designed;
+  v1::StabilizeRequest stabilize_request;
+  stabilize_request.set_model_id("paper-catheter");
+  for (double u : PressedCurrents()) stabilize_request.add_currents(u);
+  v1::StabilizeResponse stabilized;
   const grpc::Status statuses[] = {
       Equilibrium(*admin),
       admin->Jacobian(client::ModelRef::Id("paper-catheter"), PressedCurrents(), &jacobians, kCall),
@@ -442,8 +446,9 @@ TEST(Security, AMethodNotInTheTableIsRefusedByDefault) {
       admin->Replay(client::ModelRef::Id("paper-catheter"), plan, &replayed, kCall),
       admin->DesignExperiment(design_request, &designed, kCall),
       track.Open(*admin, track_open, &track_started, kCall),
+      admin->Stabilize(stabilize_request, &stabilized, kCall),
   };
-  ASSERT_EQ(service->method_count(), 10) << "a new RPC: add its call here";
+  ASSERT_EQ(service->method_count(), 11) << "a new RPC: add its call here";
   for (const grpc::Status& s : statuses) {
     EXPECT_EQ(s.error_code(), grpc::StatusCode::PERMISSION_DENIED) << s.error_message();
     EXPECT_NE(s.error_message().find("is not in this server's method table"), std::string::npos) << s.error_message();
