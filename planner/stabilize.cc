@@ -133,6 +133,21 @@ HeldTip HoldTip(const Model& model, const SequenceState& hold, const VectorXd& u
   return out;
 }
 
+bool HeldRatioJacobian(const Model& model, const SequenceState& hold, const VectorXd& u, const HeldTip& at,
+                       Vec3* rho, MatrixXd* Jr, std::string* why) {
+  FrictionJacobians J;
+  if (!ComputeFrictionJacobians(HeldModel(model), u, at.eq, hold, &J, why)) return false;
+  const auto tip = std::find(J.frictional.begin(), J.frictional.end(), 0);
+  if (tip == J.frictional.end()) {
+    *why = "the tip is not held";
+    return false;
+  }
+  const int c = static_cast<int>(tip - J.frictional.begin());
+  *rho = at.tangential / at.force;
+  *Jr = (J.dtangential_du.middleRows(3 * c, 3) - *rho * J.dlambda_du.transpose()) / at.force;
+  return true;
+}
+
 Model WithFlow(const Model& model, const Vec3& direction, double speed, double diameter) {
   Model m = model;
   m.flow.velocity = speed * direction;
@@ -256,7 +271,6 @@ StabilizeResult Stabilize(const Model& model, const VectorXd& u0, const Equilibr
   if (!at.ok) return finish(Status::kNotConverged, "the tip held at the start currents: " + at.why);
   res.start_ratio = at.ratio();
   res.start_force = at.force;
-  const Model held_model = HeldModel(model);
 
   // Levenberg-Marquardt on rho = f_t / f_n with the current limits as a box.
   VectorXd u = u0;
@@ -266,15 +280,11 @@ StabilizeResult Stabilize(const Model& model, const VectorXd& u0, const Equilibr
   auto cancelled = [&] { return options.cancel && options.cancel->load(); };
   for (int it = 0; it < options.max_iterations && at.ratio() > options.ratio_tolerance; ++it) {
     if (cancelled()) return finish(Status::kNotConverged, "cancelled after " + std::to_string(it) + " iterations");
-    FrictionJacobians J;
-    if (!ComputeFrictionJacobians(held_model, u, at.eq, hold, &J, &why)) {
-      return finish(Status::kNotConverged, "the held tip's Jacobians: " + why);
+    Vec3 rho;
+    MatrixXd Jr;
+    if (!HeldRatioJacobian(model, hold, u, at, &rho, &Jr, &why)) {
+      return finish(Status::kNotConverged, "the held tip's Jacobians at iteration " + std::to_string(it) + ": " + why);
     }
-    const auto tip = std::find(J.frictional.begin(), J.frictional.end(), 0);
-    if (tip == J.frictional.end()) return finish(Status::kNotConverged, "the tip is not held at iteration " + std::to_string(it));
-    const int c = static_cast<int>(tip - J.frictional.begin());
-    const Vec3 rho = at.tangential / at.force;
-    const MatrixXd Jr = (J.dtangential_du.middleRows(3 * c, 3) - rho * J.dlambda_du.transpose()) / at.force;
     const MatrixXd JtJ = Jr.transpose() * Jr;
     const VectorXd g = Jr.transpose() * rho;
     if (mu < 0.0) mu = 1e-6 * std::max(JtJ.trace() / M, std::numeric_limits<double>::min());

@@ -108,6 +108,11 @@ StabilizeResult Stabilize(const Model& model, const VectorXd& u0, const Equilibr
 HeldTip HoldTip(const Model& model, const SequenceState& hold, const VectorXd& u,
                 const SequenceOptions& options);
 
+/// rho = f_t / f_n of the held tip `at` (HoldTip at u) and its Jacobian d rho / du (3 x 3m),
+/// from the frictional step's Jacobians. False with *why when they do not exist.
+bool HeldRatioJacobian(const Model& model, const SequenceState& hold, const VectorXd& u, const HeldTip& at,
+                       Vec3* rho, MatrixXd* J, std::string* why);
+
 /// The model with the flow v = speed d (d unit; diameter 0 keeps the model's).
 Model WithFlow(const Model& model, const Vec3& direction, double speed, double diameter);
 

@@ -336,6 +336,36 @@ TEST(Stabilize, LowersTheRatioWithTheTipHeld) {
   }
 }
 
+// The first-order model of every Gauss-Newton step: d(f_t / f_n)/du of the held tip against
+// central differences of held re-solves, at the start and half way to the answer.
+TEST(Stabilize, RatioJacobianAgainstResolvedDifferences) {
+  for (const StabilizeCase& c : StabilizeCases()) {
+    const EquilibriumResult made = Made(c);
+    ASSERT_TRUE(made.is_success());
+    SequenceSolver seq(c.model);
+    seq.set_state(SequenceSolver::StateFromResult(made));
+    ASSERT_TRUE(seq.Step(c.u0).is_success());
+    const SequenceState hold = seq.state();
+    const StabilizeResult r = Stabilize(c.model, c.u0, &made, {});
+    for (const VectorXd& u : {c.u0, VectorXd(0.5 * (c.u0 + r.currents))}) {
+      const HeldTip at = HoldTip(c.model, hold, u, {});
+      ASSERT_TRUE(at.ok) << at.why;
+      Vec3 rho;
+      MatrixXd J;
+      std::string why;
+      ASSERT_TRUE(HeldRatioJacobian(c.model, hold, u, at, &rho, &J, &why)) << why;
+      auto ratio = [&](const VectorXd& v) {
+        const HeldTip h = HoldTip(c.model, hold, v, {});
+        EXPECT_TRUE(h.ok) << h.why;
+        return VectorXd(h.tangential / h.force);
+      };
+      EXPECT_LT((rho - ratio(u)).norm(), 1e-12 * (1 + rho.norm())) << c.name;
+      const MatrixXd fd = CentralDifference(ratio, u, kStep);
+      EXPECT_LT(RelativeError(J, fd), kTolerance) << c.name;
+    }
+  }
+}
+
 TEST(Stabilize, KeepsTheCurrentLimits) {
   for (const StabilizeCase& c : StabilizeCases()) {
     const EquilibriumResult made = Made(c);
