@@ -52,8 +52,8 @@ const char* RoleName(Role role);
 using MethodRoles = std::map<std::string, Role>;
 
 /// The server's table: query: Equilibrium, Jacobian, Plan, EquilibriumBatch, Replay, Track,
-/// DesignExperiment, GetModel, health Watch, reflection; admin: those and PutModel, Calibrate; public: health
-/// Check.
+/// DesignExperiment, Stabilize, GetModel, health Watch, reflection; admin: those and PutModel, Calibrate;
+/// public: health Check.
 const MethodRoles& DefaultMethodRoles();
 
 using Digest = std::array<unsigned char, 32>;  // SHA-256
