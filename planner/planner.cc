@@ -10,6 +10,7 @@
 #include <Eigen/Eigenvalues>
 
 #include "kkt/sequence.h"
+#include "planner/friction_update.h"
 #include "solver/backends.h"
 
 namespace cathplan {
@@ -575,8 +576,14 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   Jacobians J;
   VectorXd du;
   // The Jacobians at eq, and the metric of eq. (12) there.
+  // [friction] On a frictional surface with the tip touching, the next step's stuck and
+  // dead-load Jacobians (planner/friction_update.h); J gets the dead-load ones.
+  FrictionUpdate friction;
+  bool frictional = false;
   auto jacobians = [&](std::string* fail) {
-    const bool ok = ComputeJacobians(model, u, eq, data, kkt, &J, fail);
+    frictional = FrictionUpdate::Applies(model, eq);
+    const bool ok = frictional ? friction.Prepare(model, u, eq, &J, fail)
+                               : ComputeJacobians(model, u, eq, data, kkt, &J, fail);
     if (ok) PrepareUpdate(J, options.gamma, &uw);
     return ok;
   };
@@ -785,22 +792,31 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       // fold, a snap), or one that takes the force out of the bounds it was within: retry
       // with shorter steps.
       bool followed = false;
+      FrictionRows fr;  // [friction] the task rows of the stick/slip step (attempt k)
       for (int k = 0; k < 5 && !followed; ++k, dy *= 0.5) {
         const auto tu = Clock::now();
         // Under current limits a shorter step may still be possible.
         bool ok = false;
         Eigen::Vector2d dy_try = dy;
         for (int h = 0; h < 6; ++h) {
-          ok = SolveUpdate(A, J, dy_try, u, options, UpdateTerms{}, uw, &du12, &fail);
+          if (frictional) fr = friction.Rows(dy_try, k);
+          if (frictional && fr.wedged) {
+            fail = "the contact wedges: pushing the tip along the path presses it into the surface faster than "
+                   "it loads the friction cone, so the stuck tip cannot be made to slide";
+            break;
+          }
+          const MatrixXd& task = frictional ? fr.task : A;
+          const Eigen::Vector2d& dy_rows = frictional ? fr.rhs : dy_try;
+          ok = SolveUpdate(task, J, dy_rows, u, options, UpdateTerms{}, uw, &du12, &fail);
           if (ok) {
             const UpdateTerms terms = force_terms(dy_try.norm(), du12);
             if (std::isfinite(terms.dlambda_min) || std::isfinite(terms.dlambda_max)) {
-              ok = SolveUpdate(A, J, dy_try, u, options, terms, uw, &du, &fail);
+              ok = SolveUpdate(task, J, dy_rows, u, options, terms, uw, &du, &fail);
               if (!ok) {
                 // The force's rows cannot be met beside the task (the force is tied to the
                 // tip's motion here, or the limits leave too few coils): eq. (12) alone;
                 // the re-solve is still checked against the force's bounds.
-                ok = SolveUpdate(A, J, dy_try, u, options, UpdateTerms{}, uw, &du, &fail);
+                ok = SolveUpdate(task, J, dy_rows, u, options, UpdateTerms{}, uw, &du, &fail);
                 ++plan.force_rows_dropped;
               }
             } else {
@@ -813,7 +829,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
         if (ok) {
           const int ref = revisit(eq.surface_coords);
           if (ref >= 0) {
-            RelaxCurrents(A, J, u, plan.steps[ref].currents, options,
+            RelaxCurrents(frictional ? fr.task : A, J, u, plan.steps[ref].currents, options,
                           options.relaxation * dy_try.norm() / catheter_length, uw, &du);
           }
           internal = InternalMotion(uw, du);
@@ -826,12 +842,14 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
         const double predicted_force = eq.contact_force + J.dlambda_du.dot(du);
         note_force_error(next.in_contact ? std::abs(next.contact_force - predicted_force)
                                          : std::max(predicted_force, std::abs(J.dlambda_du.dot(du))));
-        const Eigen::Vector2d predicted = eq.surface_coords + A * du;
-        const double dy_asked = (A * du).norm();
+        const Eigen::Vector2d motion = frictional ? fr.motion : Eigen::Vector2d(A * du);  // [friction]
+        const Eigen::Vector2d predicted = eq.surface_coords + motion;
+        const double dy_asked = motion.norm();
         const bool within_before = eq.contact_force >= keep_lo && eq.contact_force <= keep_hi;
         const bool within_after = next.contact_force >= keep_lo && next.contact_force <= keep_hi;
         followed = next.in_contact && (next.surface_coords - predicted).norm() <= 0.5 * dy_asked + 1e-6 &&
                    (!within_before || within_after);
+        if (frictional) followed = friction.Follows(eq, next, fr) && (!within_before || within_after);  // [friction]
       }
       // A saddle next to the last equilibrium (what a warm-started Ipopt finds past a fold)
       // is the branch ending, as a snap to another branch is.
@@ -848,7 +866,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                           (keep_lo > 0.0 || std::isfinite(keep_hi) ? ", or the force leaves its bounds" : "") +
                           (saddle ? "; the nearest equilibrium is a saddle)" : ")"));
       }
-      const Eigen::Vector2d desired = eq.surface_coords + A * du;
+      const Eigen::Vector2d desired = eq.surface_coords + (frictional ? fr.motion : Eigen::Vector2d(A * du));
       u += du;
       eq = next;
         if (!record(i, internal, desired)) return finish(Status::kNotConverged, "the plan was cancelled");
