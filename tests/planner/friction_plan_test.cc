@@ -1,41 +1,189 @@
-// Plans on friction (issue 11 item 4, planner/friction_update.h): the planner loads the
-// contact to the cone and slides the tip along the path; its plans replay with the same
-// stick/slip sequence; with mu = 0 the plan is today's frictionless one exactly.
-#include <cstdlib>
+// Plans on friction (issue 11 item 4, planner/friction_update.h): the first-order model of
+// a stick/slip step against re-solved sequence steps, plans that load the contact and slide
+// the tip along the path and replay with the same stick/slip sequence, and mu = 0 exactly
+// today's frictionless plan.
+#include <cstdio>
 
+#include <Eigen/Eigenvalues>
 #include <gtest/gtest.h>
 
+#include "kkt/sequence.h"
 #include "planner/friction_update.h"
 #include "planner/planner.h"
 #include "planner/replay.h"
 #include "tests/fixtures.h"
+#include "tests/planner/setups/setups.h"
 
 namespace cathplan {
 namespace {
 
 using testing::PaperCatheter;
 
-class FrictionPlanPaperTest : public ::testing::TestWithParam<const char*> {};
-
-TEST_P(FrictionPlanPaperTest, CompletesAndReplays) {
-  Model model = PaperCatheter();
-  const char* mus = std::getenv("MU_S"); const char* muk = std::getenv("MU_K");
-  model.friction = Friction{mus ? std::atof(mus) : 0.3, muk ? std::atof(muk) : 0.2};
-  const auto via = Trajectory(GetParam(), DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
-  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
-  int slid = 0, stuck = 0;
-  for (size_t s = 1; s < plan.steps.size(); ++s) {
-    const ContactState& c = plan.steps[s].contacts[0];
-    if (!plan.steps[s - 1].contacts[0].in_contact || !c.in_contact) continue;
-    (c.sticking ? stuck : slid) += 1;
+// Every step of `plan` replayed on its model: the same tips (1e-6 m) and the same
+// stick/slip sequence; returns the number of sliding steps of the tip.
+int ExpectReplays(const Model& model, const PlanResult& plan) {
+  const PlanResult replay = ReplayPlan(model, plan.steps, SequenceOptions());
+  EXPECT_TRUE(replay.is_success()) << replay.message;
+  EXPECT_EQ(replay.steps.size(), plan.steps.size());
+  int slid = 0;
+  for (size_t s = 0; s < std::min(replay.steps.size(), plan.steps.size()); ++s) {
+    EXPECT_LE((replay.steps[s].tip - plan.steps[s].tip).norm(), 1e-6) << "step " << s;
+    for (size_t k = 0; k < plan.steps[s].contacts.size(); ++k) {
+      const ContactState &a = plan.steps[s].contacts[k], &b = replay.steps[s].contacts[k];
+      EXPECT_EQ(a.in_contact, b.in_contact) << "step " << s;
+      EXPECT_EQ(a.sticking, b.sticking) << "step " << s;
+    }
+    const ContactState& tip = plan.steps[s].contacts[0];
+    if (s > 0 && tip.in_contact && plan.steps[s - 1].contacts[0].in_contact && !tip.sticking) {
+      ++slid;
+      // Coulomb: a sliding tip's friction is mu_k f_n.
+      EXPECT_NEAR(tip.tangential.norm(), model.friction.mu_k * tip.force, 1e-6 * tip.force) << "step " << s;
+    }
   }
-  std::printf("%s: %s steps %zu rms %.3g mm max %.3g mm slid %d stuck %d\n", GetParam(), plan.message.c_str(),
-              plan.steps.size(), 1e3 * plan.rms_error, 1e3 * plan.max_error, slid, stuck);
-  ASSERT_TRUE(plan.is_success()) << plan.message;
-  EXPECT_LT(plan.rms_error, 5e-4);
+  return slid;
 }
 
-INSTANTIATE_TEST_SUITE_P(Paper, FrictionPlanPaperTest, ::testing::Values("circle", "rectangle", "rhomboid"));
+// The paper's paths on the bundled catheter, planned on friction.
+struct PaperCase {
+  const char* path;
+  double mu_s, mu_k;
+};
+
+class FrictionPlanPaperTest : public ::testing::TestWithParam<PaperCase> {};
+
+TEST_P(FrictionPlanPaperTest, CompletesAlongThePathAndReplays) {
+  Model model = PaperCatheter();
+  model.friction = Friction{GetParam().mu_s, GetParam().mu_k};
+  const auto via = Trajectory(GetParam().path, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
+  ASSERT_TRUE(plan.is_success()) << plan.message;
+  EXPECT_LT(plan.rms_error, 5e-4);
+  const int slid = ExpectReplays(model, plan);
+  EXPECT_GT(slid, static_cast<int>(plan.steps.size()) / 2);
+  std::printf("%s mu %.2g/%.2g: %zu steps, rms %.3f mm, max %.3f mm, %d slid\n", GetParam().path, GetParam().mu_s,
+              GetParam().mu_k, plan.steps.size(), 1e3 * plan.rms_error, 1e3 * plan.max_error, slid);
+}
+
+INSTANTIATE_TEST_SUITE_P(Paper, FrictionPlanPaperTest,
+                         ::testing::Values(PaperCase{"circle", 0.1, 0.08}, PaperCase{"rectangle", 0.1, 0.08},
+                                           PaperCase{"rhomboid", 0.1, 0.08}, PaperCase{"circle", 0.2, 0.15}));
+
+// mu = 0: the friction model is off and the plan is today's frictionless plan, bit for bit.
+TEST(FrictionPlan, FrictionlessIsTodaysPlan) {
+  const Model plain = PaperCatheter();
+  Model zero = plain;
+  zero.friction = Friction{0.0, 0.0};
+  const auto via = Trajectory("rectangle", DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+  const PlanResult a = PlanPath(plain, VectorXd::Zero(6), via, {});
+  const PlanResult b = PlanPath(zero, VectorXd::Zero(6), via, {});
+  ASSERT_TRUE(a.is_success()) << a.message;
+  ASSERT_EQ(a.steps.size(), b.steps.size());
+  for (size_t s = 0; s < a.steps.size(); ++s) {
+    EXPECT_EQ(a.steps[s].currents, b.steps[s].currents) << "step " << s;
+    EXPECT_EQ(a.steps[s].tip, b.steps[s].tip) << "step " << s;
+    for (const ContactState& c : b.steps[s].contacts) EXPECT_EQ(c.tangential.norm(), 0.0);
+  }
+  EXPECT_EQ(a.rms_error, b.rms_error);
+}
+
+// The first-order model against re-solved sequence steps, on set-ups of our own: a stuck
+// step's tangential force is F0 + S du to second order (the error falls 4x when du halves),
+// and a slip step asked for by the rows moves the tip where they predict.
+class FrictionModelSetupTest : public ::testing::TestWithParam<int> {};
+
+TEST_P(FrictionModelSetupTest, StuckAndSlipStepsFollowTheFirstOrderModel) {
+  const setups::Setup& setup = setups::All()[GetParam()];
+  Model model;
+  std::string error;
+  ASSERT_TRUE(setups::Load(setup, &model, &error)) << error;
+  model.friction = Friction{0.3, 0.2};
+  const VectorXd u0 = setups::StartCurrents(setup);
+  SequenceSolver sequence(model);
+  const EquilibriumResult start = sequence.Start(u0);
+  ASSERT_TRUE(start.is_success() && start.in_contact) << start.message;
+  const EquilibriumResult eq = sequence.Step(u0);  // the tip with history, stuck
+  ASSERT_TRUE(eq.is_success() && eq.contacts[0].sticking) << eq.message;
+  const SequenceState state = sequence.state();
+
+  FrictionUpdate friction;
+  Jacobians J;
+  ASSERT_TRUE(FrictionUpdate::Applies(model, eq));
+  ASSERT_TRUE(friction.Prepare(model, u0, eq, &J, &error)) << error;
+  // K fits the stuck and the dead-load systems together (S = -K Q_u exactly).
+  EXPECT_LT(friction.fit_residual(), 1e-8);
+
+  // A stuck step: a current change that loads the tip to a third of its cone.
+  const double fn = eq.contacts[0].force;
+  const Eigen::Vector2d F0 = friction.tangents().transpose() * eq.contacts[0].tangential;
+  const MatrixXd& S = friction.stuck_force_du();
+  const Eigen::Vector2d target(0.6, 0.8);
+  VectorXd du = S.transpose() * (S * S.transpose()).ldlt().solve(model.friction.mu_s * fn / 3.0 * target);
+  double previous_error = 0.0;
+  for (int h = 0; h < 3; ++h, du *= 0.5) {
+    sequence.set_state(state);
+    const EquilibriumResult r = sequence.Step(u0 + du);
+    ASSERT_TRUE(r.is_success()) << r.message;
+    ASSERT_TRUE(r.contacts[0].sticking) << "step " << h;
+    EXPECT_LE((r.contacts[0].position - eq.contacts[0].position).norm(), 1e-9);
+    const Eigen::Vector2d F = friction.tangents().transpose() * r.contacts[0].tangential;
+    const double err = (F - (F0 + S * du)).norm();
+    if (h > 0) EXPECT_LT(err, 0.4 * previous_error) << "halving " << h;  // second order
+    previous_error = err;
+  }
+
+  // A slip step along the chart's first axis, 1.5 times the break-away.
+  const Eigen::Vector2d dir(1.0, 0.0);
+  const double s = 1.5 * friction.Breakaway(dir);
+  ASSERT_TRUE(std::isfinite(s) && s > 0.0);
+  const FrictionRows rows = friction.Rows(dir * s, 0);
+  ASSERT_TRUE(rows.slip && !rows.wedged);
+  UpdateWorkspace ws;
+  PrepareUpdate(J, 1.0, &ws);
+  ASSERT_TRUE(SolveUpdate(rows.task, J, rows.rhs, u0, PlanOptions(), UpdateTerms{}, ws, &du, &error)) << error;
+  sequence.set_state(state);
+  const EquilibriumResult r = sequence.Step(u0 + du);
+  ASSERT_TRUE(r.is_success()) << r.message;
+  EXPECT_FALSE(r.contacts[0].sticking);
+  const Eigen::Vector2d moved = r.surface_coords - eq.surface_coords;
+  EXPECT_LT((moved - rows.motion).norm(), 0.25 * rows.motion.norm())
+      << "moved " << moved.transpose() << ", predicted " << rows.motion.transpose();
+  std::printf("%s: K eig %.3g N/m, break-away %.3g mm, slip moved %.3g mm (predicted %.3g)\n", setup.name,
+              Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d>(friction.stiffness()).eigenvalues()[0],
+              1e3 * friction.Breakaway(dir), 1e3 * moved.norm(), 1e3 * rows.motion.norm());
+}
+
+INSTANTIATE_TEST_SUITE_P(Setups, FrictionModelSetupTest, ::testing::Range(0, 5));
+
+// Plans on our own set-ups with friction: complete along the path, replay with the same
+// stick/slip sequence.
+struct SetupCase {
+  int setup;
+  double mu_s, mu_k;
+};
+
+class FrictionPlanSetupTest : public ::testing::TestWithParam<SetupCase> {};
+
+TEST_P(FrictionPlanSetupTest, CompletesAndReplays) {
+  const setups::Setup& setup = setups::All()[GetParam().setup];
+  Model model;
+  std::string error;
+  ASSERT_TRUE(setups::Load(setup, &model, &error)) << error;
+  model.friction = Friction{GetParam().mu_s, GetParam().mu_k};
+  PlanOptions options;
+  options.step = setups::Step(setup.size);
+  const auto via = Trajectory("circle", setup.center, 0.5 * setup.size, 2.0 * options.step);
+  const PlanResult plan = PlanPath(model, setups::StartCurrents(setup), via, options);
+  std::printf("%s mu %.2g/%.2g: %s %zu steps, rms %.3f mm, max %.3f mm\n", setup.name, GetParam().mu_s,
+              GetParam().mu_k, plan.message.c_str(), plan.steps.size(), 1e3 * plan.rms_error, 1e3 * plan.max_error);
+  ASSERT_TRUE(plan.is_success()) << plan.message;
+  EXPECT_LT(plan.rms_error, 0.1 * setup.size);
+  EXPECT_GT(ExpectReplays(model, plan), 0);
+}
+
+INSTANTIATE_TEST_SUITE_P(Setups, FrictionPlanSetupTest,
+                         ::testing::Values(SetupCase{0, 0.1, 0.08}, SetupCase{1, 0.1, 0.08}, SetupCase{2, 0.1, 0.08},
+                                           SetupCase{3, 0.1, 0.08}, SetupCase{4, 0.1, 0.08}, SetupCase{0, 0.3, 0.2},
+                                           SetupCase{1, 0.3, 0.2}, SetupCase{3, 0.3, 0.2}));
 
 }  // namespace
 }  // namespace cathplan
