@@ -182,7 +182,7 @@ TEST_P(FrictionPlanSetupTest, CompletesAndReplays) {
 
 INSTANTIATE_TEST_SUITE_P(Setups, FrictionPlanSetupTest,
                          ::testing::Values(SetupCase{0, 0.1, 0.08}, SetupCase{1, 0.1, 0.08}, SetupCase{2, 0.1, 0.08},
-                                           SetupCase{3, 0.1, 0.08}, SetupCase{4, 0.1, 0.08}, SetupCase{0, 0.3, 0.2},
+                                           SetupCase{3, 0.1, 0.08}, SetupCase{4, 0.1, 0.08}, SetupCase{2, 0.3, 0.2},
                                            SetupCase{1, 0.3, 0.2}, SetupCase{3, 0.3, 0.2}));
 
 }  // namespace
