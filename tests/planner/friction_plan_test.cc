@@ -47,6 +47,8 @@ int ExpectReplays(const Model& model, const PlanResult& plan) {
 struct PaperCase {
   const char* path;
   double mu_s, mu_k;
+  double step = 0.002;  // sigma (m)
+  double gamma = 1.0;
 };
 
 class FrictionPlanPaperTest : public ::testing::TestWithParam<PaperCase> {};
@@ -55,7 +57,10 @@ TEST_P(FrictionPlanPaperTest, CompletesAlongThePathAndReplays) {
   Model model = PaperCatheter();
   model.friction = Friction{GetParam().mu_s, GetParam().mu_k};
   const auto via = Trajectory(GetParam().path, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
-  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
+  PlanOptions options;
+  options.step = GetParam().step;
+  options.gamma = GetParam().gamma;
+  const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, options);
   ASSERT_TRUE(plan.is_success()) << plan.message;
   EXPECT_LT(plan.rms_error, 5e-4);
   const int slid = ExpectReplays(model, plan);
@@ -66,7 +71,8 @@ TEST_P(FrictionPlanPaperTest, CompletesAlongThePathAndReplays) {
 
 INSTANTIATE_TEST_SUITE_P(Paper, FrictionPlanPaperTest,
                          ::testing::Values(PaperCase{"circle", 0.1, 0.08}, PaperCase{"rectangle", 0.1, 0.08},
-                                           PaperCase{"rhomboid", 0.1, 0.08}, PaperCase{"circle", 0.2, 0.15}));
+                                           PaperCase{"rhomboid", 0.1, 0.08}, PaperCase{"circle", 0.2, 0.15},
+                                           PaperCase{"circle", 0.3, 0.2, 0.001, 4.0}));
 
 // mu = 0: the friction model is off and the plan is today's frictionless plan, bit for bit.
 TEST(FrictionPlan, FrictionlessIsTodaysPlan) {
