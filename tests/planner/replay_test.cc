@@ -70,9 +70,8 @@ TEST(ReplayPaperFriction, WithFrictionEveryStepObeysCoulomb) {
 }
 
 // A plan made on a frictional surface (its simulate runs through the sequence solver)
-// replays to the same tips (1e-6 m) with the same stick/slip sequence. (At mu = 0.05 the
-// planner's frictionless prediction still follows; at 0.3 / 0.2 it stops UNREACHABLE on
-// the first stuck step: README § Friction, limits.)
+// replays to the same tips (1e-6 m) with the same stick/slip sequence. (The planner plans
+// on friction: tests/planner/friction_plan_test.cc, README § Friction, plans on friction.)
 TEST_P(ReplayPaperTest, PlanOnFrictionReplaysWithTheSameStickSlip) {
   Model model = PaperCatheter();
   model.friction = Friction{0.05, 0.05};
