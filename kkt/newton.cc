@@ -35,20 +35,26 @@ double BalanceScale(const Model& model, const VectorXd& theta, const VectorXd& g
 }
 
 // min 1/2 mu^T M mu + q^T mu over mu >= 0 (M symmetric positive semidefinite), by a
-// Lawson-Hanson active set: the dual of the step's inequality QP (SolveStepQp). M is
-// regularised by 1e-12 of its largest diagonal entry, which picks a least-norm multiplier
-// for dependent constraints.
-VectorXd NonNegativeQp(const MatrixXd& M, const VectorXd& q) {
+// Lawson-Hanson active set: the dual of the step's inequality QP (StepQp). M's columns are
+// formed lazily: column(i) is called once, when multiplier i first becomes free, and must
+// fill M.col(i); the others are never read (mu is zero there). M is regularised by 1e-12 of
+// its largest diagonal entry formed, which picks a least-norm multiplier for dependent
+// constraints.
+template <typename Column>
+VectorXd NonNegativeQp(MatrixXd& M, const VectorXd& q, Column&& column) {
   const int m = static_cast<int>(q.size());
   VectorXd mu = VectorXd::Zero(m);
   if (m == 0) return mu;
-  const double reg = 1e-12 * std::max(1e-300, M.diagonal().cwiseAbs().maxCoeff());
   const double tol = 1e-13 * std::max(1e-300, q.cwiseAbs().maxCoeff());
-  std::vector<char> is_free(m, 0);
+  std::vector<char> is_free(m, 0), formed(m, 0);
   std::vector<int> F;
-  VectorXd z(m);
+  double diag_max = 1e-300;
+  VectorXd z(m), w(m);
   for (int outer = 0; outer < 3 * m + 10; ++outer) {
-    const VectorXd w = M * mu + q;
+    // w = M mu + q over the free columns (mu vanishes elsewhere).
+    w = q;
+    for (int i = 0; i < m; ++i)
+      if (mu[i] != 0.0) w.noalias() += mu[i] * M.col(i);
     int add = -1;
     double most = -tol;
     for (int i = 0; i < m; ++i) {
@@ -59,6 +65,12 @@ VectorXd NonNegativeQp(const MatrixXd& M, const VectorXd& q) {
     }
     if (add < 0) break;
     is_free[add] = 1;
+    if (!formed[add]) {
+      column(add);
+      formed[add] = 1;
+      diag_max = std::max(diag_max, std::abs(M(add, add)));
+    }
+    const double reg = 1e-12 * diag_max;
     for (int inner = 0; inner < 3 * m + 10; ++inner) {
       F.clear();
       for (int i = 0; i < m; ++i)
@@ -254,6 +266,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
 
     // Factorise the KKT matrix of the Lagrangian at the current multipliers.
     ComputeLagrangianLoads(model, u, lambda, data);
+    const bool factorized_free = W.empty();
     if (!kkt.Factorize(model, data, W)) {
       result.message = "singular KKT matrix at Newton iteration " + std::to_string(iter);
       break;
@@ -289,35 +302,71 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
       }
     }
 
-    if (a > 0 && lambda_new.minCoeff() < 0.0) {
-      // The surface pulls at some contact: W is wrong. The step's inequality QP over every
-      // nearby contact, min g^T d + 1/2 d^T H_L d s.t. h_k + grad h_k^T d <= 0, chooses the
-      // new W, several entering and leaving at once (dual: a non-negative QP in the
-      // multipliers, with H_L^-1 from one factorisation).
-      std::vector<int> C;
+    // The step's inequality QP over every nearby contact,
+    //   min g^T d + 1/2 d^T H_L d  s.t.  h_k + grad h_k^T d <= 0,
+    // chooses the new W, several contacts entering and leaving at once, where W is wrong:
+    // the surface pulls at a contact of W (a negative multiplier), or the step pushes
+    // several contacts outside W through the surface to first order (a rod falling onto a
+    // wall: without the QP they would all enter W, most to leave it again at the next
+    // iteration, each iteration then costing a border of all of them). One contact pushed
+    // through enters by the projection below, as the QP would make it.
+    std::vector<int> C;
+    MatrixXd& A_C = ws.scratch_A;
+    bool step_qp = a > 0 && lambda_new.minCoeff() < 0.0;
+    if (step_qp || (m > 1 && d.allFinite())) {
       const double near = 0.05 * model.length();
       for (int k = 0; k < m; ++k) {
         if (Contains(W, k) || ContactFunction(model, data, k) > -near) C.push_back(k);
       }
-      MatrixXd A_C, Y;
       ContactGradients(model, data, C, &A_C);
-      VectorXd h_C(C.size()), y_g;
-      for (size_t c = 0; c < C.size(); ++c) h_C[c] = ContactFunction(model, data, C[c]);
-      if (kkt.Factorize(model, data, std::vector<int>{}) && kkt.known_positive_definite()) {
-        kkt.Solve(A_C, &Y);
-        kkt.Solve(grad, &y_g);
-      } else {
-        // Indefinite: a Levenberg shift makes the QP convex.
-        Eigen::LLT<MatrixXd> llt;
-        if (!ShiftedCholesky(model, data, &llt)) {
-          result.message = "no convex step QP at Newton iteration " + std::to_string(iter);
-          break;
+      if (!step_qp) {
+        int pushed = 0;
+        for (size_t c = 0; c < C.size(); ++c) {
+          if (!Contains(W, C[c]) && ContactFunction(model, data, C[c]) + A_C.col(c).dot(d) > 0.0) {
+            ++pushed;
+          }
         }
-        Y = llt.solve(A_C);
-        y_g = llt.solve(grad);
+        step_qp = pushed >= 2;
       }
-      const VectorXd mu = NonNegativeQp(A_C.transpose() * Y, A_C.transpose() * y_g - h_C);
-      d = -(y_g + Y * mu);
+    }
+    if (step_qp) {
+      // Dual: a non-negative QP in the multipliers, with H_L^-1 from one factorisation and
+      // H_L^-1 grad h_k formed only for the contacts the QP frees (a few of the many
+      // nearby), so that it costs O(n) per contact that matters and O(n) per nearby one.
+      const int c_size = static_cast<int>(C.size());
+      VectorXd h_C(c_size), y_g, col;
+      for (int c = 0; c < c_size; ++c) h_C[c] = ContactFunction(model, data, C[c]);
+      MatrixXd& Y = ws.scratch_Y;
+      Y.resize(N, c_size);
+      Eigen::LLT<MatrixXd> llt;
+      // A factorisation of H_L alone and positive definite: the one of this iteration when
+      // W was empty, else a new one, else (indefinite) a Levenberg shift's.
+      const bool use_kkt =
+          (factorized_free && kkt.known_positive_definite()) ||
+          (kkt.Factorize(model, data, std::vector<int>{}) && kkt.known_positive_definite());
+      if (!use_kkt && !ShiftedCholesky(model, data, &llt)) {
+        result.message = "no convex step QP at Newton iteration " + std::to_string(iter);
+        break;
+      }
+      auto solve_h = [&](const VectorXd& b, VectorXd* x) {
+        if (use_kkt) {
+          kkt.Solve(b, x);
+        } else {
+          *x = llt.solve(b);
+        }
+      };
+      solve_h(grad, &y_g);
+      MatrixXd& M = ws.scratch_M;
+      M.resize(c_size, c_size);
+      const VectorXd q = A_C.transpose() * y_g - h_C;
+      const VectorXd mu = NonNegativeQp(M, q, [&](int i) {
+        solve_h(VectorXd(A_C.col(i)), &col);
+        Y.col(i) = col;
+        M.col(i).noalias() = A_C.transpose() * col;
+      });
+      d = -y_g;
+      for (int c = 0; c < c_size; ++c)
+        if (mu[c] != 0.0) d -= mu[c] * Y.col(c);
       std::vector<int> enter;
       for (size_t c = 0; c < C.size(); ++c)
         if (mu[c] > 0.0) enter.push_back(C[c]);

@@ -37,6 +37,7 @@ struct NewtonWorkspace {
   Data data;
   KktSystem kkt;
   std::vector<double> residuals;  // of the last solve, one per iteration
+  MatrixXd scratch_A, scratch_Y, scratch_M;  // the step QP's (newton.cc)
 };
 
 /// Solves eq. (3) from `start`; lambda_start holds the contact forces of the equilibrium the
