@@ -14,6 +14,7 @@
 #include "model/so3.h"
 #include "solver/backends.h"
 #include "tests/contact_fixtures.h"
+#include "tests/solver/catheters.h"
 
 namespace cathplan {
 namespace {
@@ -164,7 +165,7 @@ void ExpectJacobiansMatchReSolves(const Model& m, const VectorXd& u, int min_con
     std::string why;
     ASSERT_TRUE(ComputeJacobians(m, u, eq, data, kkt, &J, &why)) << why;
     constexpr double kStep = 2e-6;  // A: the truncation error ~ kStep^2, round-off ~ 1e-15 / kStep
-    MatrixXd fd_theta(m.num_dofs(), u.size());
+    MatrixXd fd_theta(m.num_dofs(), u.size()), fd_tip(3, u.size()), fd_surface(2, u.size());
     MatrixXd fd_lambda(J.active.size(), u.size());
     for (int c = 0; c < u.size(); ++c) {
       VectorXd up = u, um = u;
@@ -176,13 +177,17 @@ void ExpectJacobiansMatchReSolves(const Model& m, const VectorXd& u, int min_con
       ASSERT_EQ(p.active_contacts(), eq.active_contacts()) << "the step changed the contacts";
       ASSERT_EQ(q.active_contacts(), eq.active_contacts()) << "the step changed the contacts";
       fd_theta.col(c) = (p.theta - q.theta) / (2 * kStep);
+      fd_tip.col(c) = (p.tip - q.tip) / (2 * kStep);
+      fd_surface.col(c) = (p.surface_coords - q.surface_coords) / (2 * kStep);
       for (size_t r = 0; r < J.active.size(); ++r) {
         const int k = J.active[r];
         fd_lambda(r, c) = (p.contacts[k].force - q.contacts[k].force) / (2 * kStep);
       }
     }
     EXPECT_LT(RelativeError(J.dtheta_du, fd_theta), 1e-6);
-    EXPECT_LT(RelativeError(J.dlambdas_du, fd_lambda), 1e-6);
+    EXPECT_LT(RelativeError(J.J_tip_u, fd_tip), 1e-6);
+    if (m.chart) EXPECT_LT(RelativeError(J.J_surface_u, fd_surface), 1e-6);
+    if (!J.active.empty()) EXPECT_LT(RelativeError(J.dlambdas_du, fd_lambda), 1e-6);
     // The active contacts stay on the surface to first order.
     for (size_t r = 0; r < J.active.size(); ++r) {
       VectorXd a(m.num_dofs());
@@ -205,6 +210,37 @@ TEST(ContactJacobians, RodInATubeMatchReSolvedEquilibria) {
   u[0] = 0.01;
   ExpectJacobiansMatchReSolves(m, u, 2);
 }
+
+// The same on every shape, inside and out, tip and body contacts, the mesh too: the
+// catheters of tests/solver/catheters.h (all but the one whose forces are not unique).
+class ContactJacobiansOnEveryShape : public ::testing::TestWithParam<int> {};
+
+TEST_P(ContactJacobiansOnEveryShape, MatchReSolvedEquilibria) {
+  const testing::CatheterCase c = testing::CatheterCases()[GetParam()];
+  if (c.dependent_contacts) GTEST_SKIP() << "dependent contacts: the forces are not unique";
+  const VectorXd u = Eigen::Map<const VectorXd>(c.u.data(), c.u.size());
+  v1::Model proto = c.proto;
+  if (proto.has_surface()) {
+    // A chart at the equilibrium's tip (on the surface where it touches), so that dy/du is
+    // checked too; its axis the coordinate axis farthest from the normal there.
+    const Model plain = testing::Validated(proto);
+    const EquilibriumResult eq = SolveEquilibrium(plain, u, VectorXd::Zero(plain.num_dofs()), {});
+    ASSERT_TRUE(eq.is_success()) << eq.message;
+    const Vec3 normal = plain.surface->Evaluate(eq.tip).grad.normalized();
+    Eigen::Index axis = 0;
+    normal.cwiseAbs().minCoeff(&axis);
+    testing::SetChart(&proto, eq.tip, Vec3::Unit(axis));
+  }
+  const Model m = testing::Validated(proto);
+  if (proto.has_surface()) ASSERT_TRUE(m.chart.has_value());
+  ExpectJacobiansMatchReSolves(m, u, c.min_active);
+}
+
+INSTANTIATE_TEST_SUITE_P(Catheters, ContactJacobiansOnEveryShape,
+                         ::testing::Range(0, static_cast<int>(testing::CatheterCases().size())),
+                         [](const ::testing::TestParamInfo<int>& p) {
+                           return testing::CatheterCases()[p.param].name;
+                         });
 
 // A single link on a torsional spring (a joint at the base), pushed sideways by a dead tip
 // force F = -F y onto a sphere beside it (outside free), everything in the y-z plane. The
