@@ -10,6 +10,10 @@ target_link_libraries(cathplan_bench_equilibrium PRIVATE cathplan::kkt benchmark
 add_executable(cathplan_bench_planner planner_bench.cc)
 cathplan_target(cathplan_bench_planner)
 target_link_libraries(cathplan_bench_planner PRIVATE cathplan::planner benchmark::benchmark)
+# BM_PlanStep plans on the test set-ups (tests/planner/setups/setups.h).
+target_include_directories(cathplan_bench_planner PRIVATE ${PROJECT_SOURCE_DIR})
+target_compile_definitions(cathplan_bench_planner PRIVATE
+  CATHPLAN_PLANNER_SETUPS_DIR="${PROJECT_SOURCE_DIR}/tests/planner/setups")
 
 # The mesh surface: construction, evaluation, an equilibrium on the bundled chamber.
 add_executable(cathplan_bench_mesh mesh_bench.cc)

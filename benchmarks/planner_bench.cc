@@ -6,6 +6,7 @@
 #include "kkt/solve.h"
 #include "model/model_io.h"
 #include "planner/planner.h"
+#include "tests/planner/setups/setups.h"
 
 namespace cathplan {
 namespace {
@@ -92,6 +93,48 @@ void BM_Plan(benchmark::State& state, const char* trajectory) {
 BENCHMARK_CAPTURE(BM_Plan, circle, "circle")->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(BM_Plan, rectangle, "rectangle")->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(BM_Plan, rhomboid, "rhomboid")->Unit(benchmark::kMillisecond);
+
+// The time per plan step (the whole plan's CPU time over its steps, the start and the
+// approach included) on every set-up of tests/planner/setups (a circle of the set-up's
+// size at its sigma) and on the bundled circle (index -1), to compare within one run; with
+// the Newton iterations per re-solve.
+void BM_PlanStep(benchmark::State& state) {
+  const int index = static_cast<int>(state.range(0));
+  Model model;
+  VectorXd u0 = VectorXd::Zero(6);
+  std::vector<Eigen::Vector2d> via;
+  PlanOptions options;
+  if (index < 0) {
+    model = Paper();
+    via = Trajectory("circle", DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
+    state.SetLabel("bundled");
+  } else {
+    const setups::Setup& s = setups::All()[index];
+    std::string error;
+    if (!setups::Load(s, &model, &error)) {
+      state.SkipWithError(error.c_str());
+      return;
+    }
+    u0 = setups::StartCurrents(s);
+    options.step = setups::Step(s.size);
+    via = Trajectory("circle", s.center, s.size, 2.0 * options.step);
+    state.SetLabel(s.name);
+  }
+  PlanResult plan;
+  for (auto _ : state) {
+    plan = PlanPath(model, u0, via, options);
+    if (!plan.is_success()) {
+      state.SkipWithError(plan.message.c_str());
+      return;
+    }
+  }
+  const double steps = static_cast<double>(plan.steps.size());
+  state.counters["steps"] = steps;
+  state.counters["per_step"] = benchmark::Counter(
+      steps, benchmark::Counter::kIsIterationInvariantRate | benchmark::Counter::kInvert);
+  state.counters["newton_per_solve"] = plan.simulates > 0 ? double(plan.newton_iterations) / plan.simulates : 0.0;
+}
+BENCHMARK(BM_PlanStep)->DenseRange(-1, static_cast<int>(setups::All().size()) - 1)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace cathplan
