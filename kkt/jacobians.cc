@@ -8,6 +8,12 @@ namespace cathplan {
 
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
                       Data& data, KktSystem& kkt, Jacobians* out, std::string* why) {
+  return ComputeJacobians(model, u, eq, data, kkt, /*reuse_factorization=*/false, out, why);
+}
+
+bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
+                      Data& data, KktSystem& kkt, bool reuse_factorization, Jacobians* out,
+                      std::string* why) {
   const int N = model.num_dofs(), M = model.num_currents();
   ForwardKinematics(model, eq.theta, data);
   out->J_tip_theta.resize(3, N);
@@ -18,8 +24,12 @@ bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumRe
   out->active = IndependentContacts(model, data, eq.active_contacts());
   const int a = static_cast<int>(out->active.size());
   out->contact_active = a > 0 && out->active.front() == 0;
-  ComputeLagrangianLoads(model, u, lambda, data);
-  if (!kkt.Factorize(model, data, out->active)) {
+  const bool factorized = reuse_factorization && kkt.factorized() &&
+                          kkt.active_contacts() == out->active &&
+                          kkt.factorized_theta().size() == eq.theta.size() &&
+                          kkt.factorized_theta() == eq.theta;
+  if (!factorized) ComputeLagrangianLoads(model, u, lambda, data);
+  if (!factorized && !kkt.Factorize(model, data, out->active)) {
     *why = std::string("singular KKT matrix at the equilibrium") +
            (a > 0 ? " (in contact)" : " (free space)") + ": the quasistatic Jacobian does not exist";
     return false;

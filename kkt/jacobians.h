@@ -34,6 +34,14 @@ struct Jacobians {
 bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
                       Data& data, KktSystem& kkt, Jacobians* out, std::string* why);
 
+/// The same where `kkt` may already hold the factorisation at eq: when `reuse_factorization`
+/// and kkt was last factorised at eq.theta with the active set these Jacobians use, the
+/// caller vouching that it was with eq's multipliers and currents u (a solver's stability
+/// proof at the solution, kkt/sequence.h), the KKT matrix is not factorised again.
+bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumResult& eq,
+                      Data& data, KktSystem& kkt, bool reuse_factorization, Jacobians* out,
+                      std::string* why);
+
 /// The `Jacobians` message of an equilibrium, as every interface answers it: the
 /// equilibrium, and at a successful one the four Jacobians and dlambda/du; where the KKT
 /// matrix is singular the status becomes NOT_CONVERGED with the reason.

@@ -440,3 +440,11 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
 }
 
 }  // namespace cathplan
+
+namespace cathplan {
+
+double NewtonBalanceScale(const Model& model, const VectorXd& theta, const VectorXd& grad) {
+  return BalanceScale(model, theta, grad);
+}
+
+}  // namespace cathplan

@@ -53,3 +53,13 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
                                   NewtonWorkspace& ws, const NewtonOptions& newton = {});
 
 }  // namespace cathplan
+
+namespace cathplan {
+
+/// The scale of the forces that balance in eq. (8) at theta with energy gradient grad: the
+/// larger of the springs' torques K (phi - rest) and the loads'. Newton's relative target
+/// (residual / scale <= tolerance) is held to it; exposed for solvers that must stop where
+/// SolveWithNewton does (kkt/sequence.cc's warm re-solve).
+double NewtonBalanceScale(const Model& model, const VectorXd& theta, const VectorXd& grad);
+
+}  // namespace cathplan

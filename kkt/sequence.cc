@@ -168,14 +168,29 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
 
 }  // namespace
 
+// The warm re-solve's workspace: its KKT system keeps the factorisation that proved the
+// last result stable, at (theta, lambda, u), for the Jacobians there.
+struct WarmWork {
+  WarmWork(const Model& model, KktBackend backend) : data(model), kkt(model, backend) {}
+  Data data;
+  KktSystem kkt;
+  bool holds = false;  // kkt is factorised at the last result below
+  VectorXd theta, lambda, u;
+  VectorXd grad, grad_L, rhs, step, h_W;
+  MatrixXd A;
+  // The Jacobians' solve (ComputeJacobians with this kkt).
+};
+
 struct SequenceSolver::Impl {
   Impl(const Model& model, KktBackend backend)
-      : work(model), ws(model, backend), kkt(model, backend), data(model), pinned(model) {}
+      : work(model), ws(model, backend), kkt(model, backend), data(model), pinned(model),
+        warm(model, backend) {}
   Model work;  // the model with one point force per frictional contact appended
   NewtonWorkspace ws;
   KktSystem kkt;
   Data data;
   PinnedWork pinned;
+  WarmWork warm;
 };
 
 SequenceSolver::SequenceSolver(const Model& model, const SequenceOptions& options)
@@ -202,12 +217,140 @@ SequenceState SequenceSolver::StateFromResult(const EquilibriumResult& r) {
 
 namespace {
 
+// The warm re-solve from a first-order guess (the planner's step): Newton on the KKT
+// conditions of eq. (8) with the guess's active set W held (the contacts it presses,
+// lambda_k > 0) and full steps, the KKT matrix factorised at the guess and reused by the
+// following iterations while they contract at least tenfold (a chord iteration, whose
+// contraction is of the size of the step), factorised again where they do not. It stops
+// where SolveWithNewton does (the contract's residual, feasibility, lambda >= 0, and the
+// residual relative to the balance), and one factorisation at the solution proves stability
+// and is kept for the Jacobians there (SequenceSolver::ComputeJacobians). False, claiming
+// nothing, where W does not hold (a multiplier turns negative, another contact touches),
+// an iteration fails to halve the residual, or the KKT matrix is singular or not positive
+// definite on W's tangent space: the caller then runs SolveWithNewton from the guess.
+bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
+                 const EquilibriumOptions& options, WarmWork& w, EquilibriumResult* result) {
+  constexpr double kFeasible = 1e-12;  // m, as kkt/newton.cc's
+  constexpr int kMaxIterations = 12;
+  const auto t0 = Clock::now();
+  w.holds = false;
+  const int N = model.num_dofs(), m = model.num_contacts();
+  Data& data = w.data;
+  KktSystem& kkt = w.kkt;
+  VectorXd theta = guess.theta;
+  ForwardKinematics(model, theta, data);
+  std::vector<int> candidates;
+  for (int k = 0; k < m && k < guess.lambda.size(); ++k) {
+    if (guess.lambda[k] > 0.0) candidates.push_back(k);
+  }
+  const std::vector<int> W = IndependentContacts(model, data, candidates);
+  const int a = static_cast<int>(W.size());
+  VectorXd lambda = VectorXd::Zero(m);
+  for (int k : W) lambda[k] = guess.lambda[k];
+  double previous = std::numeric_limits<double>::infinity();
+  double factorized_at = previous;  // the residual where kkt was factorised
+  // (The factorisation at the previous equilibrium is no good first chord: O(step) away,
+  // it contracts about fivefold, the guess's some hundredfold.)
+  bool factorized = false, converged = false;
+  int iterations = 0;
+  struct {
+    bool active = false;
+    VectorXd theta, lambda;
+    double residual = 0.0;
+  } polish;  // as SolveWithNewton's: the last point that met the contract
+  for (int iter = 0; iter <= kMaxIterations; ++iter) {
+    if (data.theta.size() != theta.size() || data.theta != theta) ForwardKinematics(model, theta, data);
+    ComputeLoads(model, u, Vec3::Zero(), data);
+    w.grad.resize(N);
+    Gradient(model, data, w.grad);
+    ContactGradients(model, data, W, &w.A);
+    w.h_W.resize(a);
+    for (int c = 0; c < a; ++c) w.h_W[c] = ContactFunction(model, data, W[c]);
+    w.grad_L = w.grad;
+    for (int c = 0; c < a; ++c) w.grad_L += lambda[W[c]] * w.A.col(c);
+    const double residual = w.grad_L.norm() / std::max(1.0, w.grad.norm());
+    bool feasible = a == 0 || w.h_W.cwiseAbs().maxCoeff() <= kFeasible;
+    for (int k = 0; k < m; ++k) {
+      if (std::find(W.begin(), W.end(), k) != W.end()) continue;
+      if (ContactFunction(model, data, k) > kFeasible) return false;  // another contact touches
+    }
+    for (int k : W) {
+      if (!(lambda[k] >= 0.0)) return false;  // the surface pulls: W is wrong
+    }
+    if (!std::isfinite(residual)) return false;
+    const double balanced =
+        w.grad_L.norm() / std::max(1e-300, NewtonBalanceScale(model, theta, w.grad));
+    const bool meets_contract = residual <= options.tolerance && feasible;
+    if (meets_contract && (balanced <= std::max(options.tolerance, 1e-13) || w.grad_L.norm() == 0.0)) {
+      converged = true;
+      break;
+    }
+    if (polish.active && !(residual < polish.residual)) {
+      theta = polish.theta;
+      lambda = polish.lambda;
+      converged = true;
+      break;
+    }
+    polish.active = meets_contract;
+    if (meets_contract) {
+      polish.theta = theta;
+      polish.lambda = lambda;
+      polish.residual = residual;
+    }
+    if (iter == kMaxIterations) return false;
+    if (!polish.active && !(residual < 0.5 * previous)) {
+      // Not contracting: a fresh factorisation here, unless this one is fresh.
+      if (factorized_at == previous) return false;
+      factorized = false;
+    }
+    // A chord that contracts less than tenfold is refactorised.
+    if (factorized && !(residual < 0.1 * previous) && !polish.active) factorized = false;
+    if (!factorized) {
+      ComputeLagrangianLoads(model, u, lambda, data);
+      if (!kkt.Factorize(model, data, W) || !kkt.known_positive_definite()) return false;
+      factorized = true;
+      factorized_at = residual;
+    }
+    w.rhs.resize(N + a);
+    w.rhs.head(N) = -w.grad_L;
+    w.rhs.tail(a) = -w.h_W;
+    kkt.Solve(w.rhs, &w.step);
+    if (!w.step.allFinite()) return false;
+    theta += w.step.head(N);
+    for (int c = 0; c < a; ++c) lambda[W[c]] += w.step[N + c];
+    previous = residual;
+    ++iterations;
+  }
+  if (!converged) return false;
+  // Stability, proven by the factorisation at the solution (as SolveWithNewton's finish).
+  if (data.theta != theta) ForwardKinematics(model, theta, data);
+  bool proven_stable = false;
+  if (kkt.backend() != KktBackend::kSparse) {
+    ComputeLagrangianLoads(model, u, lambda, data);
+    proven_stable = kkt.ProveStable(model, data, W);
+  }
+  *result = EquilibriumResult();
+  result->solver = SolverKind::kNewton;
+  FinishEquilibrium(model, u, theta, lambda, true, options, data, result, &proven_stable);
+  result->iterations = iterations;
+  result->solve_seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  // The factorisation is at the result's point exactly when stability was proven by it.
+  w.holds = proven_stable && kkt.factorized() && kkt.factorized_theta() == result->theta;
+  if (w.holds) {
+    w.theta = result->theta;
+    w.lambda = lambda;
+    w.u = u;
+  }
+  return true;
+}
+
 // The inner solve of every step: the planner's order of warm starts (the first-order guess
-// by Newton, Newton from the previous point, Ipopt from it), or Ipopt alone.
+// by the warm re-solve when `warm_work` is given, else or where it fails by Newton; Newton from
+// the previous point; Ipopt from it), or Ipopt alone.
 EquilibriumResult InnerSolve(const Model& model, const VectorXd& u, const VectorXd& theta0,
                              const VectorXd& lambda0, const StepGuess* guess,
                              const SequenceOptions& options, NewtonWorkspace& ws, int* solves,
-                             int* newton_iterations) {
+                             int* newton_iterations, WarmWork* warm_work = nullptr) {
   EquilibriumOptions eq = options.equilibrium;
   const WarmStart warm{lambda0.size() > 0 && lambda0.maxCoeff() > 0.0, lambda0};
   if (options.backend == SequenceBackend::kIpopt) {
@@ -216,6 +359,15 @@ EquilibriumResult InnerSolve(const Model& model, const VectorXd& u, const Vector
     return SolveWithIpopt(model, u, theta0, eq, warm);
   }
   EquilibriumResult r;
+  if (warm_work) warm_work->holds = false;
+  if (guess && warm_work && guess->lambda.size() == model.num_contacts() &&
+      WarmResolve(model, u, *guess, eq, *warm_work, &r)) {
+    ++*solves;
+    *newton_iterations += r.iterations;
+    if (r.is_success()) return r;
+    warm_work->holds = false;
+    r = EquilibriumResult();
+  }
   if (guess) {
     ++*solves;
     r = SolveWithNewton(model, u, guess->theta, guess->lambda, eq, ws);
@@ -254,7 +406,18 @@ EquilibriumResult SequenceSolver::Start(const VectorXd& u, const VectorXd& start
   return r;
 }
 
+bool SequenceSolver::ComputeJacobians(const VectorXd& u, const EquilibriumResult& eq,
+                                      Jacobians* out, std::string* why) {
+  WarmWork& w = impl_->warm;
+  const bool reuse = w.holds && w.theta.size() == eq.theta.size() && w.theta == eq.theta &&
+                     w.u.size() == u.size() && w.u == u && eq.contacts.size() == static_cast<size_t>(model_.num_contacts()) &&
+                     w.lambda == eq.lambda();
+  if (!reuse) w.holds = false;  // the factorisation is replaced below
+  return cathplan::ComputeJacobians(model_, u, eq, w.data, w.kkt, reuse, out, why);
+}
+
 EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess) {
+  impl_->warm.holds = false;
   if (state_.empty()) return Start(u);
   const auto t0 = Clock::now();
   stats_ = StepStats();
@@ -288,7 +451,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   if (F.empty()) {
     // Frictionless: exactly today's solve.
     r = InnerSolve(model, u, state_.theta, lambda_prev, guess, options_, impl_->ws,
-                   &stats_.inner_solves, &stats_.newton_iterations);
+                   &stats_.inner_solves, &stats_.newton_iterations, &impl_->warm);
     stats_.inner_iterations = r.iterations;
     return finish(r);
   }

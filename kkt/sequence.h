@@ -112,6 +112,13 @@ class SequenceSolver {
   /// sticking.
   EquilibriumResult Step(const VectorXd& u, const StepGuess* guess = nullptr);
 
+  /// The Jacobians (kkt/jacobians.h) at eq for currents u. Where eq is the last result of
+  /// a frictionless Step() from a guess and u its currents, the factorisation that proved
+  /// its stability is reused (one KKT factorisation a planner step instead of two); else
+  /// they are computed afresh. The same numbers either way.
+  bool ComputeJacobians(const VectorXd& u, const EquilibriumResult& eq, Jacobians* out,
+                        std::string* why);
+
   const SequenceState& state() const { return state_; }
   void set_state(const SequenceState& state) { state_ = state; }
   /// The state after an earlier result (an `Equilibrium` read back, `--previous`).

@@ -499,8 +499,6 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 
   EquilibriumOptions eq_options;
   NewtonWorkspace ws(model, options.backend);
-  KktSystem kkt(model, options.backend);
-  Data data(model);
   UpdateWorkspace uw;
 
   // simulate: a step of the sequence solver (kkt/sequence.h) from the previous
@@ -576,7 +574,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   VectorXd du;
   // The Jacobians at eq, and the metric of eq. (12) there.
   auto jacobians = [&](std::string* fail) {
-    const bool ok = ComputeJacobians(model, u, eq, data, kkt, &J, fail);
+    const bool ok = sequence.ComputeJacobians(u, eq, &J, fail);
     if (ok) PrepareUpdate(J, options.gamma, &uw);
     return ok;
   };

@@ -212,7 +212,8 @@ void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& th
   const int N = model.num_dofs();
   const int m = model.num_contacts();
   result->theta = theta;
-  ForwardKinematics(model, theta, data);
+  // (A solver that ends with theta's kinematics in data has them computed already.)
+  if (data.theta.size() != theta.size() || data.theta != theta) ForwardKinematics(model, theta, data);
   result->tip = data.tip;
   result->energy = Energy(model, u, data);
   result->surface_coords = model.chart ? SurfaceCoordinates(model, data) : Eigen::Vector2d::Zero();
