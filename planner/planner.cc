@@ -508,6 +508,11 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   sequence_options.equilibrium = eq_options;
   sequence_options.kkt = options.backend;
   SequenceSolver sequence(model, sequence_options);
+  // The second-order term of the last prediction (its error, theta - guess) and the du it
+  // was made for: successive steps of a smooth path are alike, so the next prediction adds
+  // it scaled by (|du| / |du_last|)^2 where du points the same way (only the re-solve's
+  // start: its answer and its stopping rule do not depend on it).
+  VectorXd last_error, last_du, last_theta;
   auto simulate = [&](const EquilibriumResult& prev, const Jacobians* J, const VectorXd& du,
                       const VectorXd& u) {
     const auto ts = Clock::now();
@@ -524,8 +529,21 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
           guess.lambda[J->active[c]] =
               std::max(0.0, guess.lambda[J->active[c]] + J->dlambdas_du.row(c).dot(du));
         }
+        const double dn = du.norm(), ln = last_du.size() == du.size() ? last_du.norm() : 0.0;
+        if (ln > 0.0 && last_theta.size() == prev.theta.size() && last_theta == prev.theta &&
+            du.dot(last_du) > 0.95 * dn * ln) {
+          const double s = dn / ln;
+          const VectorXd second = (s * s) * last_error;
+          if (second.norm() < 0.5 * (guess.theta - prev.theta).norm()) guess.theta += second;
+        }
       }
       r = sequence.Step(u, J ? &guess : nullptr);
+      last_du.resize(0);
+      if (J && r.is_success()) {
+        last_error = r.theta - prev.theta - J->dtheta_du * du;  // the first order's error
+        last_du = du;
+        last_theta = r.theta;
+      }
     }
     plan.newton_iterations += sequence.last_stats().newton_iterations;
     ++plan.simulates;
