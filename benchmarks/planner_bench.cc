@@ -79,16 +79,17 @@ BENCHMARK(BM_SimulateStep)->Unit(benchmark::kMicrosecond);
 void BM_Plan(benchmark::State& state, const char* trajectory) {
   const Model model = Paper();
   const auto via = Trajectory(trajectory, DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
-  size_t steps = 0;
+  PlanResult plan;
   for (auto _ : state) {
-    const PlanResult plan = PlanPath(model, VectorXd::Zero(6), via, {});
+    plan = PlanPath(model, VectorXd::Zero(6), via, {});
     if (!plan.is_success()) {
       state.SkipWithError(plan.message.c_str());
       return;
     }
-    steps = plan.steps.size();
   }
-  state.counters["steps"] = static_cast<double>(steps);
+  state.counters["steps"] = static_cast<double>(plan.steps.size());
+  state.counters["rms_mm"] = 1e3 * plan.rms_error;
+  state.counters["max_mm"] = 1e3 * plan.max_error;
 }
 BENCHMARK_CAPTURE(BM_Plan, circle, "circle")->Unit(benchmark::kMillisecond);
 BENCHMARK_CAPTURE(BM_Plan, rectangle, "rectangle")->Unit(benchmark::kMillisecond);
