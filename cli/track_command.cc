@@ -19,6 +19,8 @@ struct TrackArgs {
   double gain = TrackingOptions().gain, bias_walk = TrackingOptions().bias_walk;
   bool open_loop = false, no_delay_compensation = false, no_bias_filter = false;
   bool estimate_jacobian = false, estimate_normal = false, press_only_before_path = false;
+  double force_floor = 0.0;
+  std::vector<double> force_band;
   double press_margin = 0.0, bias_walk_per_motion = TrackingOptions().bias_walk_per_motion;
   uint64_t seed = 1;
   CLI::App* cmd = nullptr;
@@ -57,6 +59,9 @@ CLI::App* AddTrackCommand(CLI::App* app) {
   t->add_option("--press-margin", a.press_margin, "hold the estimated contact force above k_n times this depth (m); 0: off")
       ->capture_default_str();
   t->add_flag("--press-only-before-path", a.press_only_before_path, "no path correction before the plan reaches via point 0");
+  t->add_option("--force-floor", a.force_floor, "the nominal plan's contact force floor (N), beside the catheter's")
+      ->capture_default_str();
+  t->add_option("--force-band", a.force_band, "the nominal plan's contact force band min,max (N)")->delimiter(',');
   t->add_flag("--open-loop", a.open_loop, "replay the nominal plan's currents (the paper's experiment)");
   t->add_option("--seed", a.seed, "the noise's seed")->capture_default_str();
   t->add_option("--max-current", a.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
@@ -102,6 +107,13 @@ int RunTrackCommand() {
   TrackingOptions& c = options.controller;
   c.plan.step = a.step;
   c.plan.max_current = a.max_current;
+  c.plan.force_floor = a.force_floor;
+  if (a.cmd->count("--force-band")) {
+    const VectorXd band = CheckedList(a.force_band, 2, "--force-band");
+    c.plan.force_policy = ForcePolicy::kBand;
+    c.plan.force_min = band[0];
+    c.plan.force_max = band[1];
+  }
   c.gain = a.gain;
   c.delay = a.delay;
   c.compensate_delay = !a.no_delay_compensation;

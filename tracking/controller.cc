@@ -75,20 +75,29 @@ VectorXd SolveHorizon(const HorizonProblem& p, int* iterations) {
   const double kappa = force ? p.force_weight * a2 / p.force_row.squaredNorm() : 0.0;
   MatrixXd block = 2.0 * p.A.transpose() * p.A;
   if (force) block += 2.0 * kappa * p.force_row * p.force_row.transpose();
-  MatrixXd H = MatrixXd::Zero(N * M, N * M);
-  VectorXd c(N * M);
+  // minimise 1/2 x^T H x + c^T x, H block tridiagonal: D_j = block + (4 or, last, 2) rho W
+  // on the diagonal, O = -2 rho W beside it; c_j = -2 A^T e for every j. The unconstrained
+  // minimiser by block elimination (N factorisations of M x M, not one of N M x N M: the
+  // dense factorisation was most of a control step, README § Closed-loop tracking).
+  const MatrixXd O = -2.0 * rho * p.W;
   const VectorXd Ae = -2.0 * p.A.transpose() * p.error;
+  std::vector<Eigen::LLT<MatrixXd>> S(N);
+  std::vector<VectorXd> y(N);
   for (int j = 0; j < N; ++j) {
-    H.block(j * M, j * M, M, M) = block + (j + 1 < N ? 4.0 : 2.0) * rho * p.W;
-    if (j + 1 < N) {
-      H.block(j * M, (j + 1) * M, M, M) = -2.0 * rho * p.W;
-      H.block((j + 1) * M, j * M, M, M) = -2.0 * rho * p.W;
+    MatrixXd D = block + (j + 1 < N ? 4.0 : 2.0) * rho * p.W;
+    y[j] = -Ae;
+    if (j > 0) {
+      D -= O * S[j - 1].solve(O);
+      y[j] -= O * S[j - 1].solve(y[j - 1]);
     }
-    c.segment(j * M, M) = Ae;
+    S[j].compute(D);
   }
-  // minimise 1/2 x^T H x + c^T x.
-  const Eigen::LLT<MatrixXd> llt(H);
-  VectorXd x = llt.solve(-c);
+  VectorXd x(N * M);
+  for (int j = N - 1; j >= 0; --j) {
+    VectorXd r = y[j];
+    if (j + 1 < N) r -= O * x.segment((j + 1) * M, M);
+    x.segment(j * M, M) = S[j].solve(r);
+  }
   if (!(p.max_current > 0.0)) return x;
   VectorXd lo(N * M), hi(N * M);
   for (int j = 0; j < N; ++j) {
@@ -100,6 +109,16 @@ VectorXd SolveHorizon(const HorizonProblem& p, int* iterations) {
   }
   auto project = [&](const VectorXd& v) { return v.cwiseMax(lo).cwiseMin(hi); };
   if ((x - project(x)).lpNorm<Eigen::Infinity>() == 0.0) return x;
+  MatrixXd H = MatrixXd::Zero(N * M, N * M);
+  VectorXd c(N * M);
+  for (int j = 0; j < N; ++j) {
+    H.block(j * M, j * M, M, M) = block + (j + 1 < N ? 4.0 : 2.0) * rho * p.W;
+    if (j + 1 < N) {
+      H.block(j * M, (j + 1) * M, M, M) = O;
+      H.block((j + 1) * M, j * M, M, M) = O;
+    }
+    c.segment(j * M, M) = Ae;
+  }
   // Accelerated projected gradient (FISTA) with step 1/L, L the largest eigenvalue of H.
   const double L = Eigen::SelfAdjointEigenSolver<MatrixXd>(H, Eigen::EigenvaluesOnly).eigenvalues().maxCoeff();
   VectorXd xk = project(x), yk = xk;
@@ -446,7 +465,38 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
   }
   out->update_seconds = Seconds(t0);
   const auto t1 = Clock::now();
-  if (!SimulateNominal(u_next, why)) return false;
+  // The correction must keep the controller's model on its surface where the plan is on
+  // it: a model tip that lifts off reads its free-space position as the estimate's
+  // baseline, and the bias filter absorbs the jump (the estimate runs away); so does a
+  // model that snaps to another branch (its tip moves more than 3 sigma: the plan moves it
+  // by sigma, a correction by at most max_correction). Such a correction is halved until
+  // the model stays in contact and on its branch (then dropped).
+  if (feedback && next.in_contact && options_.keep_model_contact) {
+    const EquilibriumResult eq_k = eq_;
+    const Jacobians J_k = J_;
+    const VectorXd du_fb = u_next - (u_ + (next.currents - now.currents));
+    // Then the correction held so far, C = u_k - u^plan_k, is halved and dropped (back to
+    // the plan's currents, where the model is on the plan's branch).
+    const VectorXd held = u_ - now.currents;
+    const double shares[] = {0.5, 0.25, 0.0, 0.0, 0.0};
+    const double held_shares[] = {1.0, 1.0, 1.0, 0.5, 0.0};
+    for (int attempt = 0;; ++attempt) {
+      const bool solved = SimulateNominal(u_next, why);
+      if (solved && eq_.in_contact && (eq_.surface_coords - eq_k.surface_coords).norm() <= 3.0 * options_.plan.step) break;
+      if (attempt == 5) {
+        if (!solved) return false;
+        break;
+      }
+      eq_ = eq_k;
+      J_ = J_k;
+      have_jacobians_ = true;
+      u_next = ClampCurrents(next.currents + held_shares[attempt] * held + shares[attempt] * du_fb,
+                             options_.plan.max_current);
+      ++out->corrections_shortened;
+    }
+  } else if (!SimulateNominal(u_next, why)) {
+    return false;
+  }
   out->nominal_seconds = Seconds(t1);
   u_ = u_next;
   ++k_;

@@ -93,6 +93,10 @@ struct TrackingOptions {
   /// standard deviation (m/m).
   bool estimate_normal = false;
   double press_margin = 0.0;
+  /// A correction that would lift the controller's model off its surface (where the plan
+  /// is on it), or snap it to another branch, is halved until it does not (controller.cc:
+  /// the estimate would run away). Off by default: README § Closed-loop tracking.
+  bool keep_model_contact = false;
   /// Below the floor the force rises by at most press_rate k_n sigma a step.
   double press_rate = 0.25;
   double tilt_prior = 0.1;
@@ -130,6 +134,7 @@ struct ControlOutput {
   double force_floor = 0.0;      // k_n press_margin (N)
   int via_index = -1;
   bool feedback = false;         // a correction was applied (the path phase, closed loop)
+  int corrections_shortened = 0;  // halvings so that the model stayed on its surface
   double update_seconds = 0.0;   // estimate + update (+ horizon solve)
   double nominal_seconds = 0.0;  // the nominal model's re-solve at u_{k+1}
 };
