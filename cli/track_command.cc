@@ -21,6 +21,7 @@ struct TrackArgs {
   bool estimate_jacobian = false, estimate_normal = false, press_only_before_path = false;
   double force_floor = 0.0;
   std::vector<double> force_band;
+  bool keep_model_contact = false;
   double press_margin = 0.0, bias_walk_per_motion = TrackingOptions().bias_walk_per_motion;
   uint64_t seed = 1;
   CLI::App* cmd = nullptr;
@@ -62,6 +63,8 @@ CLI::App* AddTrackCommand(CLI::App* app) {
   t->add_option("--force-floor", a.force_floor, "the nominal plan's contact force floor (N), beside the catheter's")
       ->capture_default_str();
   t->add_option("--force-band", a.force_band, "the nominal plan's contact force band min,max (N)")->delimiter(',');
+  t->add_flag("--keep-model-contact", a.keep_model_contact,
+             "halve a correction that lifts the controller's model off its surface or snaps it (experimental)");
   t->add_flag("--open-loop", a.open_loop, "replay the nominal plan's currents (the paper's experiment)");
   t->add_option("--seed", a.seed, "the noise's seed")->capture_default_str();
   t->add_option("--max-current", a.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
@@ -108,6 +111,7 @@ int RunTrackCommand() {
   c.plan.step = a.step;
   c.plan.max_current = a.max_current;
   c.plan.force_floor = a.force_floor;
+  c.keep_model_contact = a.keep_model_contact;
   if (a.cmd->count("--force-band")) {
     const VectorXd band = CheckedList(a.force_band, 2, "--force-band");
     c.plan.force_policy = ForcePolicy::kBand;
