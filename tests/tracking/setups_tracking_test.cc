@@ -61,6 +61,50 @@ TEST_P(SetUpTrackingTest, ClosedLoopRemovesARigidOffset) {
   Eigen::Vector2d mean = Eigen::Vector2d::Zero();
   for (size_t k = closed.steps.size() - 10; k < closed.steps.size(); ++k) mean += closed.steps[k].bias / 10.0;
   EXPECT_LT((mean - b_true).norm(), 0.5 * o.noise + 0.1 * b_true.norm()) << s.name;
+  // keep_model_contact keeps the working case working: the same bound with it on.
+  o.controller.open_loop = false;
+  o.controller.keep_model_contact = true;
+  const TrackResult kept = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
+  ASSERT_TRUE(kept.is_success()) << s.name << ": " << kept.message;
+  EXPECT_LT(kept.rms_error, 0.3e-3) << s.name;
+  std::printf("%s: closed with keep_model_contact rms %.3f mm max %.3f mm\n", s.name, 1e3 * kept.rms_error,
+              1e3 * kept.max_error);
+}
+
+// The surface tilted 3 degrees about the path's centre: the run with keep_model_contact
+// completes, and replaying its currents reproduces its true tips.
+TEST_P(SetUpTrackingTest, KeepModelContactOnATiltedSurface) {
+  const setups::Setup& s = setups::All()[GetParam()];
+  const Loaded nominal = Load(s);
+  if (!nominal.proto.surface().has_plane()) GTEST_SKIP() << s.name << ": not a plane";
+  const double scale = s.size / 0.008;
+  v1::Model tilted = nominal.proto;
+  const Vec3 pivot = nominal.model.chart->origin + s.center[0] * nominal.model.chart->e1 + s.center[1] * nominal.model.chart->e2;
+  testing::MovePlane(&tilted, 0.0, 3.0 * M_PI / 180, pivot);
+  const Model truth = testing::Validated(tilted);
+  TrackRunOptions o;
+  o.controller.plan.step = setups::Step(s.size);
+  o.noise = o.controller.measurement_noise = 2e-4 * scale;
+  o.controller.delay = 1;
+  const auto via = Trajectory("circle", s.center, s.size, 2.0 * o.controller.plan.step);
+  const TrackResult by_default = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
+  o.controller.keep_model_contact = true;
+  const TrackResult kept = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
+  o.controller.open_loop = true;
+  const TrackResult open = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
+  std::printf("%s tilted 3 deg: open %s rms %.3f mm, default %s rms %.3f mm, keep_model_contact %s rms %.3f mm max %.3f mm\n",
+              s.name, StatusName(open.status), 1e3 * open.rms_error, StatusName(by_default.status),
+              1e3 * by_default.rms_error, StatusName(kept.status), 1e3 * kept.rms_error, 1e3 * kept.max_error);
+  ASSERT_TRUE(kept.is_success()) << s.name << ": " << kept.message;
+  QuasistaticPlant replay(truth);
+  std::string why;
+  ASSERT_TRUE(replay.Start(kept.steps[0].currents, &why)) << why;
+  double worst = 0.0;
+  for (size_t k = 1; k < kept.steps.size(); ++k) {
+    ASSERT_TRUE(replay.Step(kept.steps[k].currents, &why)) << why;
+    worst = std::max(worst, (replay.state().tip - kept.steps[k].true_tip).norm());
+  }
+  EXPECT_LT(worst, 1e-6) << s.name;
 }
 
 INSTANTIATE_TEST_SUITE_P(PlannerSetUps, SetUpTrackingTest, ::testing::Range(0, 5),

@@ -119,6 +119,46 @@ TEST_P(TrackingSetUpTest, ClosedLoopBeatsOpenLoopOnEveryMismatch) {
   }
 }
 
+// keep_model_contact (README § Closed-loop tracking, "What makes the realistic plant
+// fail"): on an exact model it never intervenes (the run is the plan); on the plane tilted
+// 3 degrees about the path's centre, where the default loop's estimate runs away, the run
+// completes, and replaying its currents reproduces its true tips.
+TEST_P(TrackingSetUpTest, KeepModelContactHoldsTheTiltedPlane) {
+  const Rig s = Rigs()[GetParam()];
+  const Model nominal = Validated(s.nominal);
+  TrackRunOptions exact = Options(0.0, 1, false);
+  exact.controller.keep_model_contact = true;
+  const TrackResult same = RunRig(nominal, nominal, s, exact);
+  ASSERT_TRUE(same.is_success()) << s.name << ": " << same.message;
+  TrackRunOptions plain = exact;
+  plain.controller.keep_model_contact = false;
+  const TrackResult reference = RunRig(nominal, nominal, s, plain);
+  ASSERT_EQ(same.steps.size(), reference.steps.size());
+  for (size_t k = 0; k < same.steps.size(); ++k) {
+    EXPECT_LT((same.steps[k].true_tip - reference.steps[k].true_tip).norm(), 1e-9) << s.name << " step " << k;
+  }
+
+  v1::Model tilted = s.nominal;
+  testing::MovePlane(&tilted, 0.0, 3.0 * M_PI / 180, ChartToSpace(nominal, s.center));
+  const Model truth = Validated(tilted);
+  TrackRunOptions o = Options(2e-4, 1, false);
+  const TrackResult by_default = RunRig(nominal, truth, s, o);
+  o.controller.keep_model_contact = true;
+  const TrackResult kept = RunRig(nominal, truth, s, o);
+  ASSERT_TRUE(kept.is_success()) << s.name << ": " << kept.message;
+  QuasistaticPlant replay(truth);
+  std::string why;
+  ASSERT_TRUE(replay.Start(kept.steps[0].currents, &why)) << why;
+  double worst = 0.0;
+  for (size_t k = 1; k < kept.steps.size(); ++k) {
+    ASSERT_TRUE(replay.Step(kept.steps[k].currents, &why)) << why;
+    worst = std::max(worst, (replay.state().tip - kept.steps[k].true_tip).norm());
+  }
+  EXPECT_LT(worst, 1e-6) << s.name;
+  std::printf("%s tilted 3 deg: default %s, keep_model_contact rms %.3f mm max %.3f mm\n", s.name.c_str(),
+              StatusName(by_default.status), 1e3 * kept.rms_error, 1e3 * kept.max_error);
+}
+
 TEST_P(TrackingSetUpTest, ReplayingTheCommandedCurrentsReproducesTheTrueTips) {
   const Rig s = Rigs()[GetParam()];
   const Model nominal = Validated(s.nominal), truth = Validated(Perturbed(s, Kind::kShift));
