@@ -109,6 +109,7 @@ grpc::Status ReadOptions(const ServerOptions& limits, const v1::TrackOpen& open,
   if (open.has_along_share()) o.along_share = open.along_share();
   if (!(o.along_share >= 0.0 && o.along_share <= 1.0)) return Invalid("open.along_share must lie in [0, 1]");
   o.open_loop = open.open_loop();
+  o.keep_model_contact = open.keep_model_contact();
   if (open.horizon() > 100) return Invalid("open.horizon = " + std::to_string(open.horizon()) + " must be at most 100 steps");
   o.horizon = static_cast<int>(open.horizon());
   if (o.horizon * num_currents > kMaxTrackHorizonUnknowns) {
