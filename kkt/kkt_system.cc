@@ -167,8 +167,27 @@ struct SmallCholesky {
       x.segment<3>(3 * K) = z;
     }
   }
+  // X <- (L L^T)^-1 X, all columns at once: each block of L is loaded once for every
+  // column rather than once per column (the Jacobians' right-hand sides, one per current).
   void SolveInPlace(MatrixXd* X) const {
-    for (Eigen::Index c = 0; c < X->cols(); ++c) SolveInPlace(X->col(c).data());
+    const int n = static_cast<int>(L.rows()) / 3;
+    MatrixXd& x = *X;
+    for (int K = 0; K < n; ++K) {  // L Y = X
+      auto y = x.middleRows<3>(3 * K);
+      const auto D = B(K, K);
+      y.row(0) /= D(0, 0);
+      y.row(1) = (y.row(1) - D(1, 0) * y.row(0)) / D(1, 1);
+      y.row(2) = (y.row(2) - D(2, 0) * y.row(0) - D(2, 1) * y.row(1)) / D(2, 2);
+      for (int I = K + 1; I < n; ++I) x.middleRows<3>(3 * I).noalias() -= B(I, K) * y;
+    }
+    for (int K = n - 1; K >= 0; --K) {  // L^T X = Y
+      auto z = x.middleRows<3>(3 * K);
+      for (int I = K + 1; I < n; ++I) z.noalias() -= B(I, K).transpose() * x.middleRows<3>(3 * I);
+      const auto D = B(K, K);
+      z.row(2) /= D(2, 2);
+      z.row(1) = (z.row(1) - D(2, 1) * z.row(2)) / D(1, 1);
+      z.row(0) = (z.row(0) - D(1, 0) * z.row(1) - D(2, 0) * z.row(2)) / D(0, 0);
+    }
   }
 };
 

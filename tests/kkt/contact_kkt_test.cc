@@ -14,7 +14,6 @@
 #include "model/so3.h"
 #include "solver/backends.h"
 #include "tests/contact_fixtures.h"
-#include "tests/solver/catheters.h"
 
 namespace cathplan {
 namespace {
@@ -212,7 +211,7 @@ TEST(ContactJacobians, RodInATubeMatchReSolvedEquilibria) {
 }
 
 // The same on every shape, inside and out, tip and body contacts, the mesh too: the
-// catheters of tests/solver/catheters.h (all but the one whose forces are not unique).
+// catheters of tests/contact_fixtures.h (all but the one whose forces are not unique).
 class ContactJacobiansOnEveryShape : public ::testing::TestWithParam<int> {};
 
 TEST_P(ContactJacobiansOnEveryShape, MatchReSolvedEquilibria) {
