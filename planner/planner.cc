@@ -750,7 +750,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   auto cell_of = [&](const Eigen::Vector2d& y, int dx, int dy_) {
     const long long cx = static_cast<long long>(std::floor(y[0] / sigma)) + dx;
     const long long cy = static_cast<long long>(std::floor(y[1] / sigma)) + dy_;
-    return (cx << 32) ^ (cy & 0xffffffffLL);
+    return static_cast<long long>(static_cast<unsigned long long>(cx) << 32) ^ (cy & 0xffffffffLL);
   };
   auto note_step = [&]() {
     const size_t s = plan.steps.size() - 1;
