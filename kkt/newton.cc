@@ -198,12 +198,7 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
   }
 
   bool converged = false;
-  struct {
-    bool active = false;
-    VectorXd theta, lambda;
-    std::vector<int> W;
-    double residual = 0.0;
-  } polish;  // the last point that met the contract's tolerance, while polishing
+  NewtonPolish polish;  // the last point that met the contract, while polishing
   const int max_iter = std::min(options.max_iterations, newton.max_iterations);
   for (int iter = 0; iter <= max_iter; ++iter) {
     // The line search leaves the accepted point's kinematics in data.
@@ -236,26 +231,10 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     const bool meets_contract = residual <= options.tolerance && feasible && lambda_ok;
     // (Relative to the balance, round-off sets a floor of ~1e-14: a tolerance below it is
     // held absolutely only.)
-    if (meets_contract && (balanced <= std::max(options.tolerance, 1e-13) || grad_L.norm() == 0.0)) {
+    const bool meets_relative = balanced <= std::max(options.tolerance, 1e-13) || grad_L.norm() == 0.0;
+    if (polish.Stop(residual, meets_contract, meets_relative, &theta, &lambda, &W)) {
       converged = true;
       break;
-    }
-    // The relative target is a polish: where round-off (an ill-conditioned Hessian near a
-    // fold) keeps a step from improving on a point that meets the contract, that point is
-    // the answer.
-    if (polish.active && !(residual < polish.residual)) {
-      theta = polish.theta;
-      lambda = polish.lambda;
-      W = polish.W;
-      converged = true;
-      break;
-    }
-    polish.active = meets_contract;
-    if (meets_contract) {
-      polish.theta = theta;
-      polish.lambda = lambda;
-      polish.W = W;
-      polish.residual = residual;
     }
     if (iter == max_iter) break;
     const auto elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

@@ -18,6 +18,7 @@
 // result reports it as degenerate.
 #pragma once
 
+#include <vector>
 #include "kkt/kkt_system.h"
 #include "solver/equilibrium.h"
 
@@ -62,5 +63,37 @@ namespace cathplan {
 /// (residual / scale <= tolerance) is held to it; exposed for solvers that must stop where
 /// SolveWithNewton does (kkt/sequence.cc's warm re-solve).
 double NewtonBalanceScale(const Model& model, const VectorXd& theta, const VectorXd& grad);
+
+// SolveWithNewton's stopping rule, shared with the warm re-solve (kkt/sequence.cc). An
+// iterate that meets the contract and the balance-relative target is the answer; the
+// relative target is a polish: the last iterate that met the contract is kept, and where
+// round-off keeps a step from improving on it (an ill-conditioned Hessian near a fold),
+// that iterate is the answer.
+struct NewtonPolish {
+  bool active = false;
+  VectorXd theta, lambda;
+  std::vector<int> W;
+  double residual = 0.0;
+  // Whether to stop at this iterate; when it returns true, *theta, *lambda (and *W, when
+  // given) hold the answer.
+  bool Stop(double residual, bool meets_contract, bool meets_relative, VectorXd* theta,
+            VectorXd* lambda, std::vector<int>* W) {
+    if (meets_contract && meets_relative) return true;
+    if (active && !(residual < this->residual)) {
+      *theta = this->theta;
+      *lambda = this->lambda;
+      if (W) *W = this->W;
+      return true;
+    }
+    active = meets_contract;
+    if (meets_contract) {
+      this->theta = *theta;
+      this->lambda = *lambda;
+      if (W) this->W = *W;
+      this->residual = residual;
+    }
+    return false;
+  }
+};
 
 }  // namespace cathplan

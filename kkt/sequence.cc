@@ -253,11 +253,7 @@ bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
   // it contracts about fivefold, the guess's some hundredfold.)
   bool factorized = false, converged = false;
   int iterations = 0;
-  struct {
-    bool active = false;
-    VectorXd theta, lambda;
-    double residual = 0.0;
-  } polish;  // as SolveWithNewton's: the last point that met the contract
+  NewtonPolish polish;  // SolveWithNewton's stopping rule
   for (int iter = 0; iter <= kMaxIterations; ++iter) {
     if (data.theta.size() != theta.size() || data.theta != theta) ForwardKinematics(model, theta, data);
     ComputeLoads(model, u, Vec3::Zero(), data);
@@ -281,21 +277,10 @@ bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
     const double balanced =
         w.grad_L.norm() / std::max(1e-300, NewtonBalanceScale(model, theta, w.grad));
     const bool meets_contract = residual <= options.tolerance && feasible;
-    if (meets_contract && (balanced <= std::max(options.tolerance, 1e-13) || w.grad_L.norm() == 0.0)) {
+    const bool meets_relative = balanced <= std::max(options.tolerance, 1e-13) || w.grad_L.norm() == 0.0;
+    if (polish.Stop(residual, meets_contract, meets_relative, &theta, &lambda, nullptr)) {
       converged = true;
       break;
-    }
-    if (polish.active && !(residual < polish.residual)) {
-      theta = polish.theta;
-      lambda = polish.lambda;
-      converged = true;
-      break;
-    }
-    polish.active = meets_contract;
-    if (meets_contract) {
-      polish.theta = theta;
-      polish.lambda = lambda;
-      polish.residual = residual;
     }
     if (iter == kMaxIterations) return false;
     if (!polish.active && !(residual < 0.5 * previous)) {
