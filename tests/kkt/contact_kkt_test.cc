@@ -5,6 +5,7 @@
 // a wall are handled and reported.
 #include <cmath>
 #include <random>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -214,9 +215,19 @@ TEST(ContactJacobians, RodInATubeMatchReSolvedEquilibria) {
 // catheters of tests/contact_fixtures.h (all but the one whose forces are not unique).
 class ContactJacobiansOnEveryShape : public ::testing::TestWithParam<int> {};
 
+// The indices of the cases whose contact forces are unique (independent constraint rows):
+// only there does the implicit-function theorem give one Jacobian to compare against.
+std::vector<int> CasesWithUniqueForces() {
+  std::vector<int> indices;
+  const std::vector<testing::CatheterCase> cases = testing::CatheterCases();
+  for (int i = 0; i < static_cast<int>(cases.size()); ++i)
+    if (!cases[i].dependent_contacts) indices.push_back(i);
+  return indices;
+}
+
 TEST_P(ContactJacobiansOnEveryShape, MatchReSolvedEquilibria) {
   const testing::CatheterCase c = testing::CatheterCases()[GetParam()];
-  if (c.dependent_contacts) GTEST_SKIP() << "dependent contacts: the forces are not unique";
+  ASSERT_FALSE(c.dependent_contacts) << c.name << ": its forces are not unique";
   const VectorXd u = Eigen::Map<const VectorXd>(c.u.data(), c.u.size());
   v1::Model proto = c.proto;
   if (proto.has_surface()) {
@@ -235,8 +246,7 @@ TEST_P(ContactJacobiansOnEveryShape, MatchReSolvedEquilibria) {
   ExpectJacobiansMatchReSolves(m, u, c.min_active);
 }
 
-INSTANTIATE_TEST_SUITE_P(Catheters, ContactJacobiansOnEveryShape,
-                         ::testing::Range(0, static_cast<int>(testing::CatheterCases().size())),
+INSTANTIATE_TEST_SUITE_P(Catheters, ContactJacobiansOnEveryShape, ::testing::ValuesIn(CasesWithUniqueForces()),
                          [](const ::testing::TestParamInfo<int>& p) {
                            return testing::CatheterCases()[p.param].name;
                          });
