@@ -5,6 +5,7 @@
 
 #include "cli/cli_common.h"
 #include "proto/json.h"
+#include "tracking/settle.h"
 #include "tracking/track.h"
 
 namespace cathplan::cli {
@@ -21,7 +22,10 @@ struct TrackArgs {
   bool estimate_jacobian = false, estimate_normal = false, press_only_before_path = false;
   double force_floor = 0.0;
   std::vector<double> force_band;
-  bool keep_model_contact = false;
+  bool keep_model_contact = false, task_space = false, settle = false;
+  double along_share = TrackingOptions().along_share;
+  int settle_iterations = TrackRunOptions().settle_iterations;
+  bool oracle = false;
   double press_margin = 0.0, bias_walk_per_motion = TrackingOptions().bias_walk_per_motion;
   uint64_t seed = 1;
   CLI::App* cmd = nullptr;
@@ -65,6 +69,16 @@ CLI::App* AddTrackCommand(CLI::App* app) {
   t->add_option("--force-band", a.force_band, "the nominal plan's contact force band min,max (N)")->delimiter(',');
   t->add_flag("--keep-model-contact", a.keep_model_contact,
              "halve a correction that lifts the controller's model off its surface or snaps it (experimental)");
+  t->add_flag("--task-space", a.task_space,
+             "feedback on the measured tip with the plan's Jacobians; the model is never re-solved (README)");
+  t->add_option("--along-share", a.along_share, "the share of the error along the path fed back, in [0, 1]")
+      ->capture_default_str();
+  t->add_option("--settle-iterations", a.settle_iterations, "positioning steps at via point 0 after the settle")
+      ->capture_default_str();
+  t->add_flag("--oracle", a.oracle,
+             "instead: Algorithm 1 on the plant itself along the same via points (what a perfect model could do)");
+  t->add_flag("--settle", a.settle,
+             "bring the plant onto its surface at via point 0 first (its own plan), then track from there");
   t->add_flag("--open-loop", a.open_loop, "replay the nominal plan's currents (the paper's experiment)");
   t->add_option("--seed", a.seed, "the noise's seed")->capture_default_str();
   t->add_option("--max-current", a.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
@@ -112,6 +126,12 @@ int RunTrackCommand() {
   c.plan.max_current = a.max_current;
   c.plan.force_floor = a.force_floor;
   c.keep_model_contact = a.keep_model_contact;
+  c.task_space = a.task_space;
+  c.along_share = a.along_share;
+  options.settle = a.settle;
+  options.settle_iterations = a.settle_iterations;
+  if (a.settle_iterations < 0) throw BadInput("--settle-iterations must be >= 0");
+  if (a.settle && !a.task_space && !a.open_loop) throw BadInput("--settle needs --task-space or --open-loop");
   if (a.cmd->count("--force-band")) {
     const VectorXd band = CheckedList(a.force_band, 2, "--force-band");
     c.plan.force_policy = ForcePolicy::kBand;
@@ -135,6 +155,14 @@ int RunTrackCommand() {
   if (!(a.noise >= 0.0) || !std::isfinite(a.noise)) throw BadInput("--noise must be a finite number >= 0 (m)");
   if (a.period_steps < 1) throw BadInput("--period-steps must be >= 1");
 
+  if (a.oracle) {
+    PlanResult oracle;
+    if (!PlanOnPlant(nominal, plant, u0, via, c.plan, &oracle, &why)) throw BadInput("--oracle: " + why);
+    std::fprintf(stderr, "cathplan track --oracle: the plant's own plan: %s, %zu steps, first path step %d, rms error %.3f mm, max %.3f mm%s%s\n",
+                 StatusName(oracle.status), oracle.steps.size(), oracle.first_path_step, 1e3 * oracle.rms_error,
+                 1e3 * oracle.max_error, oracle.message.empty() ? "" : ": ", oracle.message.c_str());
+    return ExitCodeFor(oracle.status);
+  }
   const TrackResult run = RunTrack(nominal, plant, u0, via, options);
   if (run.status == Status::kInvalidRequest) throw BadInput(run.message);
   v1::TrackRun out;
@@ -148,6 +176,11 @@ int RunTrackCommand() {
                1e3 * run.rms_error, 1e3 * run.max_error, 1e6 * run.control_seconds / n,
                1e6 * run.plant_seconds / n, 1e6 * run.plan_step_seconds);
   if (!run.message.empty()) std::fprintf(stderr, "cathplan track: %s\n", run.message.c_str());
+  if (run.is_success() && !run.steps.empty()) {
+    // The path error does not see a tip that stays on the path without moving along it.
+    std::fprintf(stderr, "cathplan track: the last true tip is %.3f mm from the plan's last point\n",
+                 1e3 * (run.steps.back().true_surface - run.steps.back().desired).norm());
+  }
   if (!a.plot.empty()) {
     TrackResult open;
     const bool overlay = !a.open_loop;

@@ -56,11 +56,13 @@ bool TrackingOptions::IsValid(std::string* why) const {
   if (!(max_correction >= 0.0) || !std::isfinite(max_correction)) {
     return bad("max_correction must be a finite number >= 0 (m; 0: the plan's step)");
   }
+  if (!(along_share >= 0.0 && along_share <= 1.0)) return bad("along_share must lie in [0, 1]");
   if (horizon < 0 || horizon > 100) return bad("horizon must be a whole number of steps in [0, 100]");
   if (!(horizon_smoothing > 0.0) || !std::isfinite(horizon_smoothing)) {
     return bad("horizon_smoothing must be a finite number > 0");
   }
   if (horizon_iterations < 1) return bad("horizon_iterations must be >= 1");
+  if (task_space && horizon > 0) return bad("task_space is a one-step law: horizon must be 0 with it");
   return true;
 }
 
@@ -175,6 +177,7 @@ bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
   // The surface Jacobian along the plan, A^plan_k: the feedforward's first-order motion
   // where the plan was made (below).
   plan_A_.clear();
+  plan_J_.clear();
   for (size_t k = 0; k < plan_.steps.size(); ++k) {
     if (!SimulateNominal(plan_.steps[k].currents, why)) {
       *status = Status::kNotConverged;
@@ -182,7 +185,15 @@ bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
     }
     u_ = plan_.steps[k].currents;
     plan_A_.push_back(J_.J_surface_u);
+    if (options.task_space) plan_J_.push_back(J_);
   }
+  k0_ = 0;
+  offset_ = VectorXd::Zero(u0.size());
+  sent_.assign(plan_.steps.size(), VectorXd());
+  sent_[0] = u0;
+  tip_started_ = false;
+  settle_pending_ = false;
+  task_bias_.setZero();
   eq_ = EquilibriumResult();
   eq_.theta = VectorXd::Zero(nominal.num_dofs());
   have_jacobians_ = false;
@@ -417,6 +428,7 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
     *why = "the measured tip must be 3 finite numbers (m)";
     return false;
   }
+  if (options_.task_space || k0_ > 0) return UpdateTaskSpace(measured_tip, out);
   const auto t0 = Clock::now();
   if (measured_tip) EstimateBias(*measured_tip);
   if (options_.estimate_normal && normal_started_) {
@@ -500,6 +512,7 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
   out->nominal_seconds = Seconds(t1);
   u_ = u_next;
   ++k_;
+  sent_[k_] = u_;
   y_nominal_.push_back(eq_.surface_coords);
   nominal_contact_.push_back(eq_.in_contact);
   out->currents = u_;
@@ -511,6 +524,187 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
   out->normal_offset = delta;
   out->estimated_force = lambda_hat;
   out->force_floor = k_n * options_.press_margin;
+  out->via_index = next.via_index;
+  out->feedback = feedback;
+  return true;
+}
+
+bool TrackingController::StartOnPath(const VectorXd& u_on_path, std::string* why) {
+  if (model_ == nullptr) {
+    *why = "the controller has not started";
+    return false;
+  }
+  if (!options_.task_space && !options_.open_loop) {
+    *why = "a start on the path (the settle) needs the task-space law (task_space) or the open loop";
+    return false;
+  }
+  if (plan_.first_path_step < 0) {
+    *why = "the nominal plan never reaches via point 0";
+    return false;
+  }
+  if (k_ != k0_ || u_on_path.size() != u_.size() || !u_on_path.allFinite()) {
+    *why = k_ != k0_ ? "the run has begun: StartOnPath comes before the first Update"
+                     : "the currents on the path must be " + std::to_string(u_.size()) + " finite numbers (A)";
+    return false;
+  }
+  k0_ = k_ = plan_.first_path_step;
+  offset_ = u_on_path - plan_.steps[k_].currents;
+  u_ = u_on_path;
+  sent_[k_] = u_;
+  tip_started_ = false;
+  settle_pending_ = false;
+  task_bias_.setZero();
+  return true;
+}
+
+Eigen::Vector2d TrackingController::PlanMotion(int i) const {
+  // The plan's own motion (exact where the increments are the plan's) and, at first order,
+  // what the increments sent add to it.
+  const VectorXd extra = (sent_[i + 1] - sent_[i]) - (plan_.steps[i + 1].currents - plan_.steps[i].currents);
+  return (plan_.steps[i + 1].surface - plan_.steps[i].surface) + plan_A_[i] * extra;
+}
+
+Eigen::Matrix2d TrackingController::TipJacobianCorrection() const {
+  return Eigen::Map<const Eigen::Matrix2d>(yt_.data() + 2);
+}
+
+void TrackingController::FilterTip(const Vec3& measured_tip, int j) {
+  const Eigen::Vector2d z = model_->chart->Coordinates(measured_tip);
+  const double r2 = std::max(1e-12, options_.measurement_noise * options_.measurement_noise);
+  if (!tip_started_ || !options_.estimate_bias) {
+    const Eigen::Matrix2d G = tip_started_ ? TipJacobianCorrection() : Eigen::Matrix2d::Zero();
+    yt_.head<2>() = z;
+    Eigen::Map<Eigen::Matrix2d>(yt_.data() + 2) = G;
+    Pt_.setZero();
+    Pt_.topLeftCorner<2, 2>() = r2 * Eigen::Matrix2d::Identity();
+    const double g2 = options_.estimate_jacobian ? options_.jacobian_prior * options_.jacobian_prior : 0.0;
+    Pt_.bottomRightCorner<4, 4>() = g2 * Eigen::Matrix4d::Identity();
+    jt_ = j;
+    tip_started_ = true;
+    return;
+  }
+  for (; jt_ < j; ++jt_) PropagateTip(PlanMotion(jt_));
+  CorrectTip(z);
+}
+
+void TrackingController::PropagateTip(const Eigen::Vector2d& dy) {
+  // y += (I + G) dy (F = [I, dy^T (x) I; 0, I]).
+  const double qG = options_.estimate_jacobian ? options_.jacobian_walk : 0.0;
+  Eigen::Matrix<double, 6, 6> F = Eigen::Matrix<double, 6, 6>::Identity();
+  F.block<2, 2>(0, 2) = dy[0] * Eigen::Matrix2d::Identity();  // vec G = [G00 G10 G01 G11]
+  F.block<2, 2>(0, 4) = dy[1] * Eigen::Matrix2d::Identity();
+  yt_.head<2>() += dy;
+  yt_ = F * yt_;
+  Pt_ = F * Pt_ * F.transpose();
+  const double q = options_.bias_walk + options_.bias_walk_per_motion * dy.norm();
+  Pt_.topLeftCorner<2, 2>() += q * q * Eigen::Matrix2d::Identity();
+  Pt_.bottomRightCorner<4, 4>() += qG * qG * Eigen::Matrix4d::Identity();
+}
+
+void TrackingController::CorrectTip(const Eigen::Vector2d& z) {
+  const double r2 = std::max(1e-12, options_.measurement_noise * options_.measurement_noise);
+  const Eigen::Matrix2d S = Pt_.topLeftCorner<2, 2>() + r2 * Eigen::Matrix2d::Identity();
+  const Eigen::Matrix<double, 6, 2> K = Pt_.leftCols<2>() * S.inverse();
+  yt_ += K * (z - yt_.head<2>());
+  Pt_ -= K * Pt_.topRows<2>();
+  Pt_ = 0.5 * (Pt_ + Pt_.transpose()).eval();
+}
+
+VectorXd TrackingController::TaskCorrection(int k, Eigen::Vector2d dy, const VectorXd& base) {
+  // eq. (12) on the plan's Jacobians at step k, the nominal task's target (I + G) A du = dy,
+  // dlambda/du du = 0 (slide without pressing harder) where the plan is in contact.
+  const Jacobians& J = plan_J_[k];
+  const Eigen::Matrix2d IG = Eigen::Matrix2d::Identity() + TipJacobianCorrection();
+  const double sigma = options_.max_correction > 0.0 ? options_.max_correction : options_.plan.step;
+  if (dy.norm() > sigma) dy *= sigma / dy.norm();
+  if (std::abs(IG.determinant()) > 0.25) dy = IG.lu().solve(dy).eval();
+  PrepareUpdate(J, options_.plan.gamma, &update_ws_);
+  UpdateTerms terms;
+  const bool force = J.contact_active && J.dlambda_du.squaredNorm() > 0.0;
+  if (force) terms.dlambda_min = terms.dlambda_max = 0.0;
+  std::string fail;
+  VectorXd du = VectorXd::Zero(u_.size());
+  for (int attempt = 0; attempt < 6; ++attempt, dy *= 0.5) {
+    if (force && SolveUpdate(J.J_surface_u, J, dy, base, options_.plan, terms, update_ws_, &du, &fail)) return du;
+    if (SolveUpdate(J.J_surface_u, J, dy, base, options_.plan, UpdateTerms(), update_ws_, &du, &fail)) return du;
+  }
+  return VectorXd::Zero(u_.size());
+}
+
+bool TrackingController::Settle(const Vec3& measured_tip, VectorXd* currents, std::string* why) {
+  if (k0_ == 0 || k_ != k0_ || plan_J_.empty()) {
+    *why = "the settle comes after StartOnPath (task-space law) and before the first Update";
+    return false;
+  }
+  if (!measured_tip.allFinite()) {
+    *why = "the measured tip must be 3 finite numbers (m)";
+    return false;
+  }
+  const Eigen::Vector2d z = model_->chart->Coordinates(measured_tip);
+  if (!tip_started_) {
+    FilterTip(measured_tip, k_);
+  } else {
+    // The last settle step's motion, at first order on the plan's Jacobians at k.
+    PropagateTip(plan_A_[k_] * (u_ - settle_from_));
+    CorrectTip(z);
+  }
+  const VectorXd du = TaskCorrection(k_, kSettleGain * (via_[0] - yt_.head<2>()), u_);
+  settle_from_ = u_;
+  settle_pending_ = true;
+  u_ = ClampCurrents(u_ + du, options_.plan.max_current);
+  sent_[k_] = u_;
+  offset_ = u_ - plan_.steps[k_].currents;
+  *currents = u_;
+  return true;
+}
+
+bool TrackingController::UpdateTaskSpace(const Vec3* measured_tip, ControlOutput* out) {
+  const auto t0 = Clock::now();
+  if (settle_pending_) {
+    PropagateTip(plan_A_[k_] * (u_ - settle_from_));
+    settle_pending_ = false;
+  }
+  const int j = options_.compensate_delay ? std::max(k0_, k_ - options_.delay) : k_;
+  // Only measurements taken on the path: the approach's tip is in free space.
+  if (measured_tip && plan_.steps[j].via_index >= 0) FilterTip(*measured_tip, j);
+  const PlanStep& now = plan_.steps[k_];
+  const PlanStep& next = plan_.steps[k_ + 1];
+  Eigen::Vector2d estimate = now.surface;
+  const Eigen::Matrix2d IG = Eigen::Matrix2d::Identity() + (tip_started_ ? TipJacobianCorrection() : Eigen::Matrix2d::Zero());
+  if (tip_started_) {
+    estimate = yt_.head<2>();
+    for (int i = jt_; i < k_; ++i) estimate += IG * PlanMotion(i);
+  }
+  const VectorXd du_ff = next.currents - now.currents;
+  VectorXd u_next;
+  bool feedback = false;
+  if (options_.open_loop) {
+    u_next = next.currents + offset_;
+  } else {
+    VectorXd du_fb = VectorXd::Zero(u_.size());
+    feedback = now.via_index >= 0 && tip_started_ && options_.gain > 0.0;
+    if (feedback) {
+      // The plan's motion from the estimate (no feedback on an exact model), corrected.
+      const Eigen::Vector2d predicted = estimate + IG * (next.surface - now.surface);
+      du_fb = TaskCorrection(k_, options_.gain * (PathError(predicted, next) - PathError(next.surface, next)), u_ + du_ff);
+    }
+    u_next = ClampCurrents(u_ + du_ff + du_fb, options_.plan.max_current);
+  }
+  out->update_seconds = Seconds(t0);
+  out->nominal_seconds = 0.0;
+  u_ = u_next;
+  ++k_;
+  sent_[k_] = u_;
+  task_bias_ = estimate - now.surface;
+  out->currents = u_;
+  out->step = k_;
+  out->desired = next.surface;
+  out->estimate = estimate;
+  out->bias = task_bias_;
+  out->jacobian_correction = IG - Eigen::Matrix2d::Identity();
+  out->normal_offset = 0.0;
+  out->estimated_force = now.contact_force;
+  out->force_floor = 0.0;
   out->via_index = next.via_index;
   out->feedback = feedback;
   return true;

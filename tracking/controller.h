@@ -56,6 +56,21 @@
 // (e = d_k - y^_k, C_k the correction held so far, g = dlambda/du), a bound-constrained
 // convex QP in N 3m unknowns solved by an accelerated projected gradient from the
 // unconstrained minimiser; the first step D_1 is applied.
+//
+// Task space (task_space = true; README § Closed-loop tracking): the estimate is the tip
+// itself, y^, a Kalman filter in the nominal chart on y_{j+1} = y_j + A^plan_j du_j + w_j
+// (du_j the currents actually sent, A^plan_j the nominal surface Jacobian at the plan's
+// step j, w_j ~ N(0, q_j^2 I) with q_j as the bias's; du_j A^plan_j is read as the plan's
+// own motion plus A^plan_j times what du_j adds to the plan's increment, exact on an exact
+// model) and z_j = Y(x_meas) + v; carried over the delay by the same motions (the Smith
+// predictor on the nominal Jacobians). The update: du = du^ff + du^fb, du^fb from eq. (12)
+// on the plan's Jacobians at step k asked to move the tip by gain e, e the path error of
+// y^_k + (y^plan_{k+1} - y^plan_k) less the plan's own, with
+// dlambda/du du^fb = 0. The currents accumulate every correction (u_{k+1} = u_k + du), so
+// the law integrates the error: a tip that sticks (friction) is pushed harder each step
+// until it slides. It is the one law a settled start (StartOnPath) runs: there the
+// controller's currents are not the plan's, and the nominal model at them is on no branch
+// the plan knows.
 #pragma once
 
 #include <string>
@@ -113,6 +128,12 @@ struct TrackingOptions {
   double along_share = 0.3;
   /// Replay the nominal plan's currents (the paper's experiment); the estimate still runs.
   bool open_loop = false;
+  /// The task-space law (below, "Task space"): the feedback corrects the measured tip's
+  /// path error with the nominal Jacobians where the plan made them (eq. 12 with dlambda/du
+  /// du = 0), the tip's estimate a Kalman filter on the measured tip carried by those
+  /// Jacobians over the delay; the controller's model is never re-solved at the currents
+  /// sent, so it cannot lift off or change branch.
+  bool task_space = false;
   /// Receding horizon: N > 0 steps of least squares (above); 0: the one-step law.
   int horizon = 0;
   double horizon_smoothing = 0.3;  // rho
@@ -165,6 +186,21 @@ class TrackingController {
              const TrackingOptions& options, std::string* why, Status* status,
              const PlanCallback& callback = {});
 
+  /// Begins the run at the plan's first path step with the currents `u_on_path` that put
+  /// the plant's tip at via point 0 (the settle, tracking/settle.h): the feedforward is then
+  /// the plan's increments from there (open loop: u^plan_k + u_on_path - u^plan_p). Only
+  /// for the task-space law or the open loop. False with *why.
+  bool StartOnPath(const VectorXd& u_on_path, std::string* why);
+  /// One step of the settle's positioning after StartOnPath (before the first Update): from
+  /// a fresh measurement of the tip (the settle waits for each image), the currents that move
+  /// it towards via point 0 (eq. 12 on the plan's Jacobians there, gain kSettleGain,
+  /// dlambda/du du = 0); the tip filter (and its G) start on these measurements. Every run,
+  /// open loop included, starts from where its settle put the tip.
+  bool Settle(const Vec3& measured_tip, VectorXd* currents, std::string* why);
+  static constexpr double kSettleGain = 0.7;
+  /// The first plan step of the run: 0, or the first path step after StartOnPath.
+  int first_step() const { return k0_; }
+
   /// The number of control steps of the run (the plan's steps after the start).
   int num_steps() const { return static_cast<int>(plan_.steps.size()) - 1; }
   bool done() const { return k_ >= num_steps(); }
@@ -175,7 +211,7 @@ class TrackingController {
   const Model& nominal() const { return *model_; }
   /// The nominal model on the estimated surface (the surface's offset and tilt so far).
   const Model& working_model() const { return *working_; }
-  Eigen::Vector2d bias() const { return BiasNow(); }
+  Eigen::Vector2d bias() const { return options_.task_space ? task_bias_ : BiasNow(); }
   const TrackingOptions& options() const { return options_; }
 
   /// One control step: `measured_tip` (m, spatial) was taken `delay` steps ago; null when no
@@ -195,6 +231,14 @@ class TrackingController {
   VectorXd OneStepCorrection(const Eigen::Vector2d& e, const VectorXd& base, const VectorXd& du_ff,
                              double lambda_hat, double k_n);
   VectorXd HorizonCorrection(const Eigen::Vector2d& e);
+  bool UpdateTaskSpace(const Vec3* measured_tip, ControlOutput* out);
+  void FilterTip(const Vec3& measured_tip, int j);
+  void PropagateTip(const Eigen::Vector2d& dy);  // the filter over one nominal motion
+  void CorrectTip(const Eigen::Vector2d& z);
+  VectorXd TaskCorrection(int k, Eigen::Vector2d dy, const VectorXd& base);
+  // The nominal motion of step i: y^plan_{i+1} - y^plan_i + A^plan_i (du_i - du^plan_i).
+  Eigen::Vector2d PlanMotion(int i) const;
+  Eigen::Matrix2d TipJacobianCorrection() const;  // G^ of the tip filter
 
   const Model* model_ = nullptr;
   // The model the loop simulates and linearises: the nominal one on the estimated surface.
@@ -213,6 +257,20 @@ class TrackingController {
   int k_ = 0;
   VectorXd u_;
   std::vector<MatrixXd> plan_A_;           // A^plan_k along the plan
+  std::vector<Jacobians> plan_J_;          // the nominal Jacobians along the plan
+  std::vector<VectorXd> sent_;             // u_j sent, by plan step (from k0_ on)
+  int k0_ = 0;
+  VectorXd offset_;                        // u_on_path - u^plan_p (zero without a settle)
+  VectorXd settle_from_;                   // the currents before the last settle step
+  bool settle_pending_ = false;            // the last settle step's motion not yet in the filter
+  // The task-space law's tip filter, at the time of its last measurement jt_.
+  // [y; vec G]: the tip and, with estimate_jacobian, the 2 x 2 correction of its motion
+  // (y_{j+1} = y_j + (I + G) A^plan_j du_j), as the bias filter's.
+  Eigen::Matrix<double, 6, 1> yt_ = Eigen::Matrix<double, 6, 1>::Zero();
+  Eigen::Matrix<double, 6, 6> Pt_ = Eigen::Matrix<double, 6, 6>::Zero();
+  int jt_ = 0;
+  bool tip_started_ = false;
+  Eigen::Vector2d task_bias_ = Eigen::Vector2d::Zero();
   std::vector<Eigen::Vector2d> y_nominal_;  // y_nom(u_j), j = 0..k
   std::vector<bool> nominal_contact_;       // the nominal tip on the surface at u_j
   // The filter on [b; vec G] at the time of its last measurement, jf_.

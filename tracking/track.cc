@@ -8,6 +8,7 @@
 
 #include "planner/gnuplot.h"
 #include "solver/proto_conversions.h"
+#include "tracking/settle.h"
 
 namespace cathplan {
 namespace {
@@ -93,6 +94,7 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
   }
   if (options.period_steps < 1) return finish(Status::kInvalidRequest, "period_steps must be >= 1");
   if (!(options.snap_steps > 0.0)) return finish(Status::kInvalidRequest, "snap_steps must be > 0");
+  if (options.settle_iterations < 0) return finish(Status::kInvalidRequest, "settle_iterations must be >= 0");
   if (!SameLayout(nominal, truth, &why)) return finish(Status::kInvalidRequest, why);
 
   TrackingController controller;
@@ -111,7 +113,7 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
   if (!plant.Start(start_currents, &why)) return finish(Status::kNotConverged, "the start: " + why);
   PortableNormal normal(options.seed);
   std::vector<Vec3> true_tips;
-  auto record = [&](int k, const VectorXd& u, const ControlOutput* out) {
+  auto record_at = [&](const VectorXd& u, const ControlOutput* out, const Eigen::Vector2d& desired, int via_index) {
     TrackStepRecord s;
     s.currents = u;
     if (out) {
@@ -123,35 +125,77 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
     s.sticking = !plant.state().contacts.empty() && plant.state().contacts[0].sticking;
     s.true_tip = plant.state().tip;
     s.true_surface = plant.SurfaceCoordinates(chart);
-    s.desired = plan.steps[k].surface;
+    s.desired = desired;
     s.error = DistanceToPolyline(via, s.true_surface);
     s.in_contact = plant.state().in_contact;
     s.contact_force = plant.state().contact_force;
-    s.via_index = plan.steps[k].via_index;
+    s.via_index = via_index;
     true_tips.push_back(s.true_tip);
     run.steps.push_back(std::move(s));
   };
+  auto record = [&](int k, const VectorXd& u, const ControlOutput* out) {
+    record_at(u, out, plan.steps[k].surface, plan.steps[k].via_index);
+  };
   record(0, start_currents, nullptr);
+  int base = 0;  // the run's step of the controller's first step
+  if (options.settle) {
+    PlanResult oracle;
+    if (!PlanOnPlant(nominal, truth, start_currents, via, options.controller.plan, &oracle, &why)) {
+      return finish(Status::kInvalidRequest, "the settle: " + why);
+    }
+    if (oracle.first_path_step < 0) {
+      return finish(Status::kUnreachable, "the settle: Algorithm 1 on the plant itself does not bring its tip to via point 0 (" +
+                                              std::string(StatusName(oracle.status)) + ": " + oracle.message + ")");
+    }
+    for (int s = 1; s <= oracle.first_path_step; ++s) {
+      if (!plant.Step(oracle.steps[s].currents, &why)) {
+        return finish(Status::kNotConverged, "the settle's step " + std::to_string(s) + ": " + why);
+      }
+      record_at(oracle.steps[s].currents, nullptr, via[0], -1);
+    }
+    if (!plant.state().in_contact) {
+      return finish(Status::kUnreachable, "the settle ended with the plant's tip off its surface, at " +
+                                              Millimetres(run.steps.back().true_surface));
+    }
+    if (!controller.StartOnPath(run.steps.back().currents, &why)) return finish(Status::kInvalidRequest, "the settle: " + why);
+    for (int i = 0; i < options.settle_iterations; ++i) {
+      VectorXd u;
+      if (!controller.Settle(plant.state().tip + normal.Next3(options.noise), &u, &why)) {
+        return finish(Status::kInvalidRequest, "the settle: " + why);
+      }
+      if (!plant.Step(u, &why)) return finish(Status::kNotConverged, "the settle's positioning: " + why);
+      record_at(u, nullptr, via[0], -1);
+    }
+    if (!plant.state().in_contact) {
+      return finish(Status::kUnreachable, "the settle's positioning lifted the plant's tip off its surface, at " +
+                                              Millimetres(run.steps.back().true_surface));
+    }
+    base = static_cast<int>(run.steps.size()) - 1;
+    run.first_path_step = base;
+    run.steps.back().via_index = 0;
+  }
   // The plant must stay on the surface from its first touch on the path (or the plan's
   // first path step) on: before, a plant whose surface is farther than the model's is still
   // on its way to it.
   bool touched = false;
   const int delay = options.controller.delay;
   const double sigma = options.controller.plan.step;
-  for (int k = 0; k < controller.num_steps(); ++k) {
-    const Vec3 measured = true_tips[std::max(0, k - delay)] + normal.Next3(options.noise);
-    run.steps[k].measured_tip = measured;
+  const int k0 = controller.first_step();
+  for (int k = k0; k < controller.num_steps(); ++k) {
+    const int r = base + (k - k0);  // the run's step
+    const Vec3 measured = true_tips[std::max(base, r - delay)] + normal.Next3(options.noise);
+    run.steps[r].measured_tip = measured;
     ControlOutput out;
     const auto tc = Clock::now();
-    const bool arrives = k % options.period_steps == 0;
+    const bool arrives = (k - k0) % options.period_steps == 0;
     if (!controller.Update(arrives ? &measured : nullptr, &out, &why)) {
-      return finish(Status::kNotConverged, "step " + std::to_string(k + 1) + ": " + why);
+      return finish(Status::kNotConverged, "step " + std::to_string(r + 1) + ": " + why);
     }
     run.control_seconds += Seconds(tc);
     ++run.control_steps;
     const auto ts = Clock::now();
     if (!plant.Step(out.currents, &why)) {
-      return finish(Status::kNotConverged, "the plant's step " + std::to_string(k + 1) + " (heading for via point " +
+      return finish(Status::kNotConverged, "the plant's step " + std::to_string(r + 1) + " (heading for via point " +
                                                std::to_string(std::max(0, plan.steps[k + 1].via_index)) + ", desired " +
                                                Millimetres(plan.steps[k + 1].surface) + ", from the true tip at " +
                                                Millimetres(run.steps.back().true_surface) + ", " +
@@ -161,11 +205,11 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
     const Eigen::Vector2d before = run.steps.back().true_surface;
     record(k + 1, out.currents, &out);
     const TrackStepRecord& now = run.steps.back();
-    const std::string where = "step " + std::to_string(k + 1) + " (heading for via point " +
+    const std::string where = "step " + std::to_string(r + 1) + " (heading for via point " +
                               std::to_string(std::max(0, now.via_index)) + ", desired " +
                               Millimetres(now.desired) + ")";
     if (now.via_index >= 0 && now.in_contact) touched = true;
-    const bool must_touch = touched || (run.first_path_step >= 0 && k + 1 >= run.first_path_step);
+    const bool must_touch = touched || (run.first_path_step >= 0 && r + 1 >= run.first_path_step);
     if (must_touch && !now.in_contact) {
       return finish(Status::kUnreachable, "the plant's tip left the surface at " + where + ": the true tip is at " +
                                               Millimetres(now.true_surface) + ", " +
@@ -178,8 +222,8 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
     }
   }
   // The last step's measurement (delivered after the run), so every step has one.
-  run.steps.back().measured_tip =
-      true_tips[std::max(0, controller.num_steps() - delay)] + normal.Next3(options.noise);
+  const int last = static_cast<int>(run.steps.size()) - 1;
+  run.steps.back().measured_tip = true_tips[std::max(base, last - delay)] + normal.Next3(options.noise);
   return finish(Status::kOk, "");
 }
 

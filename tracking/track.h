@@ -38,6 +38,14 @@ struct TrackRunOptions {
   int period_steps = 1;
   /// A step whose true tip moves more than this many plan steps (sigma) has snapped.
   double snap_steps = 4.0;
+  /// Settle the plant onto its surface at via point 0 before the tracked path (the
+  /// operator's positioning; tracking/settle.h): the plant follows Algorithm 1's plan on
+  /// itself up to that plan's first path step, then the controller starts there
+  /// (TrackingController::StartOnPath; task_space or open_loop). Those steps are recorded
+  /// with via_index -1 and count in no error.
+  bool settle = false;
+  /// Then this many steps of positioning on fresh measurements (TrackingController::Settle).
+  int settle_iterations = 0;
 };
 
 struct TrackStepRecord {
