@@ -172,7 +172,8 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
     }
     base = static_cast<int>(run.steps.size()) - 1;
     run.first_path_step = base;
-    run.steps.back().via_index = 0;
+    run.steps.back().via_index = plan.steps[controller.first_step()].via_index;
+    run.steps.back().desired = plan.steps[controller.first_step()].surface;
   }
   // The plant must stay on the surface from its first touch on the path (or the plan's
   // first path step) on: before, a plant whose surface is farther than the model's is still

@@ -1,49 +1,28 @@
 // Closed-loop tracking on catheters and surfaces of our own: the planner's five set-ups
 // (tests/planner/setups, through their shared fixture), each plant moved rigidly by an
 // offset in proportion to its path, so that the truth is known (the chart offset is exact).
-#include <fstream>
-#include <sstream>
-
-#include "tests/fixtures.h"
-#include "tests/planner/setups/setups.h"
 #include "tests/tracking/mismatch.h"
-#include "tracking/track.h"
+#include "tests/tracking/tracking_fixture.h"
 
 namespace cathplan {
 namespace {
 
-struct Loaded {
-  v1::Model proto;
-  Model model;
-};
-
-Loaded Load(const setups::Setup& s) {
-  Loaded l;
-  std::ifstream f(setups::Path(s));
-  std::stringstream text;
-  text << f.rdbuf();
-  std::string error;
-  EXPECT_TRUE(ParseModelJson(text.str(), &l.proto, &l.model, &error)) << s.name << ": " << error;
-  return l;
-}
+using testing::LoadSetup;
 
 class SetUpTrackingTest : public ::testing::TestWithParam<int> {};
 
 TEST_P(SetUpTrackingTest, ClosedLoopRemovesARigidOffset) {
   const setups::Setup& s = setups::All()[GetParam()];
-  const Loaded nominal = Load(s);
+  const testing::LoadedSetup nominal = LoadSetup(s);
   // The offset, the noise and sigma scale with the path (the bundled catheter's 8 mm circle:
   // (1.2, -0.7) mm, 0.2 mm, 2 mm).
-  const double scale = s.size / 0.008;
+  const double scale = testing::SetupScale(s);
   v1::Model shifted = nominal.proto;
   const Eigen::Vector2d b_true = scale * Eigen::Vector2d(0.0012, -0.0007);
   testing::TranslateRigidly(&shifted, b_true[0] * nominal.model.chart->e1 + b_true[1] * nominal.model.chart->e2);
   const Model truth = testing::Validated(shifted);
-  TrackRunOptions o;
-  o.controller.plan.step = setups::Step(s.size);
-  o.noise = o.controller.measurement_noise = 2e-4 * scale;
-  o.controller.delay = 1;
-  const auto via = Trajectory("circle", s.center, s.size, 2.0 * o.controller.plan.step);
+  TrackRunOptions o = testing::SetupOptions(s);
+  const auto via = testing::SetupCircle(s, o);
   const TrackResult closed = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
   o.controller.open_loop = true;
   const TrackResult open = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
@@ -75,18 +54,14 @@ TEST_P(SetUpTrackingTest, ClosedLoopRemovesARigidOffset) {
 // completes, and replaying its currents reproduces its true tips.
 TEST_P(SetUpTrackingTest, KeepModelContactOnATiltedSurface) {
   const setups::Setup& s = setups::All()[GetParam()];
-  const Loaded nominal = Load(s);
+  const testing::LoadedSetup nominal = LoadSetup(s);
   if (!nominal.proto.surface().has_plane()) GTEST_SKIP() << s.name << ": not a plane";
-  const double scale = s.size / 0.008;
   v1::Model tilted = nominal.proto;
   const Vec3 pivot = nominal.model.chart->origin + s.center[0] * nominal.model.chart->e1 + s.center[1] * nominal.model.chart->e2;
   testing::MovePlane(&tilted, 0.0, 3.0 * M_PI / 180, pivot);
   const Model truth = testing::Validated(tilted);
-  TrackRunOptions o;
-  o.controller.plan.step = setups::Step(s.size);
-  o.noise = o.controller.measurement_noise = 2e-4 * scale;
-  o.controller.delay = 1;
-  const auto via = Trajectory("circle", s.center, s.size, 2.0 * o.controller.plan.step);
+  TrackRunOptions o = testing::SetupOptions(s);
+  const auto via = testing::SetupCircle(s, o);
   const TrackResult by_default = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
   o.controller.keep_model_contact = true;
   const TrackResult kept = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
@@ -96,14 +71,9 @@ TEST_P(SetUpTrackingTest, KeepModelContactOnATiltedSurface) {
               s.name, StatusName(open.status), 1e3 * open.rms_error, StatusName(by_default.status),
               1e3 * by_default.rms_error, StatusName(kept.status), 1e3 * kept.rms_error, 1e3 * kept.max_error);
   ASSERT_TRUE(kept.is_success()) << s.name << ": " << kept.message;
-  QuasistaticPlant replay(truth);
-  std::string why;
-  ASSERT_TRUE(replay.Start(kept.steps[0].currents, &why)) << why;
   double worst = 0.0;
-  for (size_t k = 1; k < kept.steps.size(); ++k) {
-    ASSERT_TRUE(replay.Step(kept.steps[k].currents, &why)) << why;
-    worst = std::max(worst, (replay.state().tip - kept.steps[k].true_tip).norm());
-  }
+  std::string why;
+  ASSERT_TRUE(testing::ReplayRun(truth, kept, &worst, &why)) << why;
   EXPECT_LT(worst, 1e-6) << s.name;
 }
 

@@ -7,6 +7,7 @@
 #include "model/model_io.h"
 #include "tests/fixtures.h"
 #include "tests/tracking/mismatch.h"
+#include "tests/tracking/tracking_fixture.h"
 #include "tracking/track.h"
 
 namespace cathplan {
@@ -146,14 +147,9 @@ TEST_P(TrackingSetUpTest, KeepModelContactHoldsTheTiltedPlane) {
   o.controller.keep_model_contact = true;
   const TrackResult kept = RunRig(nominal, truth, s, o);
   ASSERT_TRUE(kept.is_success()) << s.name << ": " << kept.message;
-  QuasistaticPlant replay(truth);
-  std::string why;
-  ASSERT_TRUE(replay.Start(kept.steps[0].currents, &why)) << why;
   double worst = 0.0;
-  for (size_t k = 1; k < kept.steps.size(); ++k) {
-    ASSERT_TRUE(replay.Step(kept.steps[k].currents, &why)) << why;
-    worst = std::max(worst, (replay.state().tip - kept.steps[k].true_tip).norm());
-  }
+  std::string why;
+  ASSERT_TRUE(testing::ReplayRun(truth, kept, &worst, &why)) << why;
   EXPECT_LT(worst, 1e-6) << s.name;
   std::printf("%s tilted 3 deg: default %s, keep_model_contact rms %.3f mm max %.3f mm\n", s.name.c_str(),
               StatusName(by_default.status), 1e3 * kept.rms_error, 1e3 * kept.max_error);
@@ -164,14 +160,9 @@ TEST_P(TrackingSetUpTest, ReplayingTheCommandedCurrentsReproducesTheTrueTips) {
   const Model nominal = Validated(s.nominal), truth = Validated(Perturbed(s, Kind::kShift));
   const TrackResult run = RunRig(nominal, truth, s, Options(2e-4, 1, false));
   ASSERT_TRUE(run.is_success()) << run.message;
-  QuasistaticPlant replay(truth);
+  double worst = 0.0;
   std::string why;
-  ASSERT_TRUE(replay.Start(run.steps[0].currents, &why)) << why;
-  double worst = (replay.state().tip - run.steps[0].true_tip).norm();
-  for (size_t k = 1; k < run.steps.size(); ++k) {
-    ASSERT_TRUE(replay.Step(run.steps[k].currents, &why)) << why;
-    worst = std::max(worst, (replay.state().tip - run.steps[k].true_tip).norm());
-  }
+  ASSERT_TRUE(testing::ReplayRun(truth, run, &worst, &why)) << why;
   EXPECT_LT(worst, 1e-6) << s.name;
 }
 
@@ -382,15 +373,11 @@ TEST(TrackingFrictionTest, ThePlantCarriesStickSlipAndAReplayReproducesItsTips) 
       // Honesty: the recorded currents on a fresh plant give the recorded true tips (the
       // stick/slip history included). A failed run's last step has no recorded currents
       // that failed: only the steps kept are replayed.
-      QuasistaticPlant replay(truth);
+      double worst = 0.0;
+      int flags_differ = 0;
       std::string why;
-      ASSERT_TRUE(replay.Start(run.steps[0].currents, &why)) << why;
-      double worst = (replay.state().tip - run.steps[0].true_tip).norm();
-      for (size_t k = 1; k < run.steps.size(); ++k) {
-        ASSERT_TRUE(replay.Step(run.steps[k].currents, &why)) << s.name << " step " << k << ": " << why;
-        worst = std::max(worst, (replay.state().tip - run.steps[k].true_tip).norm());
-        EXPECT_EQ(replay.state().contacts[0].sticking, run.steps[k].sticking) << s.name << " step " << k;
-      }
+      ASSERT_TRUE(testing::ReplayRun(truth, run, &worst, &why, &flags_differ)) << s.name << ": " << why;
+      EXPECT_EQ(flags_differ, 0) << s.name;
       EXPECT_LT(worst, 1e-6) << s.name;
       std::printf("%s friction %s: %s, %zu steps, %d sticking, rms %.3f mm\n", s.name.c_str(),
                   open_loop ? "open" : "closed", StatusName(run.status), run.steps.size(), sticking,
