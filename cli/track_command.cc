@@ -25,7 +25,7 @@ struct TrackArgs {
   bool keep_model_contact = false, task_space = false, settle = false;
   double along_share = TrackingOptions().along_share;
   int settle_iterations = TrackRunOptions().settle_iterations;
-  bool oracle = false;
+  bool oracle = false, hold_force = false;
   double press_margin = 0.0, bias_walk_per_motion = TrackingOptions().bias_walk_per_motion;
   uint64_t seed = 1;
   CLI::App* cmd = nullptr;
@@ -75,6 +75,7 @@ CLI::App* AddTrackCommand(CLI::App* app) {
       ->capture_default_str();
   t->add_option("--settle-iterations", a.settle_iterations, "positioning steps at via point 0 after the settle")
       ->capture_default_str();
+  t->add_flag("--hold-force", a.hold_force, "with --task-space: hold the model's force at the start's (README)");
   t->add_flag("--oracle", a.oracle,
              "instead: Algorithm 1 on the plant itself along the same via points (what a perfect model could do)");
   t->add_flag("--settle", a.settle,
@@ -127,6 +128,7 @@ int RunTrackCommand() {
   c.plan.force_floor = a.force_floor;
   c.keep_model_contact = a.keep_model_contact;
   c.task_space = a.task_space;
+  c.hold_force = a.hold_force;
   c.along_share = a.along_share;
   options.settle = a.settle;
   options.settle_iterations = a.settle_iterations;

@@ -191,6 +191,7 @@ bool TrackingController::Start(const Model& nominal, const VectorXd& u0,
   offset_ = VectorXd::Zero(u0.size());
   sent_.assign(plan_.steps.size(), VectorXd());
   sent_[0] = u0;
+  lambda_hat_ = plan_.steps[0].contact_force;
   tip_started_ = false;
   settle_pending_ = false;
   task_bias_.setZero();
@@ -549,6 +550,7 @@ bool TrackingController::StartOnPath(const VectorXd& u_on_path, std::string* why
   }
   k0_ = k_ = plan_.first_path_step;
   offset_ = u_on_path - plan_.steps[k_].currents;
+  lambda_hat_ = plan_.steps[k_].contact_force;
   u_ = u_on_path;
   sent_[k_] = u_;
   tip_started_ = false;
@@ -610,7 +612,7 @@ void TrackingController::CorrectTip(const Eigen::Vector2d& z) {
   Pt_ = 0.5 * (Pt_ + Pt_.transpose()).eval();
 }
 
-VectorXd TrackingController::TaskCorrection(int k, Eigen::Vector2d dy, const VectorXd& base) {
+VectorXd TrackingController::TaskCorrection(int k, Eigen::Vector2d dy, const VectorXd& base, double dlambda) {
   // eq. (12) on the plan's Jacobians at step k, the nominal task's target (I + G) A du = dy,
   // dlambda/du du = 0 (slide without pressing harder) where the plan is in contact.
   const Jacobians& J = plan_J_[k];
@@ -621,7 +623,7 @@ VectorXd TrackingController::TaskCorrection(int k, Eigen::Vector2d dy, const Vec
   PrepareUpdate(J, options_.plan.gamma, &update_ws_);
   UpdateTerms terms;
   const bool force = J.contact_active && J.dlambda_du.squaredNorm() > 0.0;
-  if (force) terms.dlambda_min = terms.dlambda_max = 0.0;
+  if (force) terms.dlambda_min = terms.dlambda_max = dlambda;
   std::string fail;
   VectorXd du = VectorXd::Zero(u_.size());
   for (int attempt = 0; attempt < 6; ++attempt, dy *= 0.5) {
@@ -686,8 +688,13 @@ bool TrackingController::UpdateTaskSpace(const Vec3* measured_tip, ControlOutput
     if (feedback) {
       // The plan's motion from the estimate (no feedback on an exact model), corrected.
       const Eigen::Vector2d predicted = estimate + IG * (next.surface - now.surface);
-      du_fb = TaskCorrection(k_, options_.gain * (PathError(predicted, next) - PathError(next.surface, next)), u_ + du_ff);
+      // hold_force: press by what the feedforward would take below the start's force.
+      const double floor = plan_.steps[k0_].contact_force;
+      const double dl_ff = plan_J_[k_].dlambda_du.dot(du_ff);
+      const double dl = options_.hold_force ? std::max(0.0, floor - lambda_hat_ - dl_ff) : 0.0;
+      du_fb = TaskCorrection(k_, options_.gain * (PathError(predicted, next) - PathError(next.surface, next)), u_ + du_ff, dl);
     }
+    if (plan_J_.size() > static_cast<size_t>(k_)) lambda_hat_ += plan_J_[k_].dlambda_du.dot(du_ff + du_fb);
     u_next = ClampCurrents(u_ + du_ff + du_fb, options_.plan.max_current);
   }
   out->update_seconds = Seconds(t0);

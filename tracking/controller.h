@@ -134,6 +134,10 @@ struct TrackingOptions {
   /// Jacobians over the delay; the controller's model is never re-solved at the currents
   /// sent, so it cannot lift off or change branch.
   bool task_space = false;
+  /// With task_space: hold the tip's force, as the nominal model's first-order estimate
+  /// lambda^ = lambda^plan_{k0} + sum dlambda/du du carries it, at or above the plan's force
+  /// where the run started (the feedback presses by what the feedforward releases).
+  bool hold_force = false;
   /// Receding horizon: N > 0 steps of least squares (above); 0: the one-step law.
   int horizon = 0;
   double horizon_smoothing = 0.3;  // rho
@@ -235,7 +239,7 @@ class TrackingController {
   void FilterTip(const Vec3& measured_tip, int j);
   void PropagateTip(const Eigen::Vector2d& dy);  // the filter over one nominal motion
   void CorrectTip(const Eigen::Vector2d& z);
-  VectorXd TaskCorrection(int k, Eigen::Vector2d dy, const VectorXd& base);
+  VectorXd TaskCorrection(int k, Eigen::Vector2d dy, const VectorXd& base, double dlambda = 0.0);
   // The nominal motion of step i: y^plan_{i+1} - y^plan_i + A^plan_i (du_i - du^plan_i).
   Eigen::Vector2d PlanMotion(int i) const;
   Eigen::Matrix2d TipJacobianCorrection() const;  // G^ of the tip filter
@@ -271,6 +275,7 @@ class TrackingController {
   int jt_ = 0;
   bool tip_started_ = false;
   Eigen::Vector2d task_bias_ = Eigen::Vector2d::Zero();
+  double lambda_hat_ = 0.0;  // hold_force's first-order force estimate (N)
   std::vector<Eigen::Vector2d> y_nominal_;  // y_nom(u_j), j = 0..k
   std::vector<bool> nominal_contact_;       // the nominal tip on the surface at u_j
   // The filter on [b; vec G] at the time of its last measurement, jf_.
