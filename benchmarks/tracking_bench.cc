@@ -2,6 +2,7 @@
 // catheter's size (n = 9 joints, 6 currents), free and with the current limits binding,
 // and a whole tracked circle (per control step: estimate, update, nominal re-solve and
 // the plant's re-solve) against the nominal plan of the same run.
+#include <algorithm>
 #include <benchmark/benchmark.h>
 
 #include "model/model_io.h"
@@ -42,6 +43,7 @@ void BM_HorizonSolve(benchmark::State& state) {
 BENCHMARK(BM_HorizonSolve)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
 
 // A tracked circle with a rigidly shifted plant: per control step and per plan step.
+// Arg: the horizon (0: the one-step law); -1: the task-space law (no model re-solve).
 void BM_TrackCircle(benchmark::State& state) {
   const Model nominal = Paper();
   Model truth = Paper();
@@ -49,7 +51,8 @@ void BM_TrackCircle(benchmark::State& state) {
   truth.surface = MakePlane(Vec3(0.0012, -0.0007, -0.09), Vec3::UnitZ());
   const auto via = Trajectory("circle", DefaultTrajectoryCenter(), kDefaultTrajectorySize, 0.004);
   TrackRunOptions o;
-  o.controller.horizon = static_cast<int>(state.range(0));
+  o.controller.horizon = std::max<int>(0, static_cast<int>(state.range(0)));
+  o.controller.task_space = state.range(0) < 0;
   double control = 0.0, plan_step = 0.0, plant = 0.0;
   for (auto _ : state) {
     const TrackResult r = RunTrack(nominal, truth, VectorXd::Zero(6), via, o);
@@ -63,7 +66,7 @@ void BM_TrackCircle(benchmark::State& state) {
   state.counters["plan_step_us"] = 1e6 * plan_step;
   state.counters["control_plus_plant_over_plan"] = (control + plant) / plan_step;
 }
-BENCHMARK(BM_TrackCircle)->Arg(0)->Arg(10)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_TrackCircle)->Arg(-1)->Arg(0)->Arg(10)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace cathplan

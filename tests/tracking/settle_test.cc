@@ -155,6 +155,35 @@ TEST(TaskSpaceTest, ClosedLoopUnderAThirdOfAMillimetreOnStiffnessAndTilt) {
   }
 }
 
+// The plane 2 mm nearer (frictionless): the plan releases its force along the path
+// (about 2 mN at via point 0 to a tenth of it), and the plant's tip lifts off with it, open
+// and closed loop; hold_force presses by what the feedforward releases, and the closed
+// loop goes round every path on the surface.
+TEST(TaskSpaceTest, HoldForceKeepsTheTipOnANearerPlane) {
+  const v1::Model paper = PaperProto();
+  const Model nominal = Validated(paper);
+  v1::Model t = paper;
+  testing::MovePlane(&t, 0.002, 0.0, ChartToSpace(nominal, DefaultTrajectoryCenter()));
+  const Model truth = Validated(t);
+  for (const char* path : {"circle", "rectangle", "rhomboid"}) {
+    const auto via = Trajectory(path, DefaultTrajectoryCenter(), 0.008, 0.004);
+    TrackRunOptions o = TaskSpace(2e-4, 1);
+    const TrackResult plain = RunTrack(nominal, truth, VectorXd::Zero(6), via, o);
+    o.controller.hold_force = true;
+    const TrackResult held = RunTrack(nominal, truth, VectorXd::Zero(6), via, o);
+    std::printf("plane 2 mm nearer, %s: closed %s rms %.3f mm, with hold_force %s rms %.3f max %.3f mm\n", path,
+                StatusName(plain.status), 1e3 * plain.rms_error, StatusName(held.status), 1e3 * held.rms_error,
+                1e3 * held.max_error);
+    ASSERT_TRUE(held.is_success()) << path << ": " << held.message;
+    EXPECT_LT(EndGap(held), 2.0 * o.controller.plan.step) << path;
+    EXPECT_LT(held.rms_error, 0.6e-3) << path;
+    double worst = 0.0;
+    std::string why;
+    ASSERT_TRUE(testing::ReplayRun(truth, held, &worst, &why)) << why;
+    EXPECT_LT(worst, 1e-6) << path;
+  }
+}
+
 // Noise 0 to 0.5 mm x delay 0 to 3 on the softer catheter's circle: every run completes and
 // no oscillation grows (the last third's largest error at most 1.5 x the middle third's
 // plus twice the noise).
