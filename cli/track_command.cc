@@ -180,8 +180,11 @@ int RunTrackCommand() {
   if (!run.message.empty()) std::fprintf(stderr, "cathplan track: %s\n", run.message.c_str());
   if (run.is_success() && !run.steps.empty()) {
     // The path error does not see a tip that stays on the path without moving along it.
-    std::fprintf(stderr, "cathplan track: the last true tip is %.3f mm from the plan's last point\n",
-                 1e3 * (run.steps.back().true_surface - run.steps.back().desired).norm());
+    double lag = 0.0;
+    for (size_t k = std::max(0, run.first_path_step); k < run.steps.size(); ++k) {
+      lag = std::max(lag, (run.steps[k].true_surface - run.steps[k].desired).norm());
+    }
+    std::fprintf(stderr, "cathplan track: the true tip was at most %.3f mm from the plan's point on the path\n", 1e3 * lag);
   }
   if (!a.plot.empty()) {
     TrackResult open;

@@ -7,7 +7,8 @@
 #   scripts/track_experiment.sh [OUT_DIR]      (env: CATHPLAN, NOMINAL, PLANT_ARGS, COUNT,
 #                                               FIT, NOISE, TRACK_ARGS)
 # PLANT_ARGS are scripts/track_plant.py's (default: the issue's plant: rest deflection, the
-# plane 2 mm off and 3 deg tilted, stiffness -15 %, mu_s 0.3, mu_k 0.2).
+# plane 2 mm off and 3 deg tilted, stiffness -15 %, mu_s 0.3, mu_k 0.2). TRACK_ARGS go to
+# every `cathplan track` (README: --task-space --settle ... for the settled runs).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=/usr/bin/python3
@@ -64,6 +65,7 @@ done
 $PY - "$OUT" <<'PYEOF'
 import json, sys
 out = sys.argv[1]
+STALL_MM = 4.0  # two plan steps
 def cell(path, model, loop):
     try:
         r = json.load(open("%s/%s-%s-%s.json" % (out, path, model, loop)))
@@ -71,12 +73,21 @@ def cell(path, model, loop):
         return "(no run)"
     s = "%.3f / %.3f" % (1e3 * r.get("rms_error", 0.0), 1e3 * r.get("max_error", 0.0))
     if r.get("status", "STATUS_OK") != "STATUS_OK":
-        s = "%s at step %d" % (r["status"].replace("STATUS_", ""), len(r.get("steps", [])) - 1)
+        return "%s at step %d" % (r["status"].replace("STATUS_", ""), len(r.get("steps", [])) - 1)
+    # The path error does not see a tip that stays on the path without moving along it
+    # (a closed path ends where it starts): the largest distance from the plan's point.
+    def d(st):
+        a, b = st.get("true_surface", {}), st.get("desired", {})
+        return 1e3 * ((a.get("y1", 0) - b.get("y1", 0)) ** 2 + (a.get("y2", 0) - b.get("y2", 0)) ** 2) ** 0.5
+    gap = max(d(st) for st in r["steps"][max(0, r.get("first_path_step", 0)):])
+    if gap > STALL_MM:
+        s = "stalled (%s, %.1f mm behind the plan's point)" % (s, gap)
     return s
 print("| path | open, nominal | open, calibrated | closed, nominal | closed, calibrated |")
 print("|---|---|---|---|---|")
 for path in ("circle", "rectangle", "rhomboid"):
     print("| %s | %s |" % (path, " | ".join(cell(path, m, l) for m, l in
           (("nominal", "open"), ("calibrated", "open"), ("nominal", "closed"), ("calibrated", "closed")))))
-print("\n(true tip rms / max path error, mm; a run that stopped: its status and step)")
+print("\n(true tip rms / max path error, mm; a run that stopped: its status and step; stalled: the tip")
+print("fell more than 4 mm, two plan steps, behind the plan's point)")
 PYEOF

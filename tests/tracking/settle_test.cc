@@ -42,9 +42,15 @@ TrackRunOptions TaskSpace(double noise, int delay, double step = PlanOptions().s
   return o;
 }
 
-// The distance from the plan's point at the last step: a tip that stays on the path
+// The largest distance from the plan's point on the path: a tip that stays on the path
 // without moving along it has a small path error but not this.
-double EndGap(const TrackResult& r) { return (r.steps.back().true_surface - r.steps.back().desired).norm(); }
+double EndGap(const TrackResult& r) {
+  double gap = 0.0;
+  for (size_t k = std::max(0, r.first_path_step); k < r.steps.size(); ++k) {
+    gap = std::max(gap, (r.steps[k].true_surface - r.steps[k].desired).norm());
+  }
+  return gap;
+}
 
 TEST(SettleTest, ViaPointsOnAPlaneMovedInItselfShiftByTheMoveExactly) {
   // The plant's chart origin is its plane's point: a plane (and base) translated by t within
@@ -137,7 +143,7 @@ TEST(TaskSpaceTest, ClosedLoopUnderAThirdOfAMillimetreOnStiffnessAndTilt) {
       const TrackResult closed = RunTrack(nominal, truth, VectorXd::Zero(6), via, o);
       o.controller.open_loop = true;
       const TrackResult open = RunTrack(nominal, truth, VectorXd::Zero(6), via, o);
-      std::printf("%s %s: open %s rms %.3f max %.3f mm, closed %s rms %.3f max %.3f mm, end gap %.3f mm\n",
+      std::printf("%s %s: open %s rms %.3f max %.3f mm, closed %s rms %.3f max %.3f mm, largest lag %.3f mm\n",
                   kind ? "tilt 3 deg" : "stiffness -15%", path, StatusName(open.status), 1e3 * open.rms_error,
                   1e3 * open.max_error, StatusName(closed.status), 1e3 * closed.rms_error, 1e3 * closed.max_error,
                   1e3 * EndGap(closed));
@@ -228,7 +234,7 @@ TEST_P(TaskSpaceSetUpTest, ClosedLoopBeatsOpenLoopOnASofterCatheter) {
   const TrackResult closed = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
   o.controller.open_loop = true;
   const TrackResult open = RunTrack(nominal.model, truth, setups::StartCurrents(s), via, o);
-  std::printf("%s softer: open %s rms %.3f max %.3f mm, closed %s rms %.3f max %.3f mm, end gap %.3f mm\n", s.name,
+  std::printf("%s softer: open %s rms %.3f max %.3f mm, closed %s rms %.3f max %.3f mm, largest lag %.3f mm\n", s.name,
               StatusName(open.status), 1e3 * open.rms_error, 1e3 * open.max_error, StatusName(closed.status),
               1e3 * closed.rms_error, 1e3 * closed.max_error, 1e3 * EndGap(closed));
   ASSERT_TRUE(closed.is_success()) << s.name << ": " << closed.message;
