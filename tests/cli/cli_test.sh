@@ -347,6 +347,18 @@ expect_bad_input "track --noise -1" "noise"
 run track paper-catheter --plant no-such-model.json --trajectory circle
 expect_bad_input "track --plant missing" "no-such-model"
 
+run track paper-catheter --plant paper-catheter --trajectory circle --settle
+expect_bad_input "track --settle without --task-space" "--settle needs --task-space"
+
+run track paper-catheter --plant paper-catheter --trajectory circle --task-space --horizon 5
+expect_bad_input "track --task-space --horizon 5" "horizon must be 0"
+
+run track paper-catheter --plant paper-catheter --trajectory circle --task-space --settle --settle-iterations -1
+expect_bad_input "track --settle-iterations -1" "--settle-iterations"
+
+run track paper-catheter --plant paper-catheter --trajectory circle --along-share 2
+expect_bad_input "track --along-share 2" "along_share"
+
 # track end to end: the plant shifted rigidly by (1.2, -0.7, 0) mm; RUN.json and the CSV
 # hold every step; the closed loop's true rms error is under a third of the open loop's.
 $PY - "$MODEL_JSON" "$TMP/shifted.json" <<'PYEOF'
