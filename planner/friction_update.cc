@@ -166,4 +166,73 @@ bool FrictionUpdate::Follows(const EquilibriumResult& eq, const EquilibriumResul
   return (moved - rows.motion).norm() <= 0.5 * rows.motion.norm() + 1e-9;
 }
 
+double FrictionUpdate::WedgeIndex(const Eigen::Vector2d& dy) const {
+  Eigen::Vector2d t;
+  double length;
+  Direction(dy, &t, &length);
+  const Eigen::Vector2d b = K_ * t;
+  return -(1.0 + kConeMargin) * mu_s_ * n_F_.dot(b) / std::max(1e-300, b.norm());
+}
+
+bool FrictionUpdate::ReshapeWanted(const FrictionRows& rows, const Eigen::Vector2d& dy, double sigma) const {
+  return rows.wedged || rows.breakaway > kReshapeLength * sigma || WedgeIndex(dy) > kWedgeMax;
+}
+
+bool FrictionUpdate::WedgeGradient(const Model& model, SequenceSolver* sequence, const VectorXd& u,
+                                   const EquilibriumResult& eq, const Eigen::Vector2d& dy, VectorXd* grad,
+                                   std::string* why) const {
+  const double w0 = WedgeIndex(dy);
+  const SequenceState state = SequenceSolver::StateFromResult(eq);
+  const double h = 1e-4 * std::max(1.0, u.cwiseAbs().maxCoeff());
+  grad->resize(u.size());
+  for (int k = 0; k < u.size(); ++k) {
+    VectorXd uk = u;
+    uk[k] += h;
+    sequence->set_state(state);
+    const EquilibriumResult r = sequence->Step(uk);
+    if (!r.is_success() || r.contacts.empty() || !r.contacts[0].sticking) {
+      *why = "a small change of current " + std::to_string(k) +
+             " does not keep the tip stuck, so the shape cannot be changed with the tip held";
+      return false;
+    }
+    FrictionUpdate perturbed;
+    Jacobians Jk;
+    if (!perturbed.Prepare(model, uk, r, &Jk, why)) return false;
+    (*grad)[k] = (perturbed.WedgeIndex(dy) - w0) / h;
+  }
+  return true;
+}
+
+FrictionRows FrictionUpdate::ReshapeRows(const Eigen::Vector2d& dy, const VectorXd& grad, double sigma,
+                                         int attempt) const {
+  FrictionRows rows;
+  rows.reshape = true;
+  Eigen::Vector2d t;
+  double length;
+  Direction(dy, &t, &length);
+  const double scale = std::pow(0.5, attempt);
+  const double w0 = WedgeIndex(dy), s_min = SlipLength(t);
+  const double w1 = w0 > kWedgeTarget ? std::max(kWedgeTarget, w0 - kReshapeRate * scale) : w0;
+  // The break-away after the change of w (s_min ~ f_n / (1 - w)): where it is still longer
+  // than kReshapeLength sigma, the normal force is lowered to shorten it (to half at most).
+  const double s1 = std::isfinite(s_min) && w0 < 1.0 ? s_min * (1.0 - w0) / (1.0 - w1) : 0.0;
+  const double goal = kReshapeLength * sigma;
+  const double q = s1 > goal ? 1.0 - scale * (1.0 - std::max(kReshapeForce, 0.9 * goal / s1)) : 1.0;
+  const double cone = kReshapeShare * mu_s_ * q * fn_;
+  // The pinned reaction turned to the direction the slip along t needs it in (loaded to a
+  // share of the cone, so that the slip that follows asks less of the first order).
+  const double s = std::isfinite(s_min) ? std::max(length, s_min) : length;
+  const Eigen::Vector2d F_safe = cone * (-mu_k_ * SlideForce(t, 0.0) * t - s * (K_ * t)).normalized();
+  rows.task.resize(3, S_.cols());
+  rows.task.topRows(2) = S_;
+  rows.task.row(2) = grad.transpose();
+  rows.reshape_rhs.resize(3);
+  rows.reshape_rhs.head(2) = F_safe - F0_;
+  rows.reshape_rhs[2] = w1 - w0;
+  // g_s du = g_d du + n_F^T S du: the stuck normal force's rows on the dead-load row.
+  const double shift = n_F_.dot(F_safe - F0_);
+  rows.dlambda_min = rows.dlambda_max = (q - 1.0) * fn_ - shift;
+  return rows;
+}
+
 }  // namespace cathplan

@@ -39,6 +39,7 @@
 
 #include "kkt/friction_jacobian.h"
 #include "kkt/jacobians.h"
+#include "kkt/sequence.h"
 
 namespace cathplan {
 
@@ -47,6 +48,23 @@ namespace cathplan {
 inline constexpr double kConeMargin = 0.05;
 /// The attempts of an update before the planner loads instead of slipping.
 inline constexpr int kLoadAfter = 3;
+/// A step reshapes the catheter first (the tip held) where the shortest slip along the path
+/// is longer than this many planner steps sigma (or none exists), and reshapes until it is
+/// shorter ...
+inline constexpr double kReshapeLength = 1.0;
+/// ... or where the wedge index along it is above kWedgeMax (the slip's first-order model
+/// is off by 1 / (1 - w)); it lowers the index to kWedgeTarget ...
+inline constexpr double kWedgeMax = 0.75;
+inline constexpr double kWedgeTarget = 0.5;
+/// ... by no more than this change of the wedge index per step (its first-order reach).
+inline constexpr double kReshapeRate = 0.15;
+/// Where it cannot shorten the slip in this many steps running, a long slip is taken (a
+/// wedged contact keeps reshaping until the planner's stall count ends it).
+inline constexpr int kReshapeRun = 4;
+/// A reshaping step holds the pinned reaction within this share of the cone, and the stuck
+/// normal force (lowered to no less than this share of f_n where the slip is long).
+inline constexpr double kReshapeShare = 0.5;
+inline constexpr double kReshapeForce = 0.5;
 
 /// What one attempt of a frictional update asks for.
 struct FrictionRows {
@@ -58,6 +76,12 @@ struct FrictionRows {
   /// No slip exists along the direction: pushing the tip that way presses it into the
   /// surface faster than it loads the cone (the contact wedges). task is empty.
   bool wedged = false;
+  /// A reshaping step (ReshapeRows): the tip held, the wedge index along the path lowered.
+  bool reshape = false;
+  VectorXd reshape_rhs;                                // the right side of its 3 task rows
+  /// Bounds on the dead-load dlambda/du du that keep the stuck normal force within
+  /// [kReshapeForce[0], kReshapeForce[1]] f_n (N).
+  double dlambda_min = 0.0, dlambda_max = 0.0;
 };
 
 class FrictionUpdate {
@@ -84,6 +108,34 @@ class FrictionUpdate {
 
   /// The break-away length along the chart direction dy (m): the shortest slip there.
   double Breakaway(const Eigen::Vector2d& dy) const;
+
+  /// The wedge index along the chart direction dy: w = (1 + kConeMargin) mu_s (-n_F . K t) /
+  /// |K t|, the rate at which loading the pin towards a slip along t raises the cone's
+  /// radius, per unit of the tangential load it adds. w >= 1: no slip along t exists (the
+  /// contact wedges), whatever the currents; it depends on the catheter's shape only.
+  double WedgeIndex(const Eigen::Vector2d& dy) const;
+
+  /// Whether the step along dy should reshape the catheter first (the tip held): the
+  /// contact wedges, the shortest slip is longer than kReshapeLength sigma, or the wedge
+  /// index is above kWedgeMax (a slip there is too sensitive to its first-order model).
+  bool ReshapeWanted(const FrictionRows& rows, const Eigen::Vector2d& dy, double sigma) const;
+
+  /// dw/du of WedgeIndex(dy) with every touching contact held, by forward differences of
+  /// re-solved stuck steps from eq (the tip stays; the shape, so K and n_F, changes): the
+  /// reshaping step's row. False with *why when a perturbed step does not stick.
+  bool WedgeGradient(const Model& model, SequenceSolver* sequence, const VectorXd& u,
+                     const EquilibriumResult& eq, const Eigen::Vector2d& dy, VectorXd* grad,
+                     std::string* why) const;
+
+  /// The rows of a reshaping step (attempt k halves it k times) along dy: the tip stuck
+  /// (its pinned reaction brought within kReshapeShare of the cone at the lowest normal
+  /// force allowed, S du = F_safe - F0), the wedge index lowered towards kWedgeTarget by at
+  /// most kReshapeRate (grad du = dw), and the stuck normal force lowered where the
+  /// break-away would still be longer than kReshapeLength sigma (s_min ~ f_n / (1 - w); to
+  /// kReshapeForce f_n at most), else held (first order). The currents
+  /// have more dimensions than the tip's tangential motion: this is the update's spare
+  /// freedom, spent on the shape where the path is jammed.
+  FrictionRows ReshapeRows(const Eigen::Vector2d& dy, const VectorXd& grad, double sigma, int attempt) const;
 
   const Eigen::Matrix2d& stiffness() const { return K_; }      // K (N/m), tangent coordinates
   const MatrixXd& stuck_force_du() const { return S_; }        // S = dz/du (2 x M, N/A)

@@ -596,6 +596,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   // dead-load Jacobians (planner/friction_update.h); J gets the dead-load ones.
   FrictionUpdate friction;
   bool frictional = false;
+  int reshape_run = 0;  // [friction] reshaping steps in a row
   auto jacobians = [&](std::string* fail) {
     frictional = FrictionUpdate::Applies(model, eq);
     const bool ok = frictional ? friction.Prepare(model, u, eq, &J, fail)
@@ -809,6 +810,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       // with shorter steps.
       bool followed = false;
       FrictionRows fr;  // [friction] the task rows of the stick/slip step (attempt k)
+      VectorXd wedge_grad;  // [friction] dw/du where the contact wedges (computed once)
       for (int k = 0; k < 5 && !followed; ++k, dy *= 0.5) {
         const auto tu = Clock::now();
         // Under current limits a shorter step may still be possible.
@@ -816,10 +818,23 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
         Eigen::Vector2d dy_try = dy;
         for (int h = 0; h < 6; ++h) {
           if (frictional) fr = friction.Rows(dy_try, k);
-          if (frictional && fr.wedged) {
-            fail = "the contact wedges: pushing the tip along the path presses it into the surface faster than "
-                   "it loads the friction cone, so the stuck tip cannot be made to slide";
-            break;
+          if (frictional && friction.ReshapeWanted(fr, dy_try, sigma) && (fr.wedged || reshape_run < kReshapeRun)) {  // [friction] reshape, the tip held
+            const bool wedged = fr.wedged;
+            ok = (wedge_grad.size() ||
+                  friction.WedgeGradient(model, &sequence, u, eq, dy_try, &wedge_grad, &fail));
+            if (ok) {
+              fr = friction.ReshapeRows(dy_try, wedge_grad, sigma, k);
+              ok = SolveUpdate(fr.task, J, fr.reshape_rhs, u, options, UpdateTerms{fr.dlambda_min, fr.dlambda_max},
+                               uw, &du, &fail);
+            }
+            if (ok || wedged) {
+              if (!ok) {
+                fail = "the contact wedges: pushing the tip along the path presses it into the surface faster "
+                       "than it loads the friction cone, and the shape cannot be changed to free it (" + fail + ")";
+              }
+              break;
+            }
+            fr = friction.Rows(dy_try, k);  // a long slip rather than none
           }
           const MatrixXd& task = frictional ? fr.task : A;
           const Eigen::Vector2d& dy_rows = frictional ? fr.rhs : dy_try;
@@ -883,6 +898,9 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                           (saddle ? "; the nearest equilibrium is a saddle)" : ")"));
       }
       const Eigen::Vector2d desired = eq.surface_coords + (frictional ? fr.motion : Eigen::Vector2d(A * du));
+      // [friction] Reshaping steps in a row; a slip step that stuck loaded the contact: the
+      // next slips from there rather than reshaping (which would unload it).
+      reshape_run = !frictional ? 0 : fr.reshape ? reshape_run + 1 : next.contacts[0].sticking ? kReshapeRun : 0;
       u += du;
       eq = next;
         if (!record(i, internal, desired)) return finish(Status::kNotConverged, "the plan was cancelled");
