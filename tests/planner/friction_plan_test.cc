@@ -72,7 +72,8 @@ TEST_P(FrictionPlanPaperTest, CompletesAlongThePathAndReplays) {
 INSTANTIATE_TEST_SUITE_P(Paper, FrictionPlanPaperTest,
                          ::testing::Values(PaperCase{"circle", 0.1, 0.08}, PaperCase{"rectangle", 0.1, 0.08},
                                            PaperCase{"rhomboid", 0.1, 0.08}, PaperCase{"circle", 0.2, 0.15},
-                                           PaperCase{"circle", 0.3, 0.2, 0.001, 4.0}));
+                                           PaperCase{"circle", 0.3, 0.2}, PaperCase{"rectangle", 0.3, 0.2},
+                                           PaperCase{"rhomboid", 0.3, 0.2}, PaperCase{"circle", 0.3, 0.2, 0.001, 4.0}));
 
 // mu = 0: the friction model is off and the plan is today's frictionless plan, bit for bit.
 TEST(FrictionPlan, FrictionlessIsTodaysPlan) {
@@ -133,7 +134,9 @@ TEST_P(FrictionModelSetupTest, StuckAndSlipStepsFollowTheFirstOrderModel) {
     EXPECT_LE((r.contacts[0].position - eq.contacts[0].position).norm(), 1e-9);
     const Eigen::Vector2d F = friction.tangents().transpose() * r.contacts[0].tangential;
     const double err = (F - (F0 + S * du)).norm();
-    if (h > 0) EXPECT_LT(err, 0.4 * previous_error) << "halving " << h;  // second order
+    if (h > 0) {
+      EXPECT_LT(err, 0.4 * previous_error) << "halving " << h;  // second order
+    }
     previous_error = err;
   }
 
