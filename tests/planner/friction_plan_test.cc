@@ -163,6 +163,129 @@ TEST_P(FrictionModelSetupTest, StuckAndSlipStepsFollowTheFirstOrderModel) {
 
 INSTANTIATE_TEST_SUITE_P(Setups, FrictionModelSetupTest, ::testing::Range(0, 5));
 
+// The wedge index against an independent re-solve, on set-ups of our own: a frictionless
+// equilibrium at the same currents with the stuck step's friction forces as point loads,
+// plus the pinned reaction of a push along t (dF = -eps K t) at the tip, moves the tip by
+// K^-1 dF = -eps t and raises the normal force by w |dF| / ((1 + margin) mu_s) (first order:
+// the error falls when eps halves). Then a reshaping step (ReshapeRows, re-solved) keeps the
+// tip where it is and lowers the index along the most wedged direction as it predicts.
+class FrictionWedgeSetupTest : public ::testing::TestWithParam<int> {};
+
+TEST_P(FrictionWedgeSetupTest, WedgeIndexIsTheNormalForceOfThePinsReaction) {
+  const setups::Setup& setup = setups::All()[GetParam()];
+  Model model;
+  std::string error;
+  ASSERT_TRUE(setups::Load(setup, &model, &error)) << error;
+  model.friction = Friction{0.3, 0.2};
+  const VectorXd u0 = setups::StartCurrents(setup);
+  SequenceSolver sequence(model);
+  ASSERT_TRUE(sequence.Start(u0).in_contact);
+  const EquilibriumResult eq = sequence.Step(u0);
+  ASSERT_TRUE(eq.is_success() && eq.contacts[0].sticking) << eq.message;
+  FrictionUpdate friction;
+  Jacobians J;
+  ASSERT_TRUE(friction.Prepare(model, u0, eq, &J, &error)) << error;
+
+  // The dead-load model: friction off, every friction force of eq a point load.
+  Model dead = model;
+  dead.friction = Friction{0.0, 0.0};
+  for (int k = 0; k < model.num_contacts(); ++k) {
+    const ContactState& c = eq.contacts[k];
+    if (!c.in_contact || model.contacts[k].link <= 0) continue;
+    dead.forces.push_back(PointForce{model.contacts[k].link, model.contacts[k].distance, c.tangential});
+  }
+  const Tangent& T = friction.tangents();
+  const Eigen::Matrix<double, 2, 2> B = model.chart->Tangents() * T;  // chart = B tangent
+  auto solve = [&](const Eigen::Vector2d& dF, EquilibriumResult* r) {
+    Model m = dead;
+    m.forces.push_back(PointForce{model.contacts[0].link, model.contacts[0].distance, T * dF});
+    SequenceSolver s(m);
+    *r = s.Start(u0, eq.theta);
+    return r->is_success() && r->in_contact;
+  };
+  EquilibriumResult base;
+  ASSERT_TRUE(solve(Eigen::Vector2d::Zero(), &base));
+  ASSERT_LE((base.tip - eq.tip).norm(), 1e-9);  // the dead-load model is eq's equilibrium
+
+  const double fn = eq.contacts[0].force, mu = (1.0 + kConeMargin) * model.friction.mu_s;
+  double w_max = -1e300;
+  Eigen::Vector2d worst;
+  for (int a = 0; a < 8; ++a) {
+    const Eigen::Vector2d t(std::cos(a * M_PI / 4), std::sin(a * M_PI / 4));
+    const Eigen::Vector2d dy = B * t;
+    const double w = friction.WedgeIndex(dy);
+    if (w > w_max) w_max = w, worst = dy;
+    const Eigen::Vector2d Kt = friction.stiffness() * t;
+    double previous = 0.0;
+    for (int h = 0; h < 2; ++h) {
+      const double eps = 0.05 * model.friction.mu_s * fn / Kt.norm() * std::pow(0.5, h);
+      EquilibriumResult r;
+      ASSERT_TRUE(solve(-eps * Kt, &r)) << "direction " << a;
+      const Eigen::Vector2d moved = T.transpose() * (r.tip - eq.tip);
+      const double w_measured = mu * (r.contacts[0].force - base.contacts[0].force) / (eps * Kt.norm());
+      const double err = std::abs(w_measured - w) + (moved + eps * t).norm() / eps;
+      EXPECT_LT(err, 0.05 * (1.0 + std::abs(w))) << "direction " << a << " halving " << h;
+      if (h > 0) {
+        EXPECT_LT(err, 0.7 * previous + 1e-6) << "direction " << a;  // first order
+      }
+      previous = err;
+    }
+  }
+
+  // A reshaping step along the most wedged direction, from the contact loaded to a quarter of
+  // its cone along it (the index is defined at eq, a reshape needs w above kWedgeTarget).
+  if (w_max > kWedgeTarget + 0.05) {
+    VectorXd grad;
+    ASSERT_TRUE(friction.WedgeGradient(model, &sequence, u0, eq, worst, &grad, &error)) << error;
+    // As the planner does: the attempts halve the step until the re-solve sticks.
+    FrictionRows rows;
+    VectorXd du;
+    EquilibriumResult r;
+    UpdateWorkspace ws;
+    PrepareUpdate(J, 1.0, &ws);
+    int attempt = 0;
+    for (; attempt < 5; ++attempt) {
+      rows = friction.ReshapeRows(worst, grad, 0.002, attempt);
+      ASSERT_TRUE(SolveUpdate(rows.task, J, rows.reshape_rhs, u0, PlanOptions(),
+                              UpdateTerms{rows.dlambda_min, rows.dlambda_max}, ws, &du, &error))
+          << error;
+      sequence.set_state(SequenceSolver::StateFromResult(eq));
+      r = sequence.Step(u0 + du);
+      if (r.is_success() && r.contacts[0].sticking) break;
+    }
+    ASSERT_LT(attempt, 5) << "no reshaping step sticks";
+    EXPECT_LE((r.contacts[0].position - eq.contacts[0].position).norm(), 1e-9);
+    // The index moves as grad du predicts, to second order (the error falls > 2x when the
+    // step halves; the tip stays stuck at its point), and the full step lowers it.
+    const double dw = rows.reshape_rhs[2];
+    EXPECT_LT(dw, 0.0);
+    double previous = 0.0, got = 0.0;
+    for (int h = 0; h < 3; ++h) {
+      const double scale = std::pow(0.5, h);
+      sequence.set_state(SequenceSolver::StateFromResult(eq));
+      const EquilibriumResult rh = sequence.Step(u0 + scale * du);
+      ASSERT_TRUE(rh.is_success() && rh.contacts[0].sticking) << "halving " << h;
+      EXPECT_LE((rh.contacts[0].position - eq.contacts[0].position).norm(), 1e-9);
+      FrictionUpdate after;
+      ASSERT_TRUE(after.Prepare(model, u0 + scale * du, rh, &J, &error)) << error;
+      const double moved = after.WedgeIndex(worst) - friction.WedgeIndex(worst);
+      const double err = std::abs(moved - scale * dw);
+      if (h == 0) {
+        got = moved;
+        EXPECT_LT(moved, 0.3 * dw);  // lowered by at least 30% of what it asked
+      } else {
+        EXPECT_LT(err, 0.5 * previous) << "halving " << h;
+      }
+      previous = err;
+    }
+    std::printf("%s: w_max %.3f, reshaped by %.3f (asked %.3f, attempt %d)\n", setup.name, w_max, got, dw, attempt);
+  } else {
+    std::printf("%s: w_max %.3f, no reshape\n", setup.name, w_max);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Setups, FrictionWedgeSetupTest, ::testing::Range(0, 5));
+
 // Plans on our own set-ups with friction: complete along the path, replay with the same
 // stick/slip sequence.
 struct SetupCase {
@@ -192,7 +315,7 @@ TEST_P(FrictionPlanSetupTest, CompletesAndReplays) {
 INSTANTIATE_TEST_SUITE_P(Setups, FrictionPlanSetupTest,
                          ::testing::Values(SetupCase{0, 0.1, 0.08}, SetupCase{1, 0.1, 0.08}, SetupCase{2, 0.1, 0.08},
                                            SetupCase{3, 0.1, 0.08}, SetupCase{4, 0.1, 0.08}, SetupCase{2, 0.3, 0.2},
-                                           SetupCase{1, 0.3, 0.2}, SetupCase{3, 0.3, 0.2}));
+                                           SetupCase{1, 0.3, 0.2}, SetupCase{3, 0.3, 0.2}, SetupCase{0, 0.3, 0.2}));
 
 }  // namespace
 }  // namespace cathplan
