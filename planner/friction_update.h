@@ -80,7 +80,7 @@ struct FrictionRows {
   bool reshape = false;
   VectorXd reshape_rhs;                                // the right side of its 3 task rows
   /// Bounds on the dead-load dlambda/du du that keep the stuck normal force within
-  /// [kReshapeForce[0], kReshapeForce[1]] f_n (N).
+  /// its target (N): equal bounds, an equality row.
   double dlambda_min = 0.0, dlambda_max = 0.0;
 };
 
