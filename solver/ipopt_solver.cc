@@ -8,6 +8,7 @@
 #include <IpIpoptData.hpp>
 #include <IpTNLP.hpp>
 
+#include "kkt/newton.h"
 #include "solver/backends.h"
 #include "solver/lifted_nlp.h"
 
@@ -385,6 +386,18 @@ double ContactForceScale(const Model& model) {
 // A polish run is Newton's method from a converged point: a few iterations, or it failed.
 constexpr int kPolishIterations = 20;
 
+// The Newton finish (IpoptFinish::kNewton). The interior point stops at kFinishTolerance
+// (Ipopt's scaled NLP error: dual and primal infeasibility and complementarity, against the
+// caller's 1e-11 by default): three decades above the target, its iterates converge
+// superlinearly and the active set is settled. Measured on the BM_Contact rods: Ipopt 4-5
+// iterations and Newton 1 for a tip contact, 9 and 2 for ten body contacts (before: 5-6 and
+// a polish round of 1; 11 and 7 polish rounds of 2, a new Ipopt application each). Loosened to 1e-3, a reduced-formulation run stopped early enough for
+// Newton to reach another equilibrium (IpoptFinishTest catches it); 1e-7 ... 1e-11 all pass.
+constexpr double kFinishTolerance = 1e-8;
+// Newton polishes kFinishDepth below the caller's tolerance (else to it): with dependent
+// contacts (links lying flat) a residual of 4e-12 left theta 1e-9 from Newton's own answer.
+constexpr double kFinishDepth = 1e-2;
+
 // One Ipopt run of a formulation, under the process-wide mutex.
 struct IpoptRun {
   Ipopt::ApplicationReturnStatus app_status = Ipopt::Internal_Error;
@@ -468,6 +481,7 @@ IpoptRun RunIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
 // method on eq. 8 with that active set, which Ipopt converges in a few iterations), and
 // drops any contact whose force comes out negative. Active: lambda_k > s_k, force in N
 // against gap in m (at the crossover both are ~sqrt(mu), a micronewton against a micrometre).
+// The IpoptFinish::kIpoptPolish finish, and the fallback of the Newton finish.
 constexpr int kPolishRounds = 8;
 
 bool PolishActiveSet(const Model& model, const VectorXd& u, const EquilibriumOptions& options,
@@ -533,15 +547,44 @@ bool PolishActiveSet(const Model& model, const VectorXd& u, const EquilibriumOpt
 
 }  // namespace
 
+EquilibriumResult PolishInteriorPoint(const Model& model, const VectorXd& u, const VectorXd& theta,
+                                      const VectorXd& lambda, const EquilibriumOptions& options,
+                                      int max_iterations) {
+  const int m = model.num_contacts();
+  Data data(model);
+  ForwardKinematics(model, theta, data);
+  VectorXd lambda_start = VectorXd::Zero(m);
+  for (int k = 0; k < m && k < lambda.size(); ++k) {
+    const double gap = -ContactFunction(model, data, k);
+    if (model.contacts[k].link > 0 && lambda[k] > std::max(gap, 0.0)) lambda_start[k] = lambda[k];
+  }
+  NewtonWorkspace ws(model);
+  NewtonOptions newton;
+  newton.max_iterations = max_iterations;
+  EquilibriumOptions deeper = options;
+  deeper.tolerance = options.tolerance * kFinishDepth;
+  EquilibriumResult r = SolveWithNewton(model, u, theta, lambda_start, deeper, ws, newton);
+  if (r.is_success()) return r;
+  return SolveWithNewton(model, u, theta, lambda_start, options, ws, newton);
+}
+
 EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const VectorXd& start,
                                  const EquilibriumOptions& options, const WarmStart& warm,
-                                 const std::atomic<bool>* cancel) {
+                                 const std::atomic<bool>* cancel, IpoptFinish finish) {
   const auto t0 = std::chrono::steady_clock::now();
+  auto seconds = [&] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
   EquilibriumResult result;
   result.solver = options.solver == SolverKind::kIpoptLbfgs || options.solver == SolverKind::kIpoptReduced
                       ? options.solver
                       : SolverKind::kIpopt;
-  IpoptRun run = RunIpopt(model, u, start, options, result.solver, warm, {}, cancel);
+  // With a surface and the Newton finish, the interior point only has to bring the finish
+  // into Newton's basin with the active set named: it stops at kFinishTolerance.
+  const bool newton_finish = finish == IpoptFinish::kNewton && model.has_surface();
+  EquilibriumOptions interior = options;
+  if (newton_finish) interior.tolerance = std::max(options.tolerance, kFinishTolerance);
+  IpoptRun run = RunIpopt(model, u, start, interior, result.solver, warm, {}, cancel);
   if (run.status == Ipopt::UNASSIGNED) {
     result.message = "Ipopt did not start (application status " +
                      std::to_string(static_cast<int>(run.app_status)) + ")";
@@ -550,6 +593,25 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
     result.message = DescribeIpoptStatus(run.status);
   }
   run.lambda = run.lambda.cwiseMax(0.0);
+  if (newton_finish && run.converged() &&
+      !(cancel && cancel->load(std::memory_order_relaxed))) {
+    EquilibriumOptions newton = options;
+    newton.max_seconds = std::max(0.0, options.max_seconds - seconds());
+    EquilibriumResult polished =
+        PolishInteriorPoint(model, u, run.theta, run.lambda, newton, kPolishIterations);
+    if (polished.is_success()) {
+      polished.solver = result.solver;
+      polished.iterations += run.iterations;
+      polished.solve_seconds = seconds();
+      return polished;
+    }
+    // Newton did not finish: the interior point to the full tolerance, as without it.
+    const int iterations = run.iterations + polished.iterations;
+    run = RunIpopt(model, u, start, options, result.solver, warm, {}, cancel);
+    run.iterations += iterations;
+    if (!run.converged()) result.message = DescribeIpoptStatus(run.status);
+    run.lambda = run.lambda.cwiseMax(0.0);
+  }
   Data data(model);
   if (model.has_surface() && run.converged() &&
       !PolishActiveSet(model, u, options, result.solver, cancel, &run)) {
@@ -566,8 +628,7 @@ EquilibriumResult SolveWithIpopt(const Model& model, const VectorXd& u, const Ve
   result.iterations = run.iterations;
   FinishEquilibrium(model, u, run.theta, run.lambda.cwiseMax(0.0), run.converged(), options, data,
                     &result);
-  result.solve_seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  result.solve_seconds = seconds();
   return result;
 }
 
