@@ -102,6 +102,7 @@ TEST(IpoptFinishTest, DropsAContactHandedOverWithAForceItDoesNotCarry) {
     EXPECT_GE(polished.iterations, 1);  // it started away from the equilibrium
     ExpectSameEquilibrium(l, polished, newton);
   }
+  RecordProperty("cases_exercised", exercised);
   EXPECT_GE(exercised, 2);
 }
 
