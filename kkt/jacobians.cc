@@ -15,7 +15,11 @@ bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumRe
                       Data& data, KktSystem& kkt, bool reuse_factorization, Jacobians* out,
                       std::string* why) {
   const int N = model.num_dofs(), M = model.num_currents();
-  ForwardKinematics(model, eq.theta, data);
+  // (A caller that reuses the factorisation vouches for data too: a solver that ended at
+  // eq.theta leaves its kinematics there.)
+  if (!reuse_factorization || data.theta.size() != eq.theta.size() || data.theta != eq.theta) {
+    ForwardKinematics(model, eq.theta, data);
+  }
   out->J_tip_theta.resize(3, N);
   TipJacobian(model, data, out->J_tip_theta);
   const VectorXd lambda = eq.contacts.size() == static_cast<size_t>(model.num_contacts())
@@ -43,7 +47,7 @@ bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumRe
   out->dtheta_du = sol.topRows(N);
   out->dlambdas_du = sol.bottomRows(a);
   out->dlambda_du = out->contact_active ? VectorXd(sol.row(N).transpose()) : VectorXd::Zero(M);
-  out->J_tip_u = out->J_tip_theta * out->dtheta_du;
+  out->J_tip_u.noalias() = out->J_tip_theta.lazyProduct(out->dtheta_du);  // 3 x N x M: no GEMM
   if (model.chart) {
     out->J_surface_u = model.chart->Tangents() * out->J_tip_u;
   } else {

@@ -121,9 +121,14 @@ struct SmallCholesky {
     return inv;
   }
 
-  // False when a pivot is not positive (or not a number): not positive definite.
+  // False when a pivot is not positive (or not a number): not positive definite. Reads
+  // M's lower triangle only (and the diagonal blocks' lower parts).
   bool Compute(const MatrixXd& M) {
     L = M;
+    return FactorInPlace();
+  }
+  // The same of the matrix already in L (a caller that assembles it there saves a copy).
+  bool FactorInPlace() {
     const int n = static_cast<int>(L.rows()) / 3;
     for (int K = 0; K < n; ++K) {
       if (!Chol3(B(K, K))) return false;
@@ -169,24 +174,49 @@ struct SmallCholesky {
   }
   // X <- (L L^T)^-1 X, all columns at once: each block of L is loaded once for every
   // column rather than once per column (the Jacobians' right-hand sides, one per current).
+  // The block products are of fixed size (3 x 3 times 3 x k, unrolled) for the column
+  // counts of actuators (k <= 12), of dynamic size beyond.
   void SolveInPlace(MatrixXd* X) const {
+    switch (X->cols()) {
+      case 0: return;
+      case 1: SolveInPlace(X->data()); return;
+      case 2: SolveColumns<2>(X); return;
+      case 3: SolveColumns<3>(X); return;
+      case 4: SolveColumns<4>(X); return;
+      case 5: SolveColumns<5>(X); return;
+      case 6: SolveColumns<6>(X); return;
+      case 7: SolveColumns<7>(X); return;
+      case 8: SolveColumns<8>(X); return;
+      case 9: SolveColumns<9>(X); return;
+      case 10: SolveColumns<10>(X); return;
+      case 11: SolveColumns<11>(X); return;
+      case 12: SolveColumns<12>(X); return;
+      default: SolveColumns<Eigen::Dynamic>(X); return;
+    }
+  }
+
+ private:
+  template <int Cols>
+  void SolveColumns(MatrixXd* X) const {
     const int n = static_cast<int>(L.rows()) / 3;
-    MatrixXd& x = *X;
+    Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Cols>> x(X->data(), X->rows(), X->cols());
     for (int K = 0; K < n; ++K) {  // L Y = X
-      auto y = x.middleRows<3>(3 * K);
+      auto y = x.template middleRows<3>(3 * K);
       const auto D = B(K, K);
       y.row(0) /= D(0, 0);
       y.row(1) = (y.row(1) - D(1, 0) * y.row(0)) / D(1, 1);
       y.row(2) = (y.row(2) - D(2, 0) * y.row(0) - D(2, 1) * y.row(1)) / D(2, 2);
-      for (int I = K + 1; I < n; ++I) x.middleRows<3>(3 * I).noalias() -= B(I, K) * y;
+      const Eigen::Matrix<double, 3, Cols> yK = y;
+      for (int I = K + 1; I < n; ++I) x.template middleRows<3>(3 * I).noalias() -= B(I, K) * yK;
     }
     for (int K = n - 1; K >= 0; --K) {  // L^T X = Y
-      auto z = x.middleRows<3>(3 * K);
-      for (int I = K + 1; I < n; ++I) z.noalias() -= B(I, K).transpose() * x.middleRows<3>(3 * I);
+      Eigen::Matrix<double, 3, Cols> z = x.template middleRows<3>(3 * K);
+      for (int I = K + 1; I < n; ++I) z.noalias() -= B(I, K).transpose() * x.template middleRows<3>(3 * I);
       const auto D = B(K, K);
       z.row(2) /= D(2, 2);
       z.row(1) = (z.row(1) - D(2, 1) * z.row(2)) / D(1, 1);
       z.row(0) = (z.row(0) - D(1, 0) * z.row(1) - D(2, 0) * z.row(2)) / D(0, 0);
+      x.template middleRows<3>(3 * K) = z;
     }
   }
 };
@@ -195,7 +225,6 @@ struct SmallCholesky {
 
 struct KktSystem::Dense {
   MatrixXd H;              // H_L
-  MatrixXd M;              // H_L + rho A A^T (when H_L alone is not positive definite)
   SmallCholesky llt;       // of H_L, or of H_L + rho A A^T
   Eigen::FullPivLU<MatrixXd> lu;  // of the whole KKT matrix, when H_L is indefinite
   bool use_lu = false;
@@ -462,11 +491,21 @@ bool KktSystem::FactorizeImpl(const Model& model, const Data& data, const std::v
     // when the reduced Hessian is (Finsler's lemma): both prove stability.
     const double scale = std::max(1e-300, d.H.diagonal().cwiseAbs().maxCoeff());
     const double AA = a > 0 ? A.squaredNorm() : 0.0;
+    // H + rho A A^T, assembled in the factor's storage, its lower triangle only (all the
+    // factorisation reads): column c of A is non-zero in its first rows[c] rows.
     auto try_shift = [&](double f) {
       d.rho = f * scale / AA;
-      d.M = d.H;
-      d.M.noalias() += d.rho * A * A.transpose();
-      return d.llt.Compute(d.M);
+      MatrixXd& M = d.llt.L;
+      M = d.H;
+      for (int c = 0; c < a; ++c) {
+        const int rows = bd.rows[bd.r + c];
+        for (int j = 0; j < rows; ++j) {
+          const double s = d.rho * A(j, c);
+          if (s == 0.0) continue;
+          for (int i = j; i < rows; ++i) M(i, j) += s * A(i, c);
+        }
+      }
+      return d.llt.FactorInPlace();
     };
     bool pd = false;
     if (d.last_f > 0.0 && a > 0 && AA > 0.0) pd = try_shift(d.last_f);

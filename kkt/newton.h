@@ -71,26 +71,27 @@ double NewtonBalanceScale(const Model& model, const VectorXd& theta, const Vecto
 // that iterate is the answer.
 struct NewtonPolish {
   bool active = false;
-  VectorXd theta, lambda;
-  std::vector<int> W;
-  double residual = 0.0;
+  // The kept iterate (the last that met the contract) and its residual.
+  VectorXd kept_theta, kept_lambda;
+  std::vector<int> kept_W;
+  double kept_residual = 0.0;
   // Whether to stop at this iterate; when it returns true, *theta, *lambda (and *W, when
   // given) hold the answer.
   bool Stop(double residual, bool meets_contract, bool meets_relative, VectorXd* theta,
             VectorXd* lambda, std::vector<int>* W) {
     if (meets_contract && meets_relative) return true;
-    if (active && !(residual < this->residual)) {
-      *theta = this->theta;
-      *lambda = this->lambda;
-      if (W) *W = this->W;
+    if (active && !(residual < kept_residual)) {
+      *theta = kept_theta;
+      *lambda = kept_lambda;
+      if (W) *W = kept_W;
       return true;
     }
     active = meets_contract;
     if (meets_contract) {
-      this->theta = *theta;
-      this->lambda = *lambda;
-      if (W) this->W = *W;
-      this->residual = residual;
+      kept_theta = *theta;
+      kept_lambda = *lambda;
+      if (W) kept_W = *W;
+      kept_residual = residual;
     }
     return false;
   }
