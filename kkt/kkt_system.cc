@@ -780,18 +780,22 @@ void KktSystem::Solve(const MatrixXd& rhs, MatrixXd* x) {
     // All columns at once: one blocked triangular solve instead of k.
     Dense& d = *dense_;
     const MatrixXd& A = border_->A;
+    // (The products are lazy, coefficient-wise: of a few contacts, GEMM's packing costs
+    // more than they do.)
     d.R = rhs.topRows(N_);
-    if (a > 0 && d.rho != 0.0) d.R.noalias() += d.rho * (A * rhs.bottomRows(a));
+    if (a > 0 && d.rho != 0.0 && !rhs.bottomRows(a).isZero(0.0)) {
+      d.R.noalias() += d.rho * A.lazyProduct(rhs.bottomRows(a));
+    }
     d.llt.SolveInPlace(&d.R);
     if (a == 0) {
       *x = d.R;
       return;
     }
     d.Y = -rhs.bottomRows(a);
-    d.Y.noalias() += A.transpose() * d.R;
+    d.Y.noalias() += A.transpose().lazyProduct(d.R);
     d.schur.solveInPlace(d.Y);
     x->topRows(N_) = d.R;
-    x->topRows(N_).noalias() -= d.Minv_A * d.Y;
+    x->topRows(N_).noalias() -= d.Minv_A.lazyProduct(d.Y);
     x->bottomRows(a) = d.Y;
     return;
   }

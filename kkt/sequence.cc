@@ -256,14 +256,17 @@ bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
   NewtonPolish polish;  // SolveWithNewton's stopping rule
   for (int iter = 0; iter <= kMaxIterations; ++iter) {
     if (data.theta.size() != theta.size() || data.theta != theta) ForwardKinematics(model, theta, data);
-    ComputeLoads(model, u, Vec3::Zero(), data);
-    w.grad.resize(N);
-    Gradient(model, data, w.grad);
+    // The loads of the Lagrangian at (theta, lambda): their gradient is the residual, and
+    // the KKT matrix here (the chord's factorisation, the stability proof at the answer)
+    // is of them. grad U = grad_L - A lambda.
+    ComputeLagrangianLoads(model, u, lambda, data);
+    w.grad_L.resize(N);
+    Gradient(model, data, w.grad_L);
     ContactGradients(model, data, W, &w.A);
     w.h_W.resize(a);
     for (int c = 0; c < a; ++c) w.h_W[c] = ContactFunction(model, data, W[c]);
-    w.grad_L = w.grad;
-    for (int c = 0; c < a; ++c) w.grad_L += lambda[W[c]] * w.A.col(c);
+    w.grad = w.grad_L;
+    for (int c = 0; c < a; ++c) w.grad -= lambda[W[c]] * w.A.col(c);
     const double residual = w.grad_L.norm() / std::max(1.0, w.grad.norm());
     bool feasible = a == 0 || w.h_W.cwiseAbs().maxCoeff() <= kFeasible;
     for (int k = 0; k < m; ++k) {
@@ -291,7 +294,6 @@ bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
     // A chord that contracts less than tenfold is refactorised.
     if (factorized && !(residual < 0.1 * previous) && !polish.active) factorized = false;
     if (!factorized) {
-      ComputeLagrangianLoads(model, u, lambda, data);
       if (!kkt.Factorize(model, data, W) || !kkt.known_positive_definite()) return false;
       factorized = true;
       factorized_at = residual;
@@ -308,10 +310,13 @@ bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
   }
   if (!converged) return false;
   // Stability, proven by the factorisation at the solution (as SolveWithNewton's finish).
+  // (The answer is the last iterate, whose Lagrangian loads data holds, unless the polish
+  // went back to an earlier one.)
+  const bool current = data.theta == theta && data.contact_lambda == lambda;
   if (data.theta != theta) ForwardKinematics(model, theta, data);
   bool proven_stable = false;
   if (kkt.backend() != KktBackend::kSparse) {
-    ComputeLagrangianLoads(model, u, lambda, data);
+    if (!current) ComputeLagrangianLoads(model, u, lambda, data);
     proven_stable = kkt.ProveStable(model, data, W);
   }
   *result = EquilibriumResult();
