@@ -28,6 +28,12 @@ target_link_libraries(cathplan_bench_calibration PRIVATE cathplan::calibration b
 add_executable(cathplan_bench_friction friction_bench.cc)
 cathplan_target(cathplan_bench_friction)
 target_link_libraries(cathplan_bench_friction PRIVATE cathplan::planner benchmark::benchmark)
+# Its set-ups on the contact layer's surfaces (tests/contact_fixtures.h, which need gtest).
+if(TARGET GTest::gtest)
+  target_link_libraries(cathplan_bench_friction PRIVATE GTest::gtest)
+  target_include_directories(cathplan_bench_friction PRIVATE ${PROJECT_SOURCE_DIR})
+  target_compile_definitions(cathplan_bench_friction PRIVATE CATHPLAN_BENCH_FIXTURES)
+endif()
 
 # Closed-loop tracking: a control step against a planner step, the receding-horizon solve.
 add_executable(cathplan_bench_tracking tracking_bench.cc)

@@ -8,6 +8,9 @@
 #include "model/bundled_models.h"
 #include "model/model_io.h"
 #include "planner/replay.h"
+#ifdef CATHPLAN_BENCH_FIXTURES
+#include "tests/contact_fixtures.h"
+#endif
 
 namespace cathplan {
 namespace {
@@ -94,6 +97,110 @@ BENCHMARK(BM_StickStep)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_SlipStep)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_StickStepIpopt)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_SlipStepIpopt)->Unit(benchmark::kMicrosecond);
+
+// The warm re-solve of the stuck step (BM_StickStep's comparison: the same step).
+void BM_WarmResolveStick(benchmark::State& state) {
+  const Setup& s = Get();
+  Model frictionless = s.model;
+  frictionless.friction = Friction();
+  NewtonWorkspace ws(frictionless);
+  const EquilibriumResult prev = PreviousOf(s, s.stick_step);
+  for (auto _ : state) {
+    const EquilibriumResult r = SolveWithNewton(frictionless, s.replay.steps[s.stick_step].currents, prev.theta,
+                                                prev.lambda(), EquilibriumOptions(), ws);
+    benchmark::DoNotOptimize(r.tip);
+  }
+}
+BENCHMARK(BM_WarmResolveStick)->Unit(benchmark::kMicrosecond);
+
+#ifdef CATHPLAN_BENCH_FIXTURES
+// The contact layer's surfaces (tests/contact_fixtures.h): a rod along +z pressed sideways
+// (+x) by a dead tip load onto a plane, a sphere or a cylinder 5 mm beside its tip, a
+// lateral (y) tip load growing by 2 % of the press a step (as tests/kkt/sequence_test.cc).
+// Per set-up: its first stuck step after the first one and its first sliding step, each
+// against the frictionless warm re-solve of that same step (Newton from the previous
+// equilibrium).
+struct Pressed {
+  Model model;
+  std::vector<EquilibriumResult> results;  // results[s]: after step s (0: the start)
+  int stick_step = -1, slip_step = -1;
+  std::string name;
+  explicit Pressed(int index) {
+    const double EI[] = {2e-5, 3e-5, 1.5e-5};
+    const int n_joints[] = {10, 8, 12};
+    const int n = n_joints[index];
+    v1::Model m = testing::UniformRodProto(n, 0.1, EI[index], 0.75 * EI[index]);
+    for (int k = 0; k < 2; ++k) {
+      auto* f = m.add_forces();
+      f->set_link(n);
+      f->set_distance(m.links(n).length());
+      testing::SetVec(f->mutable_force(), {k == 0 ? 1e-3 * EI[index] / 2e-5 : 0.0, 0, 0});
+    }
+    const double R = 0.02;
+    if (index == 0) testing::SetPlane(&m, Vec3(0.005, 0, 0), Vec3(-1, 0, 0), Vec3(0, 1, 0));
+    if (index == 1) testing::SetSphere(&m, Vec3(0.005 + R, 0, 0.1), R, false);
+    if (index == 2) testing::SetCylinder(&m, Vec3(0.005 + R, 0, 0), Vec3(0, 0, 1), R, false);
+    name = index == 0 ? "plane" : index == 1 ? "sphere" : "cylinder";
+    m.mutable_surface()->mutable_friction()->set_static_(0.3);
+    m.mutable_surface()->mutable_friction()->set_kinetic(0.2);
+    std::string error;
+    if (!ModelFromProto(m, &model, &error)) std::abort();
+    SequenceSolver seq(model);
+    results.push_back(seq.Start(VectorXd()));
+    const double press = model.forces[0].force.x();
+    for (int step = 1; step <= 40 && slip_step < 0; ++step) {
+      model.forces[1].force = Vec3(0, 0.02 * step * press, 0);
+      results.push_back(seq.Step(VectorXd()));
+      if (!results.back().is_success()) break;
+      if (step >= 2 && results.back().contacts[0].sticking && stick_step < 0) stick_step = step;
+      if (step >= 2 && !results.back().contacts[0].sticking) slip_step = step;
+    }
+  }
+  void LoadAt(int step) { model.forces[1].force = Vec3(0, 0.02 * step * model.forces[0].force.x(), 0); }
+};
+
+Pressed& GetPressed(int index) {
+  static Pressed* setups[3] = {nullptr, nullptr, nullptr};
+  if (!setups[index]) setups[index] = new Pressed(index);
+  return *setups[index];
+}
+
+// range(0): the set-up; range(1): 0 warm re-solve of the stuck step, 1 the stick test,
+// 2 warm re-solve of the sliding step, 3 the slip step.
+void BM_Pressed(benchmark::State& state) {
+  Pressed& p = GetPressed(static_cast<int>(state.range(0)));
+  const int what = static_cast<int>(state.range(1));
+  const int step = what < 2 ? p.stick_step : p.slip_step;
+  state.SetLabel(p.name + (what == 0 ? " warm (stick step)" : what == 1 ? " stick" : what == 2 ? " warm (slip step)" : " slip"));
+  if (step < 0) {
+    state.SkipWithError("no such step");
+    return;
+  }
+  p.LoadAt(step);
+  const EquilibriumResult& prev = p.results[step - 1];
+  if (what % 2 == 0) {
+    Model frictionless = p.model;
+    frictionless.friction = Friction();
+    NewtonWorkspace ws(frictionless);
+    for (auto _ : state) {
+      const EquilibriumResult r = SolveWithNewton(frictionless, VectorXd(), prev.theta, prev.lambda(),
+                                                  EquilibriumOptions(), ws);
+      benchmark::DoNotOptimize(r.tip);
+    }
+    return;
+  }
+  SequenceSolver seq(p.model);
+  const SequenceState before = SequenceSolver::StateFromResult(prev);
+  for (auto _ : state) {
+    seq.set_state(before);
+    const EquilibriumResult r = seq.Step(VectorXd());
+    benchmark::DoNotOptimize(r.tip);
+  }
+  state.counters["pinned_iterations"] = seq.last_stats().pinned_iterations;
+  state.counters["friction_iterations"] = seq.last_stats().friction_iterations;
+}
+BENCHMARK(BM_Pressed)->ArgsProduct({{0, 1, 2}, {0, 1, 2, 3}})->Unit(benchmark::kMicrosecond);
+#endif
 
 }  // namespace
 }  // namespace cathplan

@@ -165,8 +165,9 @@ EquilibriumResult SolveWithNewton(const Model& model, const VectorXd& u, const V
     result.iterations = std::max(0, static_cast<int>(ws.residuals.size()) - 1);
     // Stability: the factorisation at the solution proves it (dense: Cholesky; structured:
     // inertia); otherwise FinishEquilibrium measures it.
+    // (Not asked for, FinishEquilibrium reports it stable without a proof: none is made.)
     bool proven_stable = false;
-    if (converged && kkt.backend() != KktBackend::kSparse) {
+    if (converged && options.check_stability && kkt.backend() != KktBackend::kSparse) {
       Kinematics(model, theta, data);
       ComputeLagrangianLoads(model, u, lambda, data);
       proven_stable = kkt.ProveStable(model, data, W);

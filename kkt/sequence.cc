@@ -11,6 +11,7 @@
 #include <Eigen/QR>
 #include <limits>
 
+#include "kkt/small_cholesky.h"
 #include "solver/backends.h"
 
 namespace cathplan {
@@ -67,10 +68,13 @@ struct PinnedWork {
   void Reset(const Model& model) {
     m = model;
     base = static_cast<int>(model.forces.size());
+    last_f = 0.0;  // (a step's result depends on its state alone, not on earlier steps)
   }
   Model m;
   Data data;
   int base = 0;
+  SmallCholesky H_llt;  // of the Hessian (or H + rho C C^T), every iteration
+  double last_f = 0.0;  // the factor of rho that made the last shifted one positive definite (this step)
 };
 
 int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
@@ -92,8 +96,10 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
   VectorXd nu = VectorXd::Zero(3 * p), lam = VectorXd::Zero(h), g(N), r(N + c);
   VectorXd lambda_full = VectorXd::Zero(m.num_contacts());
   MatrixXd H(N, N), Jq(3, N), C(N, c), K(N + c, N + c), A, HiC;
-  Eigen::PartialPivLU<MatrixXd> lu, S_lu;
+  Eigen::PartialPivLU<MatrixXd> lu;
+  Eigen::LLT<MatrixXd> S_llt;  // of the Schur complement C^T H^-1 C (positive definite)
   bool schur = false;
+  double shift = 0.0;  // rho of the last factorisation (0: of H itself)
   double first = -1.0;
   for (int it = 0; it < 30; ++it) {
     for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
@@ -115,17 +121,49 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
     if (first < 0.0) first = size;
     // By the Schur complement on H (Cholesky, when H is positive definite: the usual case,
     // the joints' stiffness dominating), else a full LU of the KKT matrix.
+    // (The dense backend's Cholesky, kkt/small_cholesky.h: several times cheaper than
+    // Eigen's at these sizes.)
+    // Where H is indefinite (the pins' reactions bend it), H + rho C C^T for a rho that
+    // makes it positive definite (Finsler, as kkt_system.cc's dense backend), the same
+    // step: (H + rho C C^T) d + C mu = -g - rho C r_c where C^T d = -r_c.
     VectorXd d(N + c);
-    const Eigen::LLT<MatrixXd> llt(H);
-    schur = llt.info() == Eigen::Success;
+    // (The factor that worked last is tried first: the iterates of a solve, and the solves
+    // of a step, need the same one.)
+    const double C2 = C.squaredNorm();
+    const double H_scale = std::max(1e-300, H.diagonal().cwiseAbs().maxCoeff());
+    auto shifted = [&](double f) {
+      shift = f * H_scale / C2;
+      work.H_llt.L = H;
+      work.H_llt.L.noalias() += shift * C.lazyProduct(C.transpose());
+      return work.H_llt.FactorInPlace();
+    };
+    shift = 0.0;
+    schur = work.last_f > 0.0 && c > 0 && C2 > 0.0 && shifted(work.last_f);
+    if (!schur) {
+      shift = 0.0;
+      schur = work.H_llt.Compute(H);
+      if (schur) work.last_f = 0.0;
+    }
+    for (double f = 1e2; !schur && c > 0 && C2 > 0.0 && f <= 1e8; f *= 1e2) {
+      schur = shifted(f);
+      if (schur) work.last_f = f;
+    }
+    if (!schur) shift = 0.0;
     if (schur) {
-      HiC = llt.solve(C);
-      const VectorXd Hig = llt.solve(g);
-      S_lu.compute(C.transpose() * HiC);
-      const VectorXd dmu = S_lu.solve(r.tail(c) - C.transpose() * Hig);
-      d.head(N) = -(Hig + HiC * dmu);
-      d.tail(c) = dmu;
-    } else {
+      HiC = C;
+      work.H_llt.SolveInPlace(&HiC);
+      VectorXd Hig = g;
+      if (shift != 0.0) Hig.noalias() += shift * (C * r.tail(c));
+      work.H_llt.SolveInPlace(Hig.data());
+      S_llt.compute(C.transpose().lazyProduct(HiC));
+      schur = S_llt.info() == Eigen::Success;
+      if (schur) {
+        const VectorXd dmu = S_llt.solve(r.tail(c) - C.transpose() * Hig);
+        d.head(N) = -(Hig + HiC * dmu);
+        d.tail(c) = dmu;
+      }
+    }
+    if (!schur) {
       K.setZero();
       K.topLeftCorner(N, N) = H;
       K.topRightCorner(N, c) = C;
@@ -150,7 +188,9 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
         MatrixXd rhs = MatrixXd::Zero(N + c, 3 * p);
         rhs.block(N, 0, 3 * p, 3 * p).setIdentity();
         if (schur) {
-          *stiffness = -S_lu.solve(MatrixXd(rhs.bottomRows(c))).topRows(3 * p);
+          // (Shifted, the multipliers' block is rho I - S^-1.)
+          *stiffness = -S_llt.solve(MatrixXd(rhs.bottomRows(c))).topRows(3 * p);
+          stiffness->diagonal().array() += shift;
         } else {
           *stiffness = lu.solve(rhs).middleRows(N, 3 * p);
         }
@@ -315,7 +355,7 @@ bool WarmResolve(const Model& model, const VectorXd& u, const StepGuess& guess,
   const bool current = data.theta == theta && data.contact_lambda == lambda;
   if (data.theta != theta) ForwardKinematics(model, theta, data);
   bool proven_stable = false;
-  if (kkt.backend() != KktBackend::kSparse) {
+  if (options.check_stability && kkt.backend() != KktBackend::kSparse) {
     if (!current) ComputeLagrangianLoads(model, u, lambda, data);
     proven_stable = kkt.ProveStable(model, data, W);
   }
