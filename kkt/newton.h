@@ -70,8 +70,7 @@ double NewtonBalanceScale(const Model& model, const VectorXd& theta, const Vecto
 // round-off keeps a step from improving on it (an ill-conditioned Hessian near a fold),
 // that iterate is the answer.
 struct NewtonPolish {
-  bool active = false;
-  // The kept iterate (the last that met the contract) and its residual.
+  bool active = false;  // whether an iterate that met the contract is kept
   VectorXd kept_theta, kept_lambda;
   std::vector<int> kept_W;
   double kept_residual = 0.0;
