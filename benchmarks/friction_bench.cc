@@ -10,6 +10,7 @@
 #include "planner/replay.h"
 #ifdef CATHPLAN_BENCH_FIXTURES
 #include "tests/contact_fixtures.h"
+#include "tests/friction_fixtures.h"
 #endif
 
 namespace cathplan {
@@ -129,20 +130,10 @@ struct Pressed {
     const double EI[] = {2e-5, 3e-5, 1.5e-5};
     const int n_joints[] = {10, 8, 12};
     const int n = n_joints[index];
-    v1::Model m = testing::UniformRodProto(n, 0.1, EI[index], 0.75 * EI[index]);
-    for (int k = 0; k < 2; ++k) {
-      auto* f = m.add_forces();
-      f->set_link(n);
-      f->set_distance(m.links(n).length());
-      testing::SetVec(f->mutable_force(), {k == 0 ? 1e-3 * EI[index] / 2e-5 : 0.0, 0, 0});
-    }
-    const double R = 0.02;
-    if (index == 0) testing::SetPlane(&m, Vec3(0.005, 0, 0), Vec3(-1, 0, 0), Vec3(0, 1, 0));
-    if (index == 1) testing::SetSphere(&m, Vec3(0.005 + R, 0, 0.1), R, false);
-    if (index == 2) testing::SetCylinder(&m, Vec3(0.005 + R, 0, 0), Vec3(0, 0, 1), R, false);
-    name = index == 0 ? "plane" : index == 1 ? "sphere" : "cylinder";
-    m.mutable_surface()->mutable_friction()->set_static_(0.3);
-    m.mutable_surface()->mutable_friction()->set_kinetic(0.2);
+    const testing::PressShape shapes[] = {testing::PressShape::kPlane, testing::PressShape::kSphere,
+                                          testing::PressShape::kCylinder};
+    const v1::Model m = testing::PressedRod(shapes[index], n, EI[index], 0.3, 0.2);
+    name = testing::ShapeName(shapes[index]);
     std::string error;
     if (!ModelFromProto(m, &model, &error)) std::abort();
     SequenceSolver seq(model);

@@ -59,7 +59,10 @@ bool FrictionUpdate::Prepare(const Model& model, const VectorXd& u, const Equili
 
   // S = -K Q_u: K by least squares over the currents (exact where both systems agree).
   const Eigen::Matrix2d QQt = Q_ * Q_.transpose();
-  const Eigen::FullPivLU<Eigen::Matrix2d> lu(QQt);
+  Eigen::FullPivLU<Eigen::Matrix2d> lu(QQt);
+  // Eigen's default threshold (epsilon times the size), set explicitly: GCC 12 otherwise
+  // warns that the fixed-size LU's unset prescribed threshold may be read.
+  lu.setThreshold(2.0 * Eigen::NumTraits<double>::epsilon());
   if (!lu.isInvertible()) {
     *why = "the currents cannot move the tip along the surface here (the tangential Jacobian is rank-deficient)";
     return false;

@@ -124,8 +124,8 @@ TEST(PosedMesh, BadPoseIsNamed) {
   bad.mutable_surface()->mutable_mesh()->set_rotation(0, 2.0);
   EXPECT_FALSE(ModelFromProto(bad, &model, &why));
   EXPECT_NE(why.find("surface.mesh.rotation must be orthonormal"), std::string::npos) << why;
-  auto set_rotation = [](v1::Model* model, const Mat3& R) {
-    for (int k = 0; k < 9; ++k) model->mutable_surface()->mutable_mesh()->set_rotation(k, R(k / 3, k % 3));
+  auto set_rotation = [](v1::Model* target, const Mat3& R) {
+    for (int k = 0; k < 9; ++k) target->mutable_surface()->mutable_mesh()->set_rotation(k, R(k / 3, k % 3));
   };
   bad = m;
   set_rotation(&bad, Vec3(-1, -1, 1).asDiagonal());  // a rotation (half a turn about z)

@@ -186,8 +186,12 @@ void ExpectJacobiansMatchReSolves(const Model& m, const VectorXd& u, int min_con
     }
     EXPECT_LT(RelativeError(J.dtheta_du, fd_theta), 1e-6);
     EXPECT_LT(RelativeError(J.J_tip_u, fd_tip), 1e-6);
-    if (m.chart) EXPECT_LT(RelativeError(J.J_surface_u, fd_surface), 1e-6);
-    if (!J.active.empty()) EXPECT_LT(RelativeError(J.dlambdas_du, fd_lambda), 1e-6);
+    if (m.chart) {
+      EXPECT_LT(RelativeError(J.J_surface_u, fd_surface), 1e-6);
+    }
+    if (!J.active.empty()) {
+      EXPECT_LT(RelativeError(J.dlambdas_du, fd_lambda), 1e-6);
+    }
     // The active contacts stay on the surface to first order.
     for (size_t r = 0; r < J.active.size(); ++r) {
       VectorXd a(m.num_dofs());
@@ -242,7 +246,9 @@ TEST_P(ContactJacobiansOnEveryShape, MatchReSolvedEquilibria) {
     testing::SetChart(&proto, eq.tip, Vec3::Unit(axis));
   }
   const Model m = testing::Validated(proto);
-  if (proto.has_surface()) ASSERT_TRUE(m.chart.has_value());
+  if (proto.has_surface()) {
+    ASSERT_TRUE(m.chart.has_value());
+  }
   ExpectJacobiansMatchReSolves(m, u, c.min_active);
 }
 

@@ -12,33 +12,7 @@
 namespace cathplan::testing {
 namespace {
 
-enum class Shape { kPlane, kSphere, kCylinder };
-
-const char* ShapeName(Shape s) {
-  return s == Shape::kPlane ? "plane" : s == Shape::kSphere ? "sphere" : "cylinder";
-}
-
-// A rod along +z pressed sideways (+x) by a dead tip load onto a surface 5 mm beside its
-// tip; forces[1] is a lateral (y) tip load that the tests grow.
-v1::Model PressedRod(Shape shape, int n, double EI, double mu_s, double mu_k) {
-  v1::Model m = UniformRodProto(n, 0.1, EI, 0.75 * EI);
-  m.set_name(std::string("pressed-rod-") + ShapeName(shape) + "-" + std::to_string(n));
-  for (int k = 0; k < 2; ++k) {
-    auto* f = m.add_forces();
-    f->set_link(n);
-    f->set_distance(m.links(n).length());
-    SetVec(f->mutable_force(), {k == 0 ? 1e-3 * EI / 2e-5 : 0.0, 0, 0});
-  }
-  const double R = 0.02;
-  switch (shape) {
-    case Shape::kPlane: SetPlane(&m, Vec3(0.005, 0, 0), Vec3(-1, 0, 0), Vec3(0, 1, 0)); break;
-    case Shape::kSphere: SetSphere(&m, Vec3(0.005 + R, 0, 0.1), R, false); break;
-    case Shape::kCylinder: SetCylinder(&m, Vec3(0.005 + R, 0, 0), Vec3(0, 0, 1), R, false); break;
-  }
-  m.mutable_surface()->mutable_friction()->set_static_(mu_s);
-  m.mutable_surface()->mutable_friction()->set_kinetic(mu_k);
-  return m;
-}
+using Shape = PressShape;
 
 struct Case {
   Shape shape;

@@ -219,7 +219,7 @@ TEST_P(ServedTrackTest, TheServedLoopIsCathplanTracksBitForBit) {
 }
 
 INSTANTIATE_TEST_SUITE_P(SetUps, ServedTrackTest, ::testing::Values(0, 1, 2, 3),
-                         [](const ::testing::TestParamInfo<int>& info) { return Rigs()[info.param].name; });
+                         [](const ::testing::TestParamInfo<int>& p) { return Rigs()[p.param].name; });
 
 // Waits (a bounded while) for the server to drop its sessions.
 bool SessionsReach(const server::Server& s, int count) {
