@@ -99,6 +99,15 @@ inline Model PaperCatheter() {
   return m;
 }
 
+// The bundled catheter's model file, as the message (for tests that edit it).
+inline v1::Model PaperCatheterProto() {
+  v1::Model proto;
+  Model m;
+  std::string error;
+  EXPECT_TRUE(ParseModelJson(BundledModelJson("paper-catheter"), &proto, &m, &error)) << error;
+  return proto;
+}
+
 inline VectorXd RandomVector(int size, double scale, std::mt19937& rng) {
   std::uniform_real_distribution<double> dist(-scale, scale);
   VectorXd v(size);

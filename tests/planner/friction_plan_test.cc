@@ -19,6 +19,13 @@ namespace {
 
 using testing::PaperCatheter;
 
+// A planner set-up of our own (tests/planner/setups) with friction on its surface.
+void LoadWithFriction(const setups::Setup& setup, const Friction& friction, Model* model) {
+  std::string error;
+  ASSERT_TRUE(setups::Load(setup, model, &error)) << setup.name << ": " << error;
+  model->friction = friction;
+}
+
 // Every step of `plan` replayed on its model: the same tips (1e-6 m) and the same
 // stick/slip sequence; returns the number of sliding steps of the tip.
 int ExpectReplays(const Model& model, const PlanResult& plan) {
@@ -101,9 +108,8 @@ class FrictionModelSetupTest : public ::testing::TestWithParam<int> {};
 TEST_P(FrictionModelSetupTest, StuckAndSlipStepsFollowTheFirstOrderModel) {
   const setups::Setup& setup = setups::All()[GetParam()];
   Model model;
+  ASSERT_NO_FATAL_FAILURE(LoadWithFriction(setup, Friction{0.3, 0.2}, &model));
   std::string error;
-  ASSERT_TRUE(setups::Load(setup, &model, &error)) << error;
-  model.friction = Friction{0.3, 0.2};
   const VectorXd u0 = setups::StartCurrents(setup);
   SequenceSolver sequence(model);
   const EquilibriumResult start = sequence.Start(u0);
@@ -174,9 +180,8 @@ class FrictionWedgeSetupTest : public ::testing::TestWithParam<int> {};
 TEST_P(FrictionWedgeSetupTest, WedgeIndexIsTheNormalForceOfThePinsReaction) {
   const setups::Setup& setup = setups::All()[GetParam()];
   Model model;
+  ASSERT_NO_FATAL_FAILURE(LoadWithFriction(setup, Friction{0.3, 0.2}, &model));
   std::string error;
-  ASSERT_TRUE(setups::Load(setup, &model, &error)) << error;
-  model.friction = Friction{0.3, 0.2};
   const VectorXd u0 = setups::StartCurrents(setup);
   SequenceSolver sequence(model);
   ASSERT_TRUE(sequence.Start(u0).in_contact);
@@ -298,9 +303,7 @@ class FrictionPlanSetupTest : public ::testing::TestWithParam<SetupCase> {};
 TEST_P(FrictionPlanSetupTest, CompletesAndReplays) {
   const setups::Setup& setup = setups::All()[GetParam().setup];
   Model model;
-  std::string error;
-  ASSERT_TRUE(setups::Load(setup, &model, &error)) << error;
-  model.friction = Friction{GetParam().mu_s, GetParam().mu_k};
+  ASSERT_NO_FATAL_FAILURE(LoadWithFriction(setup, Friction{GetParam().mu_s, GetParam().mu_k}, &model));
   PlanOptions options;
   options.step = setups::Step(setup.size);
   const auto via = Trajectory("circle", setup.center, 0.5 * setup.size, 2.0 * options.step);

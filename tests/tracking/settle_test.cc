@@ -15,13 +15,7 @@ namespace {
 
 using testing::Validated;
 
-v1::Model PaperProto() {
-  v1::Model proto;
-  Model m;
-  std::string error;
-  EXPECT_TRUE(ParseModelJson(BundledModelJson("paper-catheter"), &proto, &m, &error)) << error;
-  return proto;
-}
+using testing::PaperCatheterProto;
 
 Vec3 ChartToSpace(const Model& m, const Eigen::Vector2d& y) {
   return m.chart->origin + y[0] * m.chart->e1 + y[1] * m.chart->e2;
@@ -55,7 +49,7 @@ double EndGap(const TrackResult& r) {
 TEST(SettleTest, ViaPointsOnAPlaneMovedInItselfShiftByTheMoveExactly) {
   // The plant's chart origin is its plane's point: a plane (and base) translated by t within
   // the plane reads the nominal chart's y at y - [e1 e2]^T t, whatever t.
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   const Model nominal = Validated(paper);
   const std::vector<Eigen::Vector2d> via = Trajectory("rhomboid", DefaultTrajectoryCenter(), 0.008, 0.004);
   for (const Eigen::Vector2d& t : {Eigen::Vector2d(0.0012, -0.0007), Eigen::Vector2d(-0.02, 0.013)}) {
@@ -84,7 +78,7 @@ TEST(SettleTest, ViaPointsOnAPlaneMovedInItselfShiftByTheMoveExactly) {
 }
 
 TEST(SettleTest, StartOnPathNeedsTheTaskSpaceLaw) {
-  const Model nominal = Validated(PaperProto());
+  const Model nominal = Validated(PaperCatheterProto());
   const auto via = Trajectory("circle", DefaultTrajectoryCenter(), 0.008, 0.004);
   TrackingController c;
   std::string why;
@@ -103,7 +97,7 @@ TEST(SettleTest, StartOnPathNeedsTheTaskSpaceLaw) {
 // tip on the path is the plan's, settled or not, at delay 0 and 2 (the Smith predictor's
 // motions are the plan's own where the increments are).
 TEST(TaskSpaceTest, AnExactPlantReproducesThePlan) {
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   const Model m = Validated(paper);
   for (const char* path : {"circle", "rectangle", "rhomboid"}) {
     const auto via = Trajectory(path, DefaultTrajectoryCenter(), 0.008, 0.004);
@@ -130,7 +124,7 @@ TEST(TaskSpaceTest, AnExactPlantReproducesThePlan) {
 // (which on the softer catheter's circle is over 1 mm, and on its rectangle leaves the
 // surface).
 TEST(TaskSpaceTest, ClosedLoopUnderAThirdOfAMillimetreOnStiffnessAndTilt) {
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   const Model nominal = Validated(paper);
   for (int kind = 0; kind < 2; ++kind) {
     v1::Model t = paper;
@@ -166,7 +160,7 @@ TEST(TaskSpaceTest, ClosedLoopUnderAThirdOfAMillimetreOnStiffnessAndTilt) {
 // and closed loop; hold_force presses by what the feedforward releases, and the closed
 // loop goes round every path on the surface.
 TEST(TaskSpaceTest, HoldForceKeepsTheTipOnANearerPlane) {
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   const Model nominal = Validated(paper);
   v1::Model t = paper;
   testing::MovePlane(&t, 0.002, 0.0, ChartToSpace(nominal, DefaultTrajectoryCenter()));
@@ -194,7 +188,7 @@ TEST(TaskSpaceTest, HoldForceKeepsTheTipOnANearerPlane) {
 // no oscillation grows (the last third's largest error at most 1.5 x the middle third's
 // plus twice the noise).
 TEST(TaskSpaceTest, RobustnessGrid) {
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   const Model nominal = Validated(paper);
   v1::Model t = paper;
   testing::ScaleStiffness(&t, 0.85);
@@ -259,7 +253,7 @@ INSTANTIATE_TEST_SUITE_P(PlannerSetUps, TaskSpaceSetUpTest, ::testing::Range(0, 
 // recorded currents, the settle's included, replayed on a fresh plant give the recorded true
 // tips and stick/slip flags, open and closed loop, whether the run completes or not.
 TEST(TaskSpaceTest, ASettledRunWithFrictionReplays) {
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   const Model nominal = Validated(paper);
   v1::Model t = paper;
   testing::ScaleStiffness(&t, 0.85);

@@ -15,13 +15,7 @@ namespace {
 
 using testing::Validated;
 
-v1::Model PaperProto() {
-  v1::Model proto;
-  Model m;
-  std::string error;
-  EXPECT_TRUE(ParseModelJson(BundledModelJson("paper-catheter"), &proto, &m, &error)) << error;
-  return proto;
-}
+using testing::PaperCatheterProto;
 
 struct Rig {
   std::string name;
@@ -33,7 +27,7 @@ struct Rig {
 };
 
 std::vector<Rig> Rigs() {
-  const v1::Model paper = PaperProto();
+  const v1::Model paper = PaperCatheterProto();
   std::vector<Rig> out;
   out.push_back({"paper_circle_8mm", paper, DefaultTrajectoryCenter(), kDefaultTrajectorySize, VectorXd::Zero(6)});
   out.push_back({"paper_rhomboid", paper, DefaultTrajectoryCenter(), kDefaultTrajectorySize, VectorXd::Zero(6), "rhomboid"});
