@@ -39,13 +39,7 @@ struct TestServer {
   std::unique_ptr<client::Client> client;
 };
 
-inline v1::Model PaperCatheterProto() {
-  v1::Model proto;
-  Model model;
-  std::string error;
-  EXPECT_TRUE(ParseModelJson(BundledModelJson("paper-catheter"), &proto, &model, &error)) << error;
-  return proto;
-}
+// PaperCatheterProto(): tests/fixtures.h.
 
 /// The contact case of the README's main job, and a free one.
 inline std::vector<double> PressedCurrents() { return {0.05, -0.05, 0, 0.05, -0.05, 0.02}; }  // on the plane
