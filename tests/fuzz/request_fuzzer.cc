@@ -100,6 +100,18 @@ void Start() {
   g_harness = h;
 }
 
+// The stub and the channel first (no call is left), then the server, which waits for its
+// handlers and joins its threads.
+void ShutDown() {
+  if (!g_harness) return;
+  g_harness->stub.reset();
+  g_harness->channel.reset();
+  g_harness->server->Shutdown();
+  g_harness->server.reset();
+  delete g_harness;
+  g_harness = nullptr;
+}
+
 grpc::ByteBuffer Bytes(const std::string& s) {
   grpc::Slice slice(s);
   return grpc::ByteBuffer(&slice, 1);
@@ -229,7 +241,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
 // answered OK to at least one input, so that the corpus reaches every handler's body and
 // not only its refusals. 1, naming the methods, when one was not.
 extern "C" int CathplanFuzzReplayFinished() {
-  const Harness& h = *g_harness;
+  const Harness& h = *g_harness;  // a reference: ShutDown() below frees it, after its last use
   int missing = 0;
   for (int i = 0; i < h.service->method_count(); ++i) {
     if (h.answered[i]) continue;
@@ -239,5 +251,8 @@ extern "C" int CathplanFuzzReplayFinished() {
   }
   std::fprintf(stderr, "request_fuzzer: %d of %d methods answered OK to a seed\n", h.service->method_count() - missing,
                h.service->method_count());
+  // The run is over: stop the server and join its threads here, before main returns, so
+  // that no gRPC thread still runs while the process's static objects are destroyed.
+  ShutDown();
   return missing == 0 ? 0 : 1;
 }
