@@ -77,6 +77,20 @@ struct PinnedWork {
   double last_f = 0.0;  // the factor of rho that made the last shifted one positive definite (this step)
 };
 
+// Whether Newton has converged after a step of size dn (rad) taken, scale = 1 + |theta|:
+// the step is at round-off (dn <= 1e-13 scale), or the iteration contracts quadratically
+// (dn <= 1e-2 of the last step, dn <= 1e-6 scale) and the next step it predicts,
+// (dn / dn_last^2) dn^2, is. The second saves the iteration that would only confirm it.
+// *dn_last is the previous step (negative: none), updated.
+bool QuadraticallyConverged(double dn, double* dn_last, double scale) {
+  const double last = *dn_last;
+  *dn_last = dn;
+  if (dn <= 1e-13 * scale) return true;
+  if (!(last > 0.0) || dn > 1e-2 * last || dn > 1e-6 * scale) return false;
+  const double predicted = dn / (last * last) * dn * dn;
+  return predicted <= 1e-13 * scale;
+}
+
 int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
                 const std::vector<Vec3>& x, const std::vector<int>& held, VectorXd& theta,
                 std::vector<Vec3>* force, VectorXd* lambda_held, PinnedWork& work,
@@ -100,7 +114,7 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
   Eigen::LLT<MatrixXd> S_llt;  // of the Schur complement C^T H^-1 C (positive definite)
   bool schur = false;
   double shift = 0.0;  // rho of the last factorisation (0: of H itself)
-  double first = -1.0;
+  double first = -1.0, dn_last = -1.0;
   for (int it = 0; it < 30; ++it) {
     for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
     for (int j = 0; j < h; ++j) lambda_full[held[j]] = lam[j];
@@ -177,7 +191,7 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
     theta += d.head(N);
     nu += d.segment(N, 3 * p);
     lam += d.tail(h);
-    if (dn <= 1e-13 * (1.0 + theta.norm())) {
+    if (QuadraticallyConverged(dn, &dn_last, 1.0 + theta.norm())) {
       force->resize(p);
       for (int i = 0; i < p; ++i) (*force)[i] = -nu.segment<3>(3 * i);
       *lambda_held = lam;
@@ -268,6 +282,7 @@ int ModeSolve(const Model& model, const VectorXd& u, const StepModes& modes, dou
   std::vector<Tangent> T_now(modes.slide_T);
   std::vector<Eigen::Vector2d> s(sl);
   Eigen::PartialPivLU<MatrixXd> lu;
+  double dn_last = -1.0;
   for (int it = 0; it < 30; ++it) {
     ForwardKinematics(m, theta, data);
     for (int i = 0; i < sl; ++i) {
@@ -329,7 +344,7 @@ int ModeSolve(const Model& model, const VectorXd& u, const StepModes& modes, dou
     theta += d.head(N);
     nu += d.segment(N, 3 * p);
     lam += d.tail(sl + h);
-    if (it > 0 && dn <= 1e-13 * (1.0 + theta.norm())) {
+    if (it > 0 && QuadraticallyConverged(dn, &dn_last, 1.0 + theta.norm())) {
       ForwardKinematics(m, theta, data);
       out->stuck_force.resize(p);
       for (int i = 0; i < p; ++i) out->stuck_force[i] = -nu.segment<3>(3 * i);
@@ -961,7 +976,10 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       residual(inner, z_d, &res_d);
       bool all_in = true;
       for (int c = 0; c < f; ++c) all_in = all_in && inner.contacts[F[c]].in_contact;
-      if (inner.is_success() && all_in && converged(inner, res_d)) {
+      // (The balance to the inner solves' own tolerance: what a solve of the inner problem
+      // from this point would accept at once.)
+      if (inner.is_success() && all_in && inner.kkt_residual <= options_.equilibrium.tolerance &&
+          converged(inner, res_d)) {
         direct = true;
         ok = true;
         z = z_d;
@@ -1187,8 +1205,30 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
     // Stable when the reduced Hessian minus 1e-10 k_min is positive definite: proven by a
     // Cholesky factorisation (an eigen-decomposition costs as much as a warm re-solve).
+    // First by Finsler's lemma: where H - 1e-10 k_min + rho C C^T is positive definite for
+    // some rho, the reduced Hessian minus the margin is (on C^T dtheta = 0 the rho term
+    // vanishes), one N x N Cholesky; rho at most 1e4 times the ratio of the scales, so that
+    // its round-off stays below the margin. Where no such rho is found, the reduced Hessian
+    // itself decides.
+    bool proven = false;
+    if (N % 3 == 0) {
+      const double C2 = C.squaredNorm();
+      const double H_scale = std::max(1e-300, H.diagonal().cwiseAbs().maxCoeff());
+      SmallCholesky& chol = impl_->pinned.H_llt;
+      for (double factor : {0.0, 1e2, 1e4}) {
+        if (factor > 0.0 && !(C2 > 0.0)) break;
+        chol.L = H;
+        chol.L.diagonal().array() -= 1e-10 * k_min;
+        if (factor > 0.0) chol.L.noalias() += (factor * H_scale / C2) * C.lazyProduct(C.transpose());
+        if (chol.FactorInPlace()) {
+          proven = true;
+          break;
+        }
+      }
+    }
     MatrixXd Hr;
-    if (C.cols() == 0) {
+    if (proven) {
+    } else if (C.cols() == 0) {
       Hr = H;
     } else {
       Eigen::ColPivHouseholderQR<MatrixXd> qr(C);
@@ -1201,7 +1241,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       }
     }
     if (Hr.size() > 0) Hr.diagonal().array() -= 1e-10 * k_min;
-    r.stable = Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
+    r.stable = proven || Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
     if (!r.stable && r.status == Status::kOk) {
       r.status = Status::kUnstable;
       r.message = "friction: a stationary point that is not a minimum with the stuck points held (a saddle)";
