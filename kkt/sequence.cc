@@ -389,6 +389,7 @@ struct SequenceSolver::Impl {
   Data data;
   PinnedWork pinned;
   WarmWork warm;
+  bool no_direct = false;  // Step() without the direct answer (after it found a saddle)
 };
 
 SequenceSolver::SequenceSolver(const Model& model, const SequenceOptions& options)
@@ -896,7 +897,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   // the friction residuals are checked as the outer iteration's; otherwise the outer
   // iteration below decides (from the stick test's point).
   bool direct = false;
-  if (pinned_start) {
+  if (pinned_start && !impl_->no_direct) {
     StepModes modes;
     std::vector<int> slot(f, -1);  // the index in modes.stuck or modes.sliding
     bool usable = true;
@@ -1242,6 +1243,14 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     }
     if (Hr.size() > 0) Hr.diagonal().array() -= 1e-10 * k_min;
     r.stable = proven || Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
+    if (!r.stable && direct) {
+      // The joint Newton found a saddle: the outer iteration from the stick test's point
+      // decides instead (it may find the minimum beside it).
+      impl_->no_direct = true;
+      const EquilibriumResult again = Step(u, guess);
+      impl_->no_direct = false;
+      return again;
+    }
     if (!r.stable && r.status == Status::kOk) {
       r.status = Status::kUnstable;
       r.message = "friction: a stationary point that is not a minimum with the stuck points held (a saddle)";
