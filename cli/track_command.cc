@@ -25,7 +25,9 @@ struct TrackArgs {
   bool keep_model_contact = false, task_space = false, settle = false;
   double along_share = TrackingOptions().along_share;
   int settle_iterations = TrackRunOptions().settle_iterations;
-  bool oracle = false, hold_force = false;
+  bool oracle = false, hold_force = false, settle_oracle = false;
+  double settle_height = TrackingOptions().settle_height, stick_share = TrackingOptions().stick_share;
+  int settle_max_steps = TrackingOptions().settle_max_steps;
   double press_margin = 0.0, bias_walk_per_motion = TrackingOptions().bias_walk_per_motion;
   uint64_t seed = 1;
   CLI::App* cmd = nullptr;
@@ -79,7 +81,15 @@ CLI::App* AddTrackCommand(CLI::App* app) {
   t->add_flag("--oracle", a.oracle,
              "instead: Algorithm 1 on the plant itself along the same via points (what a perfect model could do)");
   t->add_flag("--settle", a.settle,
-             "bring the plant onto its surface at via point 0 first (its own plan), then track from there");
+             "bring the tip onto the surface at via point 0 first, on measurements and the nominal model (README), then track");
+  t->add_flag("--settle-oracle", a.settle_oracle,
+             "instead of --settle: the plant follows its own plan (a perfect model) to via point 0; for comparison");
+  t->add_option("--settle-height", a.settle_height, "the settle's hover height over the nominal surface (m)")
+      ->capture_default_str();
+  t->add_option("--settle-max-steps", a.settle_max_steps, "the settle's steps at most")->capture_default_str();
+  t->add_option("--stick-share", a.stick_share,
+                "with --task-space --estimate-jacobian: a step measured to move less than this share of its prediction sticks (G not updated)")
+      ->capture_default_str();
   t->add_flag("--open-loop", a.open_loop, "replay the nominal plan's currents (the paper's experiment)");
   t->add_option("--seed", a.seed, "the noise's seed")->capture_default_str();
   t->add_option("--max-current", a.max_current, "bound on every coil's current (A); 0: none")->capture_default_str();
@@ -130,10 +140,14 @@ int RunTrackCommand() {
   c.task_space = a.task_space;
   c.hold_force = a.hold_force;
   c.along_share = a.along_share;
-  options.settle = a.settle;
+  options.settle = a.settle || a.settle_oracle;
+  options.settle_oracle = a.settle_oracle;
+  c.settle_height = a.settle_height;
+  c.settle_max_steps = a.settle_max_steps;
+  c.stick_share = a.stick_share;
   options.settle_iterations = a.settle_iterations;
   if (a.settle_iterations < 0) throw BadInput("--settle-iterations must be >= 0");
-  if (a.settle && !a.task_space && !a.open_loop) throw BadInput("--settle needs --task-space or --open-loop");
+  if ((a.settle || a.settle_oracle) && !a.task_space && !a.open_loop) throw BadInput("--settle needs --task-space or --open-loop");
   if (a.cmd->count("--force-band")) {
     const VectorXd band = CheckedList(a.force_band, 2, "--force-band");
     c.plan.force_policy = ForcePolicy::kBand;

@@ -62,6 +62,13 @@ bool TrackingOptions::IsValid(std::string* why) const {
     return bad("horizon_smoothing must be a finite number > 0");
   }
   if (horizon_iterations < 1) return bad("horizon_iterations must be >= 1");
+  if (!(settle_height > 0.0) || !std::isfinite(settle_height)) return bad("settle_height must be a finite number > 0 (m)");
+  if (!(settle_descent >= 0.0) || !std::isfinite(settle_descent) || !(settle_tolerance >= 0.0) ||
+      !std::isfinite(settle_tolerance)) {
+    return bad("settle_descent and settle_tolerance must be finite numbers >= 0 (m; 0: the default)");
+  }
+  if (settle_max_steps < 1 || settle_max_steps > 100000) return bad("settle_max_steps must lie in [1, 100000]");
+  if (!(stick_share >= 0.0 && stick_share < 1.0)) return bad("stick_share must lie in [0, 1)");
   if (task_space && horizon > 0) return bad("task_space is a one-step law: horizon must be 0 with it");
   return true;
 }

@@ -143,6 +143,25 @@ struct TrackingOptions {
   double horizon_smoothing = 0.3;  // rho
   int horizon_iterations = 200;    // projected-gradient iterations at most
 
+  /// The settle on measurements (BeginSettle / SettleStep; README § Closed-loop tracking):
+  /// the tip is brought over via point 0 at settle_height above the nominal surface (m;
+  /// more than the true surface's distance is uncertain), lowered by settle_descent a step
+  /// (m; 0: sigma / 4) until the measured tip stops following (contact), then moved along
+  /// the surface until its estimate is within settle_tolerance of via point 0 (m; 0:
+  /// max(sigma / 10, measurement_noise / 2)), in at most settle_max_steps steps.
+  double settle_height = 5e-3;
+  double settle_descent = 0.0;
+  double settle_tolerance = 0.0;
+  int settle_max_steps = 150;
+  /// After the settle, plan again on the nominal model from the settled currents (the
+  /// feedforward and the task-space law's Jacobians then start from the settled shape).
+  bool settle_replan = true;
+  /// With task_space: a step whose measured motion is less than this share of the motion
+  /// the nominal model predicts for it is read as the tip sticking (friction): the tip
+  /// filter's Jacobian correction G is not updated on it (a stuck tip is not a model that
+  /// moves less), README § Closed-loop tracking. 0: off.
+  double stick_share = 0.0;
+
   bool IsValid(std::string* why) const;
 };
 
@@ -202,6 +221,27 @@ class TrackingController {
   /// open loop included, starts from where its settle put the tip.
   bool Settle(const Vec3& measured_tip, VectorXd* currents, std::string* why);
   static constexpr double kSettleGain = 0.7;
+  /// The settle on measurements: a controller phase that needs nothing but the measured tip
+  /// and the nominal model (the served loop can run it). BeginSettle after Start; then one
+  /// SettleStep a control step, with the tip measured `delay` steps before (null: none
+  /// arrived), answering the currents to send. Three phases on the nominal model in free
+  /// space (its surface removed: the true surface's place is what is not known), each a
+  /// resolved-rate step du = W^-1 A^T (A W^-1 A^T)^-1 gain e on its tip Jacobian
+  /// J_tip_u (eq. 12's metric W), e from a Kalman filter on the measured tip carried over
+  /// the delay by the free model's motions: (1) hover: the tip to settle_height over via
+  /// point 0; (2) descend along the surface normal by settle_descent a step until the
+  /// filtered tip lags the commanded height by more than the ramp's lag plus three of its
+  /// standard deviations (it stopped: contact); (3) position: the chart error to via point
+  /// 0 with the free tip's normal motion held at zero (the load the descent put on is
+  /// kept). When the estimate is within settle_tolerance of via point 0, *settled is set
+  /// and the run continues as after StartOnPath(currents). False with *why when the steps
+  /// run out or the free model fails.
+  bool BeginSettle(std::string* why);
+  bool SettleStep(const Vec3* measured_tip, VectorXd* currents, bool* settled, std::string* why);
+  /// The settle's phase in words ("hover", "descend", "position", "done").
+  const char* settle_phase() const;
+  int settle_steps() const { return static_cast<int>(settle_u_.size()) - 1; }
+
   /// The first plan step of the run: 0, or the first path step after StartOnPath.
   int first_step() const { return k0_; }
 
@@ -290,6 +330,32 @@ class TrackingController {
   int js_ = 0;
   bool normal_started_ = false;
   UpdateWorkspace update_ws_;
+  // The settle on measurements (nominal_settle.cc).
+  enum class SettlePhase { kNone, kHover, kDescend, kPosition, kDone };
+  bool SolveFree(const VectorXd& u, std::string* why);
+  bool Resume(std::string* why);  // the settle's end: (re-plan and) StartOnPath(u_)
+  SettlePhase settle_phase_ = SettlePhase::kNone;
+  std::unique_ptr<Model> free_;             // the nominal model without its surface
+  std::unique_ptr<NewtonWorkspace> free_ws_;
+  std::unique_ptr<Data> free_data_;
+  std::unique_ptr<KktSystem> free_kkt_;
+  EquilibriumResult free_eq_;
+  Jacobians free_J_;
+  std::vector<VectorXd> settle_u_;          // the currents sent, settle step by step
+  std::vector<Vec3> settle_x_;              // the free model's tip at them
+  std::vector<double> settle_h_;            // the commanded height (m) that led to step s
+  Vec3 xs_ = Vec3::Zero();                  // the tip filter at settle step js3_
+  double Ps3_ = 0.0;                        // its variance per axis (m^2)
+  int js3_ = 0;
+  bool xs_started_ = false;
+  double h_cmd_ = 0.0;                      // the descent's commanded height (m)
+  std::vector<double> settle_post_;         // the filtered tip's height at each measured step (m)
+  std::vector<double> hover_best_;          // the distance to the hover point, step by step
+  bool hover_blocked_ = false;              // the free model found no stable way on
+  static constexpr int kHoverStall = 10;
+  // The task-space filter's stick test (stick_share): the last measured tip and its step.
+  Eigen::Vector2d last_z_ = Eigen::Vector2d::Zero();
+  int last_zj_ = -1;
 };
 
 }  // namespace cathplan

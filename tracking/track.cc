@@ -138,7 +138,36 @@ TrackResult RunTrack(const Model& nominal, const Model& truth, const VectorXd& s
   };
   record(0, start_currents, nullptr);
   int base = 0;  // the run's step of the controller's first step
-  if (options.settle) {
+  if (options.settle && !options.settle_oracle) {
+    if (!controller.BeginSettle(&why)) return finish(Status::kInvalidRequest, "the settle: " + why);
+    for (bool settled = false; !settled;) {
+      const int r = static_cast<int>(run.steps.size()) - 1;
+      const Vec3 measured = true_tips[std::max(0, r - options.controller.delay)] + normal.Next3(options.noise);
+      run.steps[r].measured_tip = measured;
+      const bool arrives = r % options.period_steps == 0;
+      VectorXd u;
+      const auto tc = Clock::now();
+      if (!controller.SettleStep(arrives ? &measured : nullptr, &u, &settled, &why)) {
+        return finish(Status::kUnreachable, "the settle: " + why);
+      }
+      run.control_seconds += Seconds(tc);
+      if (settled) break;
+      if (!plant.Step(u, &why)) {
+        return finish(Status::kNotConverged, "the settle's step " + std::to_string(r + 1) + " (" +
+                                                 controller.settle_phase() + "): " + why);
+      }
+      record_at(u, nullptr, via[0], -1);
+    }
+    if (!plant.state().in_contact) {
+      return finish(Status::kUnreachable, "the settle ended with the plant's tip off its surface, at " +
+                                              Millimetres(run.steps.back().true_surface) + ", " +
+                                              std::to_string(1e3 * -plant.state().contact_gap) + " mm off it");
+    }
+    base = static_cast<int>(run.steps.size()) - 1;
+    run.first_path_step = base;
+    run.steps.back().via_index = plan.steps[controller.first_step()].via_index;
+    run.steps.back().desired = plan.steps[controller.first_step()].surface;
+  } else if (options.settle_oracle) {
     PlanResult oracle;
     if (!PlanOnPlant(nominal, truth, start_currents, via, options.controller.plan, &oracle, &why)) {
       return finish(Status::kInvalidRequest, "the settle: " + why);

@@ -38,12 +38,15 @@ struct TrackRunOptions {
   int period_steps = 1;
   /// A step whose true tip moves more than this many plan steps (sigma) has snapped.
   double snap_steps = 4.0;
-  /// Settle the plant onto its surface at via point 0 before the tracked path (the
-  /// operator's positioning; tracking/settle.h): the plant follows Algorithm 1's plan on
-  /// itself up to that plan's first path step, then the controller starts there
-  /// (TrackingController::StartOnPath; task_space or open_loop). Those steps are recorded
-  /// with via_index -1 and count in no error.
+  /// Settle the plant onto its surface at via point 0 before the tracked path, by the
+  /// controller on measurements (TrackingController::BeginSettle / SettleStep: the nominal
+  /// model and the noisy, delayed tip only; task_space or open_loop), then track from there.
+  /// Those steps are recorded with via_index -1 and count in no error.
   bool settle = false;
+  /// Instead, the oracle's settle (tracking/settle.h): the plant follows Algorithm 1's plan
+  /// on ITSELF up to that plan's first path step (a perfect model, which no controller
+  /// has), then the controller starts there (StartOnPath). For comparison only.
+  bool settle_oracle = false;
   /// Then this many steps of positioning on fresh measurements (TrackingController::Settle).
   int settle_iterations = 0;
 };
