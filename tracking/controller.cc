@@ -590,10 +590,27 @@ void TrackingController::FilterTip(const Vec3& measured_tip, int j) {
     Pt_.bottomRightCorner<4, 4>() = g2 * Eigen::Matrix4d::Identity();
     jt_ = j;
     tip_started_ = true;
+    last_z_ = z;
+    last_zj_ = j;
     return;
   }
+  // stick_share: the measured motion since the last measurement against the predicted one.
+  // A tip that sticks (friction) did not move because it was held, not because the model
+  // moves it less: its correction goes to the tip alone, not to G (which would wind up
+  // towards -I, and the feedback through (I + G)^-1 with it).
+  Eigen::Vector2d predicted = Eigen::Vector2d::Zero();
+  for (int i = std::max(jt_, last_zj_); i < j; ++i) predicted += PlanMotion(i);
+  const bool stuck = options_.estimate_jacobian && options_.stick_share > 0.0 && last_zj_ >= jt_ &&
+                     predicted.norm() > 3.0 * std::sqrt(r2) &&
+                     (z - last_z_).norm() < options_.stick_share * predicted.norm();
   for (; jt_ < j; ++jt_) PropagateTip(PlanMotion(jt_));
+  if (stuck) {
+    Pt_.block<2, 4>(0, 2).setZero();
+    Pt_.block<4, 2>(2, 0).setZero();
+  }
   CorrectTip(z);
+  last_z_ = z;
+  last_zj_ = j;
 }
 
 void TrackingController::PropagateTip(const Eigen::Vector2d& dy) {

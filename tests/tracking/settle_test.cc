@@ -1,4 +1,4 @@
-// The settle at via point 0 and the task-space law (README § Closed-loop tracking): the
+// The oracle's settle at via point 0 (TrackRunOptions::settle_oracle) and the task-space law (README § Closed-loop tracking): the
 // plant's chart read exactly, an exact plant reproduces the plan (no feedback where none is
 // due), the closed loop against plants whose stiffness or surface slope are not the model's
 // on the bundled catheter's three paths and the planner's set-ups, the robustness grid, and
@@ -31,7 +31,7 @@ TrackRunOptions TaskSpace(double noise, int delay, double step = PlanOptions().s
   o.controller.estimate_jacobian = true;
   o.controller.along_share = 1.0;
   o.controller.bias_walk_per_motion = 0.1;
-  o.settle = true;
+  o.settle = o.settle_oracle = true;  // the oracle: these tests are of the task-space law
   o.settle_iterations = 5;
   return o;
 }
@@ -104,7 +104,7 @@ TEST(TaskSpaceTest, AnExactPlantReproducesThePlan) {
     for (int delay : {0, 2}) {
       for (bool settle : {false, true}) {
         TrackRunOptions o = TaskSpace(0.0, delay);
-        o.settle = settle;
+        o.settle = o.settle_oracle = settle;
         o.settle_iterations = 0;
         const TrackResult r = RunTrack(m, m, VectorXd::Zero(6), via, o);
         ASSERT_TRUE(r.is_success()) << path << ": " << r.message;
