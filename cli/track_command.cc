@@ -75,7 +75,7 @@ CLI::App* AddTrackCommand(CLI::App* app) {
              "feedback on the measured tip with the plan's Jacobians; the model is never re-solved (README)");
   t->add_option("--along-share", a.along_share, "the share of the error along the path fed back, in [0, 1]")
       ->capture_default_str();
-  t->add_option("--settle-iterations", a.settle_iterations, "positioning steps at via point 0 after the settle")
+  t->add_option("--settle-iterations", a.settle_iterations, "with --settle-oracle: positioning steps at via point 0 after it")
       ->capture_default_str();
   t->add_flag("--hold-force", a.hold_force, "with --task-space: hold the model's force at the start's (README)");
   t->add_flag("--oracle", a.oracle,

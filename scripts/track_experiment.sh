@@ -8,7 +8,8 @@
 #                                               FIT, NOISE, TRACK_ARGS)
 # PLANT_ARGS are scripts/track_plant.py's (default: the issue's plant: rest deflection, the
 # plane 2 mm off and 3 deg tilted, stiffness -15 %, mu_s 0.3, mu_k 0.2). TRACK_ARGS go to
-# every `cathplan track` (README: --task-space --settle ... for the settled runs).
+# every `cathplan track` (README: --task-space --settle ... for the settled runs; --settle is
+# the settle on measurements, --settle-oracle the plant's own plan).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=/usr/bin/python3
@@ -73,7 +74,18 @@ def cell(path, model, loop):
         return "(no run)"
     s = "%.3f / %.3f" % (1e3 * r.get("rms_error", 0.0), 1e3 * r.get("max_error", 0.0))
     if r.get("status", "STATUS_OK") != "STATUS_OK":
-        return "%s at step %d" % (r["status"].replace("STATUS_", ""), len(r.get("steps", [])) - 1)
+        msg = r.get("message", "")
+        if msg.startswith("the nominal plan"):
+            return "the plan fails"
+        if msg.startswith("the settle"):
+            if "free equilibrium" in msg:
+                return "settle: no stable free shape, step %d" % (len(r.get("steps", [])) - 1)
+            for phase in ("hover", "descend", "position"):
+                if "phase " + phase in msg or "(" + phase + ")" in msg:
+                    return "settle: stuck in %s" % phase
+            return "settle fails, step %d" % (len(r.get("steps", [])) - 1)
+        what = "lifts" if "left the surface" in msg else "snaps" if "snapped" in msg else r["status"].replace("STATUS_", "")
+        return "%s, step %d" % (what, len(r.get("steps", [])) - 1)
     # The path error does not see a tip that stays on the path without moving along it
     # (a closed path ends where it starts): the largest distance from the plan's point.
     def d(st):

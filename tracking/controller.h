@@ -233,9 +233,13 @@ class TrackingController {
   /// filtered tip lags the commanded height by more than the ramp's lag plus three of its
   /// standard deviations (it stopped: contact); (3) position: the chart error to via point
   /// 0 with the free tip's normal motion held at zero (the load the descent put on is
-  /// kept). When the estimate is within settle_tolerance of via point 0, *settled is set
-  /// and the run continues as after StartOnPath(currents). False with *why when the steps
-  /// run out or the free model fails.
+  /// kept). The hover ends early where the free model gets no nearer (kHoverStall steps) or
+  /// has no stable shape on the way; the descent's contact needs the free model itself to
+  /// have gone on down. When the landing (or the positioning) is within settle_tolerance
+  /// (landing: twice it) of via point 0, *settled is set, the nominal plan is made again
+  /// from the settled currents (settle_replan) and the run continues as after
+  /// StartOnPath(currents). False with *why when the steps run out or the free model fails
+  /// while descending.
   bool BeginSettle(std::string* why);
   bool SettleStep(const Vec3* measured_tip, VectorXd* currents, bool* settled, std::string* why);
   /// The settle's phase in words ("hover", "descend", "position", "done").

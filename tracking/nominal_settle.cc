@@ -7,10 +7,17 @@
 // a plant with friction, a nearer or tilted surface or a softer catheter does not follow (it
 // sticks, lifts off or snaps: README). In free space the nominal model's tip map is smooth
 // and its error is first order (the measured tip closes it); the surface is then met where
-// the tip is already over via point 0, and only the last few millimetres are on it.
+// the tip is already over via point 0, and only the last few millimetres are on it. Where
+// it does not hold: a catheter that has no stable free shape over via point 0 (the bundled
+// one: the nominal model's free equilibria there are saddles or Newton finds none, and the
+// issue's true catheter swings 50 mm sideways where the nominal moves 3 mm), README.
+//
+// At the end the nominal plan is made again from the settled currents (settle_replan): the
+// first plan's Jacobians are those of a shape that came along the surface, the settled one
+// came from above (on the set-ups of our own the closed loop's rms fell from 1.0-2.3 mm to
+// 0.2-0.34 mm with it, frictionless: measured).
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
 
 #include "tracking/controller.h"
 
@@ -130,7 +137,6 @@ bool TrackingController::SettleStep(const Vec3* measured_tip, VectorXd* currents
     return false;
   }
   const int s = settle_steps();
-  if (std::getenv("CATHPLAN_SETTLE_DEBUG")) std::fprintf(stderr, "settle s=%d phase=%s\n", s, settle_phase());
   const SurfaceChart& chart = *model_->chart;
   const Vec3 n = FreeNormal(*model_);
   const Vec3 p0 = chart.origin + via_[0][0] * chart.e1 + via_[0][1] * chart.e2;

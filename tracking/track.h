@@ -47,7 +47,8 @@ struct TrackRunOptions {
   /// on ITSELF up to that plan's first path step (a perfect model, which no controller
   /// has), then the controller starts there (StartOnPath). For comparison only.
   bool settle_oracle = false;
-  /// Then this many steps of positioning on fresh measurements (TrackingController::Settle).
+  /// After the oracle's settle, this many steps of positioning on fresh measurements
+  /// (TrackingController::Settle).
   int settle_iterations = 0;
 };
 

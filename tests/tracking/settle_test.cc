@@ -1,4 +1,5 @@
-// The oracle's settle at via point 0 (TrackRunOptions::settle_oracle) and the task-space law (README § Closed-loop tracking): the
+// The oracle's settle at via point 0 (TrackRunOptions::settle_oracle: the plant's own plan)
+// and the task-space law (README § Closed-loop tracking): the
 // plant's chart read exactly, an exact plant reproduces the plan (no feedback where none is
 // due), the closed loop against plants whose stiffness or surface slope are not the model's
 // on the bundled catheter's three paths and the planner's set-ups, the robustness grid, and
