@@ -355,6 +355,10 @@ expect_bad_input "track --task-space --horizon 5" "horizon must be 0"
 
 run track paper-catheter --plant paper-catheter --trajectory circle --task-space --settle --settle-iterations -1
 expect_bad_input "track --settle-iterations -1" "--settle-iterations"
+run track paper-catheter --plant paper-catheter --trajectory circle --task-space --settle --settle-height -1
+expect_bad_input "track --settle-height -1" "settle_height must be"
+run track paper-catheter --plant paper-catheter --trajectory circle --task-space --stick-share 2
+expect_bad_input "track --stick-share 2" "stick_share must lie"
 
 run track paper-catheter --plant paper-catheter --trajectory circle --along-share 2
 expect_bad_input "track --along-share 2" "along_share"
