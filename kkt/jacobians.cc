@@ -22,9 +22,11 @@ bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumRe
   }
   out->J_tip_theta.resize(3, N);
   TipJacobian(model, data, out->J_tip_theta);
-  const VectorXd lambda = eq.contacts.size() == static_cast<size_t>(model.num_contacts())
-                              ? eq.lambda()
-                              : VectorXd::Zero(model.num_contacts());
+  VectorXd& lambda = out->scratch_lambda;
+  lambda.setZero(model.num_contacts());
+  if (eq.contacts.size() == static_cast<size_t>(model.num_contacts())) {
+    for (size_t k = 0; k < eq.contacts.size(); ++k) lambda[k] = eq.contacts[k].force;
+  }
   out->active = IndependentContacts(model, data, eq.active_contacts());
   const int a = static_cast<int>(out->active.size());
   out->contact_active = a > 0 && out->active.front() == 0;
@@ -38,18 +40,24 @@ bool ComputeJacobians(const Model& model, const VectorXd& u, const EquilibriumRe
            (a > 0 ? " (in contact)" : " (free space)") + ": the quasistatic Jacobian does not exist";
     return false;
   }
-  MatrixXd rhs = MatrixXd::Zero(N + a, M);
-  MatrixXd df_du(N, M);
+  MatrixXd& rhs = out->scratch_rhs;
+  rhs.setZero(N + a, M);
+  MatrixXd& df_du = out->scratch_df_du;
+  df_du.resize(N, M);
   ActuationMatrix(model, data, df_du);
   rhs.topRows(N) = -df_du;
-  MatrixXd sol;
+  MatrixXd& sol = out->scratch_sol;
   kkt.Solve(rhs, &sol);
   out->dtheta_du = sol.topRows(N);
   out->dlambdas_du = sol.bottomRows(a);
-  out->dlambda_du = out->contact_active ? VectorXd(sol.row(N).transpose()) : VectorXd::Zero(M);
+  if (out->contact_active) {
+    out->dlambda_du = sol.row(N).transpose();
+  } else {
+    out->dlambda_du.setZero(M);
+  }
   out->J_tip_u.noalias() = out->J_tip_theta.lazyProduct(out->dtheta_du);  // 3 x N x M: no GEMM
   if (model.chart) {
-    out->J_surface_u = model.chart->Tangents() * out->J_tip_u;
+    out->J_surface_u.noalias() = model.chart->Tangents() * out->J_tip_u;
   } else {
     out->J_surface_u.resize(0, M);
   }

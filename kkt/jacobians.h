@@ -27,6 +27,11 @@ struct Jacobians {
   /// dlambda_k/du (a row per entry of `active`).
   std::vector<int> active;
   MatrixXd dlambdas_du;
+  /// ComputeJacobians' scratch (the KKT solve's right-hand sides and solution, df/du, the
+  /// multipliers): kept with the Jacobians so that a caller computing them at every step
+  /// allocates nothing after the first.
+  MatrixXd scratch_rhs, scratch_sol, scratch_df_du;
+  VectorXd scratch_lambda;
 };
 
 /// At the equilibrium `eq` (theta, contacts) for currents u. Returns false with a message

@@ -124,26 +124,28 @@ int AssembleRows(const MatrixXd& task, const VectorXd& dy, const Inequalities& i
 // `zero_rhs` d = 0; with `linear` the term c is ws.c. False when the rows are dependent.
 bool SolveEquality(int rows, bool linear, UpdateWorkspace& ws, VectorXd* du) {
   const int M = static_cast<int>(ws.W.rows());
-  ws.Winv_Ct.resize(M, rows);
-  ws.Winv_Ct = ws.C.topRows(rows).transpose();
-  ws.W_llt.solveInPlace(ws.Winv_Ct);
-  ws.S.resize(rows, rows);
-  ws.S.noalias() = ws.C.topRows(rows) * ws.Winv_Ct;
-  ws.S_ldlt.compute(ws.S);
-  if (ws.S_ldlt.info() != Eigen::Success) return false;
-  const double dmax = ws.S_ldlt.vectorD().cwiseAbs().maxCoeff();
-  if (!(ws.S_ldlt.vectorD().cwiseAbs().minCoeff() > kDependentRows * std::max(dmax, 1e-300))) {
+  if (static_cast<int>(ws.by_rows.size()) <= rows) ws.by_rows.resize(rows + 1);
+  UpdateWorkspace::Equality& e = ws.by_rows[rows];
+  e.Winv_Ct.resize(M, rows);
+  e.Winv_Ct = ws.C.topRows(rows).transpose();
+  ws.W_llt.solveInPlace(e.Winv_Ct);
+  e.S.resize(rows, rows);
+  e.S.noalias() = ws.C.topRows(rows) * e.Winv_Ct;
+  e.S_ldlt.compute(e.S);
+  if (e.S_ldlt.info() != Eigen::Success) return false;
+  const double dmax = e.S_ldlt.vectorD().cwiseAbs().maxCoeff();
+  if (!(e.S_ldlt.vectorD().cwiseAbs().minCoeff() > kDependentRows * std::max(dmax, 1e-300))) {
     return false;
   }
-  ws.nu = ws.d.head(rows);
+  e.nu = ws.d.head(rows);
   if (linear) {
     ws.Winv_c = ws.c;
     ws.W_llt.solveInPlace(ws.Winv_c);
-    ws.nu.noalias() += ws.C.topRows(rows) * ws.Winv_c;
+    e.nu.noalias() += ws.C.topRows(rows) * ws.Winv_c;
   }
-  ws.S_ldlt.solveInPlace(ws.nu);
+  e.S_ldlt.solveInPlace(e.nu);
   du->resize(M);
-  du->noalias() = ws.Winv_Ct * ws.nu;
+  du->noalias() = e.Winv_Ct * e.nu;
   if (linear) *du -= ws.Winv_c;
   return du->allFinite();
 }
@@ -247,7 +249,8 @@ void PrepareUpdate(const Jacobians& J, double gamma, UpdateWorkspace* ws) {
 }
 
 double InternalMotion(const UpdateWorkspace& ws, const VectorXd& du) {
-  return std::sqrt(std::max(0.0, du.dot(ws.gram * du)));
+  ws.scratch.noalias() = ws.gram * du;
+  return std::sqrt(std::max(0.0, du.dot(ws.scratch)));
 }
 
 bool SolveUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& dy, const VectorXd& u,
@@ -296,10 +299,11 @@ bool SolveUpdate(const MatrixXd& task, const Jacobians& J, const VectorXd& dy, c
     }
     const double scale = std::max(1e-300, du->cwiseAbs().maxCoeff());
     // A working bound whose multiplier says it pushes the wrong way is let go.
+    const VectorXd& nus = ws.by_rows[rows].nu;
     int drop = -1;
-    double worst_nu = kActiveSetTolerance * std::max(1e-300, ws.nu.cwiseAbs().maxCoeff());
+    double worst_nu = kActiveSetTolerance * std::max(1e-300, nus.cwiseAbs().maxCoeff());
     for (size_t w = 0; w < ws.working.size(); ++w) {
-      const double nu = ws.nu[fixed_rows + static_cast<int>(w)];  // > 0: the wrong sign
+      const double nu = nus[fixed_rows + static_cast<int>(w)];  // > 0: the wrong sign
       if (nu > worst_nu) {
         worst_nu = nu;
         drop = static_cast<int>(w);
@@ -470,7 +474,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       plan.rms_error = count ? std::sqrt(sum2 / count) : 0.0;
     }
     plan.solve_seconds = Seconds(t0);
-    return plan;
+    return std::move(plan);  // every call is the return of PlanPath
   };
 
   std::string why;
@@ -514,6 +518,14 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   // it scaled by (|du| / |du_last|)^2 where du points the same way (only the re-solve's
   // start: its answer and its stopping rule do not depend on it).
   VectorXd last_error, last_du, last_theta;
+  bool have_last = false;  // whether last_error, last_du are of the last re-solve
+  // The sequence's state is StateFromResult(eq) (a successful Step's result became eq):
+  // set_state is then not needed (the state advances on success, stays on failure).
+  EquilibriumResult eq;  // the plan's current equilibrium
+  bool sequence_at_eq = false;
+  bool frictional = false;  // [friction] the update at eq is friction's (jacobians below)
+  StepGuess guess;
+  VectorXd first_order;  // J_q du (m), the prediction's first-order term
   auto simulate = [&](const EquilibriumResult& prev, const Jacobians* J, const VectorXd& du,
                       const VectorXd& u) {
     const auto ts = Clock::now();
@@ -521,31 +533,36 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     if (prev.contacts.empty()) {
       r = sequence.Start(u, prev.theta);
     } else {
-      sequence.set_state(SequenceSolver::StateFromResult(prev));
-      StepGuess guess;
+      // (Friction's updates run steps of their own: the state is set afresh there.)
+      if (!sequence_at_eq || frictional || &prev != &eq) sequence.set_state(SequenceSolver::StateFromResult(prev));
       if (J) {
-        guess.theta = prev.theta + J->dtheta_du * du;
-        guess.lambda = prev.lambda();
+        first_order.noalias() = J->dtheta_du * du;
+        guess.theta = prev.theta + first_order;
+        guess.lambda.resize(static_cast<int>(prev.contacts.size()));
+        for (size_t k = 0; k < prev.contacts.size(); ++k) guess.lambda[k] = prev.contacts[k].force;
         for (size_t c = 0; c < J->active.size(); ++c) {
           guess.lambda[J->active[c]] =
               std::max(0.0, guess.lambda[J->active[c]] + J->dlambdas_du.row(c).dot(du));
         }
-        const double dn = du.norm(), ln = last_du.size() == du.size() ? last_du.norm() : 0.0;
+        const double dn = du.norm(), ln = have_last && last_du.size() == du.size() ? last_du.norm() : 0.0;
         if (ln > 0.0 && last_theta.size() == prev.theta.size() && last_theta == prev.theta &&
             du.dot(last_du) > 0.95 * dn * ln) {
           const double s = dn / ln;
-          const VectorXd second = (s * s) * last_error;
-          if (second.norm() < 0.5 * (guess.theta - prev.theta).norm()) guess.theta += second;
+          if (((s * s) * last_error).norm() < 0.5 * (guess.theta - prev.theta).norm()) {
+            guess.theta += (s * s) * last_error;
+          }
         }
       }
       r = sequence.Step(u, J ? &guess : nullptr);
-      last_du.resize(0);
+      have_last = false;
       if (J && r.is_success()) {
-        last_error = r.theta - prev.theta - J->dtheta_du * du;  // the first order's error
+        last_error = r.theta - prev.theta - first_order;  // the first order's error
         last_du = du;
         last_theta = r.theta;
+        have_last = true;
       }
     }
+    sequence_at_eq = false;  // until the caller makes r its eq
     plan.newton_iterations += sequence.last_stats().newton_iterations;
     ++plan.simulates;
     plan.simulate_seconds += Seconds(ts);
@@ -553,7 +570,6 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   };
 
   VectorXd u = start_currents;
-  EquilibriumResult eq;
   {
     // From the catheter's rest shape (theta = rest; the straight catheter when it has none).
     EquilibriumResult none;
@@ -595,7 +611,6 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   // [friction] On a frictional surface with the tip touching, the next step's stuck and
   // dead-load Jacobians (planner/friction_update.h); J gets the dead-load ones.
   FrictionUpdate friction;
-  bool frictional = false;
   int reshape_run = 0;  // [friction] reshaping steps in a row
   auto jacobians = [&](std::string* fail) {
     frictional = FrictionUpdate::Applies(model, eq);
@@ -661,6 +676,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
       }
       u += du;
       eq = next;
+      sequence_at_eq = true;  // next was the last Step's (successful) result
         if (!record(-1, internal, chart.Coordinates(plan.steps.back().tip + dx3))) {
         return finish(Status::kNotConverged, "the plan was cancelled");
       }
@@ -696,6 +712,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
   // a force outside its bounds moves back by at most Delta = force_rate k_n |dy| a step,
   // and the floor is k_n sigma / 2 (half a step's press) or twice the measured error of the
   // force's prediction, whichever is larger.
+  VectorXd normal_load;  // J_k^T n (force_terms)
   auto force_terms = [&](double dy_norm, const VectorXd& du12) {
     UpdateTerms terms;
     if (!J.contact_active || !(J.dlambda_du.norm() > 0.0) || options.force_policy == ForcePolicy::kNone) {
@@ -703,7 +720,8 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
     }
     const double lambda = eq.contact_force, dl12 = J.dlambda_du.dot(du12);
     // The tip's normal (the force policy concerns the tip's force, contact.md).
-    const VectorXd v = J.J_tip_theta.transpose() * model.surface->FreeNormal(eq.tip);
+    normal_load.noalias() = J.J_tip_theta.transpose() * model.surface->FreeNormal(eq.tip);
+    const VectorXd& v = normal_load;
     double compliance = 0.0;  // 1 / k_n (m/N)
     for (int j = 0; j < model.num_joints(); ++j) {
       compliance += v.segment<3>(3 * j).cwiseAbs2().cwiseQuotient(model.stiffness[j]).sum();
@@ -780,6 +798,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
 
   // Algorithm 1.
   VectorXd du12;
+  Eigen::Vector2d surface_motion;  // A du (m), of the last update
   const double catheter_length = model.length();
   for (int i = 0; i < static_cast<int>(via.size()); ++i) {
     Eigen::Vector2d dy = via[i] - eq.surface_coords;
@@ -820,6 +839,7 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
           if (frictional) fr = friction.Rows(dy_try, k);
           if (frictional && friction.ReshapeWanted(fr, dy_try, sigma) && (fr.wedged || reshape_run < kReshapeRun)) {  // [friction] reshape, the tip held
             const bool wedged = fr.wedged;
+            sequence_at_eq = false;  // WedgeGradient steps the sequence
             ok = (wedge_grad.size() ||
                   friction.WedgeGradient(model, &sequence, u, eq, dy_try, &wedge_grad, &fail));
             if (ok) {
@@ -873,7 +893,8 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
         const double predicted_force = eq.contact_force + J.dlambda_du.dot(du);
         note_force_error(next.in_contact ? std::abs(next.contact_force - predicted_force)
                                          : std::max(predicted_force, std::abs(J.dlambda_du.dot(du))));
-        const Eigen::Vector2d motion = frictional ? fr.motion : Eigen::Vector2d(A * du);  // [friction]
+        if (!frictional) surface_motion.noalias() = A * du;
+        const Eigen::Vector2d motion = frictional ? fr.motion : surface_motion;  // [friction]
         const Eigen::Vector2d predicted = eq.surface_coords + motion;
         const double dy_asked = motion.norm();
         const bool within_before = eq.contact_force >= keep_lo && eq.contact_force <= keep_hi;
@@ -897,12 +918,13 @@ PlanResult PlanPath(const Model& model, const VectorXd& start_currents,
                           (keep_lo > 0.0 || std::isfinite(keep_hi) ? ", or the force leaves its bounds" : "") +
                           (saddle ? "; the nearest equilibrium is a saddle)" : ")"));
       }
-      const Eigen::Vector2d desired = eq.surface_coords + (frictional ? fr.motion : Eigen::Vector2d(A * du));
+      const Eigen::Vector2d desired = eq.surface_coords + (frictional ? fr.motion : surface_motion);
       // [friction] Reshaping steps in a row; a slip step that stuck loaded the contact: the
       // next slips from there rather than reshaping (which would unload it).
       reshape_run = !frictional ? 0 : fr.reshape ? reshape_run + 1 : next.contacts[0].sticking ? kReshapeRun : 0;
       u += du;
       eq = next;
+      sequence_at_eq = true;  // next was the last Step's (successful) result
         if (!record(i, internal, desired)) return finish(Status::kNotConverged, "the plan was cancelled");
       note_step();
       dy = via[i] - eq.surface_coords;

@@ -162,9 +162,17 @@ struct UpdateWorkspace {
   MatrixXd W;                 // I + gamma gram
   Eigen::LLT<MatrixXd> W_llt;
   // The equality-constrained problem of the active set: rows C (unit norm), right side d.
-  MatrixXd C, Winv_Ct, S;
-  VectorXd d, nu, c, Winv_c;
-  Eigen::LDLT<MatrixXd> S_ldlt;
+  MatrixXd C;
+  VectorXd d, c, Winv_c;
+  // Its products and factorisation for each number of rows (the solves of one step
+  // alternate between row counts; kept apart, nothing is allocated after the first step).
+  struct Equality {
+    MatrixXd Winv_Ct, S;
+    VectorXd nu;
+    Eigen::LDLT<MatrixXd> S_ldlt;
+  };
+  std::vector<Equality> by_rows;  // indexed by the number of rows
+  mutable VectorXd scratch;       // InternalMotion's gram du
   std::vector<int> working;   // the active inequalities of the last solve
 };
 

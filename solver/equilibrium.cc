@@ -242,7 +242,7 @@ void FinishEquilibrium(const Model& model, const VectorXd& u, const VectorXd& th
     result->contact_force = 0.0;
   }
 
-  VectorXd grad(N), grad_h(N), grad_L(N);
+  VectorXd grad(N), grad_L(N);
   ComputeLoads(model, u, Vec3::Zero(), data);
   Gradient(model, data, grad);
   grad_L = grad;
