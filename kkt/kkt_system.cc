@@ -657,7 +657,10 @@ void KktSystem::Solve(const MatrixXd& rhs, MatrixXd* x) {
     }
     d.Y = -rhs.bottomRows(a);
     d.Y.noalias() += A.transpose().lazyProduct(d.R);
-    d.schur.solveInPlace(d.Y);
+    for (Eigen::Index c = 0; c < d.Y.cols(); ++c) {  // a x a: a blocked solve's packing costs more
+      auto column = d.Y.col(c);
+      d.schur.solveInPlace(column);
+    }
     x->topRows(N_) = d.R;
     x->topRows(N_).noalias() -= d.Minv_A.lazyProduct(d.Y);
     x->bottomRows(a) = d.Y;

@@ -128,7 +128,10 @@ bool SolveEquality(int rows, bool linear, UpdateWorkspace& ws, VectorXd* du) {
   UpdateWorkspace::Equality& e = ws.by_rows[rows];
   e.Winv_Ct.resize(M, rows);
   e.Winv_Ct = ws.C.topRows(rows).transpose();
-  ws.W_llt.solveInPlace(e.Winv_Ct);
+  for (int r = 0; r < rows; ++r) {  // column by column (a blocked solve's packing costs more)
+    auto column = e.Winv_Ct.col(r);
+    ws.W_llt.solveInPlace(column);
+  }
   e.S.resize(rows, rows);
   e.S.noalias() = ws.C.topRows(rows) * e.Winv_Ct;
   e.S_ldlt.compute(e.S);
@@ -231,7 +234,8 @@ void PrepareUpdate(const Jacobians& J, double gamma, UpdateWorkspace* ws) {
   // gram = J_q^T P J_q, P = I - J_k^T (J_k J_k^T)^+ J_k: |dv|^2 = du^T gram du (eq. 12).
   // The pseudo-inverse: the straight catheter's J_k has rank 2 (its tip cannot move along
   // itself).
-  const Mat3 G = J.J_tip_theta * J.J_tip_theta.transpose();
+  // (The products of this size are lazy, coefficient-wise: GEMM's packing costs more.)
+  const Mat3 G = J.J_tip_theta.lazyProduct(J.J_tip_theta.transpose());
   const Eigen::SelfAdjointEigenSolver<Mat3> eig(G);
   const Vec3 ev = eig.eigenvalues();
   Vec3 inv;
@@ -241,7 +245,7 @@ void PrepareUpdate(const Jacobians& J, double gamma, UpdateWorkspace* ws) {
   ws->tip_solve.resize(3, M);
   ws->tip_solve.noalias() = G_pinv * J.J_tip_u;
   ws->gram.resize(M, M);
-  ws->gram.noalias() = J.dtheta_du.transpose() * J.dtheta_du;
+  ws->gram.noalias() = J.dtheta_du.transpose().lazyProduct(J.dtheta_du);
   ws->gram.noalias() -= J.J_tip_u.transpose() * ws->tip_solve;
   ws->W = gamma * ws->gram;
   ws->W.diagonal().array() += 1.0;
