@@ -8,7 +8,9 @@
 // (TrackCommand.update_seconds + nominal_seconds), a Markdown table, medians of --repeat runs.
 //
 //   cathplan_track_load [--server HOST:PORT [--token-file ...]] [--sessions 1,2,4]
-//                       [--trajectory circle] [--each 5] [--repeat 3]
+//                       [--trajectory circle] [--each 5] [--repeat 3] [--task-space [--settle]]
+//
+// Only the path's control steps are timed (TrackCommand.phase RUN), not a settle's.
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -64,19 +66,28 @@ void RunSession(client::Client& c, const v1::TrackOpen& open, const Model& truth
   PortableNormal normal(seed);
   std::vector<Vec3> tips = {plant.state().tip};
   const int delay = static_cast<int>(open.delay());
+  const int base = static_cast<int>(started.settle_steps());
+  v1::TrackPhase phase = started.phase();
   for (int k = 0; k < static_cast<int>(started.num_steps()); ++k) {
-    const Vec3 m = tips[std::max(0, k - delay)] + normal.Next3(2e-4);
+    // The settle's approach needs no image, its positioning a fresh one, the run a delayed one.
+    const Vec3 m = (phase == v1::TRACK_PHASE_SETTLE_POSITIONING ? tips.back() : tips[std::max(base, k - delay)]) +
+                   normal.Next3(2e-4);
+    std::vector<double> tip;
+    if (phase != v1::TRACK_PHASE_SETTLE_APPROACH) tip = {m[0], m[1], m[2]};
     v1::TrackCommand command;
     const auto t0 = Clock::now();
-    const grpc::Status s = session.Step({m[0], m[1], m[2]}, &command);
+    const grpc::Status s = session.Step(tip, &command);
     const double us = std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
     if (!s.ok() || command.status() != v1::STATUS_OK || !plant.Step(ToVector(command.currents()), &why)) {
       ++out->errors;
       session.Cancel();
       return;
     }
-    out->round_trip_us.push_back(us);
-    out->server_us.push_back(1e6 * (command.update_seconds() + command.nominal_seconds()));
+    if (command.phase() == v1::TRACK_PHASE_RUN) {  // the control steps of the path
+      out->round_trip_us.push_back(us);
+      out->server_us.push_back(1e6 * (command.update_seconds() + command.nominal_seconds()));
+    }
+    phase = command.next_phase();
     tips.push_back(plant.state().tip);
     ++out->steps;
   }
@@ -90,6 +101,7 @@ int main(int argc, char** argv) {
   using namespace cathplan;
   CLI::App app{"cathplan_track_load: the Track RPC's time per control step on loopback"};
   std::string server_address, trajectory = "circle";
+  bool task_space = false, settle = false;
   std::vector<int> sessions = {1, 2, 4};
   int repeat = 3, each = 5;
   client::ConnectFlags connect;
@@ -100,7 +112,15 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"circle", "rectangle", "rhomboid"}));
   app.add_option("--each", each, "sessions each client thread runs in turn, a run")->capture_default_str()->check(CLI::Range(1, 1000));
   app.add_option("--repeat", repeat, "runs of each row; the table shows medians")->capture_default_str()->check(CLI::Range(1, 99));
+  app.add_flag("--task-space", task_space, "the task-space law (`cathplan track --task-space`)");
+  app.add_flag("--settle", settle,
+               "with --task-space: the README tables' settled run (--settle --settle-iterations 5 --along-share 1 "
+               "--estimate-jacobian --bias-walk-per-motion 0.1), the positioning simulated on the plant");
   CLI11_PARSE(app, argc, argv);
+  if (settle && !task_space) {
+    std::cerr << "cathplan_track_load: --settle needs --task-space\n";
+    return 2;
+  }
 
   std::string error;
   std::unique_ptr<server::Server> in_process;
@@ -145,9 +165,18 @@ int main(int argc, char** argv) {
   open.set_trajectory(trajectory);
   open.set_delay(1);
   open.set_measurement_noise(2e-4);
+  open.set_task_space(task_space);
+  if (settle) {
+    open.set_estimate_jacobian(true);
+    open.set_along_share(1.0);
+    open.set_bias_walk_per_motion(0.1);
+    *open.mutable_settle()->mutable_plant() = truth_proto;
+    open.mutable_settle()->set_iterations(5);
+  }
 
-  std::fprintf(stderr, "cathplan_track_load: %s, %s, %d run(s) a row, %u hardware threads\n", server_address.c_str(),
-               trajectory.c_str(), repeat, std::thread::hardware_concurrency());
+  std::fprintf(stderr, "cathplan_track_load: %s, %s%s, %d run(s) a row, %u hardware threads\n", server_address.c_str(),
+               trajectory.c_str(), settle ? ", task space, settled" : task_space ? ", task space" : "", repeat,
+               std::thread::hardware_concurrency());
   std::printf("| sessions at once | control steps a client thread | round trip p50 (µs) | p99 (µs) | server's controller p50 (µs) | p99 (µs) | errors |\n");
   std::printf("|---|---|---|---|---|---|---|\n");
   int total_errors = 0;

@@ -8,6 +8,8 @@
 #include "planner/plan_output.h"
 #include "solver/proto_conversions.h"
 #include "tracking/controller.h"
+#include "tracking/settle.h"
+#include "tracking/track.h"
 
 namespace cathplan::server {
 namespace {
@@ -43,6 +45,21 @@ struct Session {
   VectorXd u0;
   TrackingOptions options;
   TrackingController controller;
+  // The settle (TrackOpen.settle): the plant's model of a simulated positioning, or the
+  // currents the plant was positioned under; then the approach's currents, one a step.
+  bool settle = false;
+  int settle_iterations = 0;
+  std::shared_ptr<const Model> settle_plant;
+  VectorXd settle_currents;
+  std::vector<VectorXd> approach;
+
+  int settle_steps() const { return settle ? static_cast<int>(approach.size()) + settle_iterations : 0; }
+  /// The measurements the session takes: the settle's, then the controller's run.
+  int total_steps() const { return settle_steps() + controller.num_steps() - controller.first_step(); }
+  v1::TrackPhase PhaseOf(int r) const {
+    if (r < static_cast<int>(approach.size())) return v1::TRACK_PHASE_SETTLE_APPROACH;
+    return r < settle_steps() ? v1::TRACK_PHASE_SETTLE_POSITIONING : v1::TRACK_PHASE_RUN;
+  }
 };
 
 // The via points of a TrackOpen: the plan's, or a named trajectory as `cathplan track`
@@ -124,9 +141,89 @@ grpc::Status ReadOptions(const ServerOptions& limits, const v1::TrackOpen& open,
   }
   if (open.horizon_iterations() != 0) o.horizon_iterations = static_cast<int>(open.horizon_iterations());
   if (!FiniteNonNegative(o.max_correction)) return Invalid("open.max_correction must be a finite number >= 0 (m)");
+  o.task_space = open.task_space();
+  o.hold_force = open.hold_force();
+  if (o.hold_force && !o.task_space) return Invalid("open.hold_force needs open.task_space (the task-space law's force estimate)");
+  if (o.task_space && o.horizon > 0) {
+    return Invalid("open.task_space is a one-step law: open.horizon must be 0 with it (got " + std::to_string(o.horizon) + ")");
+  }
+  o.estimate_jacobian = open.estimate_jacobian();
+  o.estimate_normal = open.estimate_normal();
+  o.press_margin = open.press_margin();
+  if (!FiniteNonNegative(o.press_margin)) return Invalid("open.press_margin must be a finite number >= 0 (m; 0: no floor)");
+  o.press_only_before_path = open.press_only_before_path();
   if (!o.IsValid(&why)) return Invalid("open." + why);
   *out = o;
   return grpc::Status::OK;
+}
+
+// The settle of a TrackOpen (after its options): where the positioning comes from.
+grpc::Status ReadSettle(const TrackCall& call, const v1::TrackOpen& open, Session* session) {
+  const v1::TrackSettle& settle = open.settle();
+  const TrackingOptions& o = session->options;
+  if (!o.task_space && !o.open_loop) {
+    return Invalid("open.settle needs open.task_space or open.open_loop (the run then starts on the path)");
+  }
+  if (settle.iterations() > 1000) {
+    return Invalid("open.settle.iterations = " + std::to_string(settle.iterations()) + " must be at most 1000 steps");
+  }
+  if (settle.iterations() > 0 && !o.task_space) {
+    return Invalid("open.settle.iterations needs open.task_space (the positioning runs the task-space law)");
+  }
+  const bool simulated = settle.has_plant() || !settle.plant_id().empty();
+  if (!settle.currents().empty() && simulated) {
+    return Invalid("open.settle: give currents (the plant already positioned) or plant / plant_id (the positioning "
+                   "simulated), not both");
+  }
+  if (settle.has_plant() && !settle.plant_id().empty()) return Invalid("open.settle: give plant or plant_id, not both");
+  const Model& nominal = *session->model;
+  std::string why;
+  if (!settle.currents().empty()) {
+    if (!CheckVector(settle.currents(), nominal.num_currents(), "open.settle.currents", &why)) return Invalid(why);
+    session->settle_currents = ToVector(settle.currents());
+  } else if (simulated) {
+    grpc::Status s = call.resolve_model(settle.has_plant(), settle.plant(), settle.plant_id(), &session->settle_plant);
+    if (!s.ok()) {
+      return s.error_code() == grpc::StatusCode::INVALID_ARGUMENT ? Invalid("open.settle.plant: " + s.error_message()) : s;
+    }
+    if (!SameLayout(nominal, *session->settle_plant, &why)) return Invalid("open.settle.plant: " + why);
+  } else {
+    return Invalid("open.settle needs currents (the plant already at via point 0) or plant / plant_id (the "
+                   "positioning simulated on that model)");
+  }
+  session->settle = true;
+  session->settle_iterations = static_cast<int>(settle.iterations());
+  return grpc::Status::OK;
+}
+
+// The settle's start after the nominal plan: the approach (Algorithm 1 on the simulated
+// plant, as RunTrack's settle), and the controller started on the path. False with *why
+// and *status when the positioning cannot reach via point 0.
+bool StartSettle(Session* session, const PlanCallback& callback, std::string* why, Status* status) {
+  VectorXd on_path = session->settle_currents;
+  if (session->settle_plant) {
+    std::vector<Eigen::Vector2d> via_plant;
+    if (!ViaInPlantChart(*session->model, *session->settle_plant, session->via, &via_plant, why)) {
+      *why = "the settle: the via points on the plant's surface: " + *why;
+      *status = Status::kInvalidRequest;
+      return false;
+    }
+    const PlanResult oracle = PlanPath(*session->settle_plant, session->u0, via_plant, session->options.plan, callback);
+    if (oracle.first_path_step < 0) {
+      *why = "the settle: Algorithm 1 on the plant itself does not bring its tip to via point 0 (" +
+             std::string(StatusName(oracle.status)) + ": " + oracle.message + ")";
+      *status = Status::kUnreachable;
+      return false;
+    }
+    for (int s = 1; s <= oracle.first_path_step; ++s) session->approach.push_back(oracle.steps[s].currents);
+    on_path = oracle.steps[oracle.first_path_step].currents;
+  }
+  if (!session->controller.StartOnPath(on_path, why)) {
+    *why = "the settle: " + *why;
+    *status = Status::kUnreachable;
+    return false;
+  }
+  return true;
 }
 
 // Opens the session of a TrackOpen: the model, the path, the start currents, the options.
@@ -154,23 +251,29 @@ grpc::Status ReadOpen(const ServerOptions& limits, const TrackCall& call, const 
   } else {
     session->u0 = ToVector(plan.start_currents());
   }
-  return grpc::Status::OK;
+  return open.has_settle() ? ReadSettle(call, open, session) : grpc::Status::OK;
 }
 
 void FillStarted(const Session& session, double plan_seconds, v1::TrackStarted* out) {
   const TrackingController& c = session.controller;
   out->set_status(v1::STATUS_OK);
-  out->set_num_steps(static_cast<uint32_t>(c.num_steps()));
-  out->set_first_path_step(c.plan().first_path_step);
+  out->set_num_steps(static_cast<uint32_t>(session.total_steps()));
+  out->set_settle_steps(static_cast<uint32_t>(session.settle_steps()));
+  out->set_phase(session.PhaseOf(0));
+  out->set_first_path_step(session.settle ? session.settle_steps() : c.plan().first_path_step);
   for (const Eigen::Vector2d& y : session.via) SetPoint(y, out->add_via_points());
-  for (int i = 0; i < session.u0.size(); ++i) out->add_start_currents(session.u0[i]);
+  // The plant starts at u_0, or where the operator positioned it.
+  const VectorXd& u0 = session.settle_currents.size() ? session.settle_currents : session.u0;
+  for (int i = 0; i < u0.size(); ++i) out->add_start_currents(u0[i]);
   const SurfaceChart& chart = *session.model->chart;
   AddVec(out->mutable_chart_origin(), chart.origin);
   AddVec(out->mutable_chart_e1(), chart.e1);
   AddVec(out->mutable_chart_e2(), chart.e2);
   out->set_plan_seconds(plan_seconds);
   out->set_sigma(session.options.plan.step);
-  SetPoint(c.plan().steps[0].surface, out->mutable_start_desired());
+  // A run settled in no step starts on the path (RunTrack's record of step 0).
+  const int k = session.settle && session.settle_steps() == 0 ? c.first_step() : 0;
+  SetPoint(c.plan().steps[k].surface, out->mutable_start_desired());
 }
 
 // A measurement's fields, checked. *tip null: none arrived this step.
@@ -215,11 +318,13 @@ grpc::Status ServeTrack(const ServerOptions& options, const TrackCall& call,
   bool cancelled = false;
   std::string why;
   Status status = Status::kOk;
-  const bool started = session.controller.Start(
-      *session.model, session.u0, session.via, session.options, &why, &status, [&](const PlanProgress&) {
-        if (call.stopped()) cancelled = true;
-        return !cancelled;
-      });
+  const PlanCallback stop_on_cancel = [&](const PlanProgress&) {
+    if (call.stopped()) cancelled = true;
+    return !cancelled;
+  };
+  bool started = session.controller.Start(*session.model, session.u0, session.via, session.options, &why, &status,
+                                          stop_on_cancel);
+  if (started && session.settle) started = StartSettle(&session, stop_on_cancel, &why, &status);
   if (cancelled || call.stopped()) return call.stopped_status("the track session's nominal plan");
   if (!started && status == Status::kInvalidRequest) return Invalid("open: " + why);
 
@@ -238,11 +343,14 @@ grpc::Status ServeTrack(const ServerOptions& options, const TrackCall& call,
                                                       " bytes (--max-message-bytes): send fewer via points"};
   }
   if (!stream->Write(reply)) return call.stopped_status("sending the session's start");
-  if (!started || session.controller.done()) return grpc::Status::OK;  // nothing (more) to control
+  const int n = started ? session.total_steps() : 0;
+  if (n <= 0) return grpc::Status::OK;  // nothing (more) to control
 
   TrackingController& controller = session.controller;
-  const int n = controller.num_steps();
-  auto where = [&]() { return " (after " + std::to_string(controller.step()) + " of " + std::to_string(n) + " steps)"; };
+  const PlanResult& plan = controller.plan();
+  const int settle_steps = session.settle_steps();
+  int r = 0;  // the session's step: measurements taken so far
+  auto where = [&]() { return " (after " + std::to_string(r) + " of " + std::to_string(n) + " steps)"; };
   while (true) {
     if (!stream->Read(&request)) {
       if (call.stopped()) return call.stopped_status("the track session" + where());
@@ -258,36 +366,63 @@ grpc::Status ServeTrack(const ServerOptions& options, const TrackCall& call,
     const v1::TrackMeasurement& m = request.measurement();
     Vec3 tip;
     bool has_tip = false;
-    if (!(s = ReadMeasurement(m, controller.step(), &tip, &has_tip)).ok()) return s;
-    ControlOutput out;
+    if (!(s = ReadMeasurement(m, r, &tip, &has_tip)).ok()) return s;
+    const v1::TrackPhase phase = session.PhaseOf(r);
+    if (phase == v1::TRACK_PHASE_SETTLE_POSITIONING && !has_tip) {
+      return Invalid("measurement.tip is required at step " + std::to_string(r) +
+                     ": the settle's positioning steps on a fresh image of the tip (TRACK_PHASE_SETTLE_POSITIONING)");
+    }
     reply.Clear();
     v1::TrackCommand* cmd = reply.mutable_command();
     cmd->set_timestamp(m.timestamp());
-    const int k = controller.step();
-    if (!controller.Update(has_tip ? &tip : nullptr, &out, &why)) {
+    cmd->set_step(static_cast<uint32_t>(r + 1));
+    cmd->set_phase(phase);
+    auto fail = [&](const std::string& message) {
       cmd->set_status(v1::STATUS_NOT_CONVERGED);
-      cmd->set_message("step " + std::to_string(k + 1) + ": " + why);
-      cmd->set_step(static_cast<uint32_t>(k + 1));
+      cmd->set_message("step " + std::to_string(r + 1) + ": " + message);
       cmd->set_done(true);
       *result = cmd->status();
-      if (!stream->Write(reply)) return call.stopped_status("sending the command of step " + std::to_string(k + 1));
+      if (!stream->Write(reply)) return call.stopped_status("sending the command of step " + std::to_string(r + 1));
       return grpc::Status::OK;
+    };
+    if (phase == v1::TRACK_PHASE_RUN) {
+      ControlOutput out;
+      if (!controller.Update(has_tip ? &tip : nullptr, &out, &why)) return fail(why);
+      for (int i = 0; i < out.currents.size(); ++i) cmd->add_currents(out.currents[i]);
+      SetPoint(out.desired, cmd->mutable_desired());
+      SetPoint(out.estimate, cmd->mutable_estimate());
+      SetPoint(out.bias, cmd->mutable_bias());
+      cmd->set_via_index(static_cast<uint32_t>(std::max(0, out.via_index)));
+      cmd->set_on_path(out.via_index >= 0);
+      cmd->set_feedback(out.feedback);
+      cmd->set_update_seconds(out.update_seconds);
+      cmd->set_nominal_seconds(out.nominal_seconds);
+    } else {
+      // The settle: the approach's currents, or a positioning step towards via point 0.
+      VectorXd u;
+      if (phase == v1::TRACK_PHASE_SETTLE_APPROACH) {
+        u = session.approach[r];
+      } else {
+        const auto tu = Clock::now();
+        if (!controller.Settle(tip, &u, &why)) return fail("the settle: " + why);
+        cmd->set_update_seconds(std::chrono::duration<double>(Clock::now() - tu).count());
+      }
+      for (int i = 0; i < u.size(); ++i) cmd->add_currents(u[i]);
+      SetPoint(session.via[0], cmd->mutable_desired());
+      if (r + 1 == settle_steps) {  // the settle's end is the path's start (RunTrack's record)
+        const PlanStep& first = plan.steps[controller.first_step()];
+        SetPoint(first.surface, cmd->mutable_desired());
+        cmd->set_via_index(static_cast<uint32_t>(std::max(0, first.via_index)));
+        cmd->set_on_path(first.via_index >= 0);
+      }
     }
+    ++r;
     cmd->set_status(v1::STATUS_OK);
-    cmd->set_step(static_cast<uint32_t>(out.step));
-    for (int i = 0; i < out.currents.size(); ++i) cmd->add_currents(out.currents[i]);
-    SetPoint(out.desired, cmd->mutable_desired());
-    SetPoint(out.estimate, cmd->mutable_estimate());
-    SetPoint(out.bias, cmd->mutable_bias());
-    cmd->set_via_index(static_cast<uint32_t>(std::max(0, out.via_index)));
-    cmd->set_on_path(out.via_index >= 0);
-    cmd->set_feedback(out.feedback);
-    cmd->set_done(controller.done());
-    cmd->set_update_seconds(out.update_seconds);
-    cmd->set_nominal_seconds(out.nominal_seconds);
+    cmd->set_done(r == n);
+    cmd->set_next_phase(r < n ? session.PhaseOf(r) : v1::TRACK_PHASE_UNSPECIFIED);
     *result = cmd->status();
-    if (!stream->Write(reply)) return call.stopped_status("sending the command of step " + std::to_string(out.step));
-    if (controller.done()) return grpc::Status::OK;
+    if (!stream->Write(reply)) return call.stopped_status("sending the command of step " + std::to_string(r));
+    if (r == n) return grpc::Status::OK;
   }
 }
 

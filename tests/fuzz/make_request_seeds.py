@@ -68,7 +68,22 @@ def main():
                   [pb.TrackRequest(open=pb.TrackOpen(plan=pb.PlanRequest(model_id="paper-catheter"),
                                                      trajectory="circle", size=0.001, horizon=3, open_loop=True)),
                    pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[0.0, 0.0]))],
-                  [pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[0.0, 0.0, 0.0]))]],
+                  [pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[0.0, 0.0, 0.0]))],
+                  # The task-space law settled: the positioning simulated on a held plant,
+                  # then approach steps (no image) and positioning steps (an image each).
+                  [pb.TrackRequest(open=pb.TrackOpen(
+                      plan=pb.PlanRequest(model_id="paper-catheter", via_points=via, max_steps=40), delay=1,
+                      task_space=True, hold_force=True, estimate_jacobian=True, along_share=1.0,
+                      bias_walk_per_motion=0.1, settle=pb.TrackSettle(plant_id="paper-catheter", iterations=2))),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(step=0)),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[-0.017, 0.018, 0.0])),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[-0.0171, 0.0181, 0.0]))],
+                  # Positioned outside the session (its currents), the model-based law's options.
+                  [pb.TrackRequest(open=pb.TrackOpen(
+                      plan=pb.PlanRequest(model_id="paper-catheter", via_points=via, max_steps=40), open_loop=True,
+                      estimate_normal=True, press_margin=2e-3, press_only_before_path=True,
+                      settle=pb.TrackSettle(currents=PRESSED))),
+                   pb.TrackRequest(measurement=pb.TrackMeasurement(tip=[-0.017, 0.018, 0.0]))]],
     }
     methods = pb.DESCRIPTOR.services_by_name["CatheterPlanner"].methods
     missing = [m.name for m in methods if m.name not in requests]

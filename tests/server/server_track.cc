@@ -49,6 +49,19 @@ TrackRunOptions Options(double noise, int delay) {
   return o;
 }
 
+// `cathplan track --task-space --settle --along-share 1 --estimate-jacobian
+// --bias-walk-per-motion 0.1 --settle-iterations 5` (README's tables).
+TrackRunOptions SettledTaskSpace(double noise, int delay) {
+  TrackRunOptions o = Options(noise, delay);
+  o.controller.task_space = true;
+  o.controller.estimate_jacobian = true;
+  o.controller.along_share = 1.0;
+  o.controller.bias_walk_per_motion = 0.1;
+  o.settle = true;
+  o.settle_iterations = 5;
+  return o;
+}
+
 // A catheter of our own: the bundled one with its links 3 % shorter and its joints 10 %
 // stiffer; its path three via points near the bundled centre.
 v1::Model StiffShortCatheter() {
@@ -75,13 +88,44 @@ std::vector<Rig> Rigs() {
     r.options.period_steps = 2;
     out.push_back(r);
   }
+  const Eigen::Vector2d c = DefaultTrajectoryCenter();
+  const std::vector<Eigen::Vector2d> own_via = {c + Eigen::Vector2d(0.004, 0.0), c + Eigen::Vector2d(0.0, 0.003),
+                                                c + Eigen::Vector2d(-0.004, 0.0)};
+  const v1::Model own = StiffShortCatheter();
   {
-    const v1::Model own = StiffShortCatheter();
-    Rig r{"stiff_short_via_points", own, Shifted(own, 0.0005, 0.0005), "", {}, Options(1.5e-4, 1)};
-    const Eigen::Vector2d c = DefaultTrajectoryCenter();
-    r.via = {c + Eigen::Vector2d(0.004, 0.0), c + Eigen::Vector2d(0.0, 0.003), c + Eigen::Vector2d(-0.004, 0.0)};
+    Rig r{"stiff_short_via_points", own, Shifted(own, 0.0005, 0.0005), "", own_via, Options(1.5e-4, 1)};
     r.options.controller.gain = 0.6;
     r.options.seed = 3;
+    out.push_back(r);
+  }
+  // The task-space law (`cathplan track --task-space`), from the start and settled.
+  {
+    Rig r{"paper_circle_task_space", paper, Shifted(paper, 0.0012, -0.0007), "circle", {}, Options(2e-4, 1)};
+    r.options.controller.task_space = true;
+    r.options.seed = 4;
+    out.push_back(r);
+  }
+  {
+    Rig r{"stiff_short_task_space_hold_force", own, Shifted(own, -0.0004, 0.0006), "", own_via, Options(1e-4, 2)};
+    r.options.controller.task_space = true;
+    r.options.controller.hold_force = true;
+    r.options.seed = 9;
+    out.push_back(r);
+  }
+  // The README's flags of the tables on a catheter 15 % softer, and on the own catheter's
+  // tilted plane.
+  {
+    v1::Model soft = paper;
+    ScaleStiffness(&soft, 0.85);
+    Rig r{"paper_circle_softer_settled", paper, soft, "circle", {}, SettledTaskSpace(2e-4, 1)};
+    out.push_back(r);
+  }
+  {
+    v1::Model tilted = own;
+    const Model m = Validated(own);
+    MovePlane(&tilted, 0.0, 3.0 * M_PI / 180, m.chart->origin + c[0] * m.chart->e1 + c[1] * m.chart->e2);
+    Rig r{"stiff_short_tilted_settled", own, tilted, "rhomboid", {}, SettledTaskSpace(1.5e-4, 1)};
+    r.options.seed = 5;
     out.push_back(r);
   }
   return out;
@@ -113,6 +157,15 @@ v1::TrackOpen OpenOf(const Rig& r) {
   open.set_measurement_noise(c.measurement_noise);
   open.set_open_loop(c.open_loop);
   open.set_horizon(static_cast<uint32_t>(c.horizon));
+  open.set_task_space(c.task_space);
+  open.set_hold_force(c.hold_force);
+  open.set_estimate_jacobian(c.estimate_jacobian);
+  open.set_along_share(c.along_share);
+  open.set_bias_walk_per_motion(c.bias_walk_per_motion);
+  if (r.options.settle) {  // the positioning simulated on the plant, as `cathplan track --settle`
+    *open.mutable_settle()->mutable_plant() = r.truth;
+    open.mutable_settle()->set_iterations(static_cast<uint32_t>(r.options.settle_iterations));
+  }
   return open;
 }
 
@@ -153,14 +206,26 @@ ServedRun RunServed(client::Client& c, const Rig& r) {
   };
   record(u0);
   const int delay = r.options.controller.delay;
+  const int base = static_cast<int>(st.settle_steps());  // the run's first path step when settled
+  v1::TrackPhase phase = st.phase();
   for (int k = 0; k < static_cast<int>(st.num_steps()); ++k) {
-    const Vec3 measured = run.true_tips[std::max(0, k - delay)] + normal.Next3(r.options.noise);
     std::vector<double> tip;
-    if (k % r.options.period_steps == 0) tip = {measured[0], measured[1], measured[2]};
+    if (phase == v1::TRACK_PHASE_SETTLE_POSITIONING) {  // a fresh image: the tip now
+      const Vec3 measured = plant.state().tip + normal.Next3(r.options.noise);
+      tip = {measured[0], measured[1], measured[2]};
+    } else if (phase == v1::TRACK_PHASE_RUN) {
+      EXPECT_GE(k, base);
+      const Vec3 measured = run.true_tips[std::max(base, k - delay)] + normal.Next3(r.options.noise);
+      if ((k - base) % r.options.period_steps == 0) tip = {measured[0], measured[1], measured[2]};
+    } else {
+      EXPECT_EQ(phase, v1::TRACK_PHASE_SETTLE_APPROACH);  // the approach: no image needed
+    }
     v1::TrackCommand command;
     run.status = session.Step(tip, &command, 0.048 * k);
     if (!run.status.ok()) return run;
     EXPECT_EQ(command.status(), v1::STATUS_OK) << command.message();
+    EXPECT_EQ(command.phase(), phase);
+    phase = command.next_phase();
     EXPECT_EQ(command.step(), static_cast<uint32_t>(k + 1));
     EXPECT_EQ(command.done(), k + 1 == static_cast<int>(st.num_steps()));
     EXPECT_DOUBLE_EQ(command.timestamp(), 0.048 * k);
@@ -209,6 +274,10 @@ TEST_P(ServedTrackTest, TheServedLoopIsCathplanTracksBitForBit) {
     }
   }
   EXPECT_EQ(served.rms, local.rms_error) << r.name;
+  if (r.options.settle) {  // the settle ran, served: its steps count in no error
+    EXPECT_GT(served.started.settle_steps(), static_cast<uint32_t>(r.options.settle_iterations)) << r.name;
+    EXPECT_EQ(served.started.first_path_step(), static_cast<int>(served.started.settle_steps())) << r.name;
+  }
   EXPECT_EQ(served.max, local.max_error) << r.name;
   // A test that can fail: the runs are not trivial (the loop acts, the path is long).
   EXPECT_GT(local.steps.size(), 20u);
@@ -218,7 +287,7 @@ TEST_P(ServedTrackTest, TheServedLoopIsCathplanTracksBitForBit) {
   EXPECT_EQ(t.server->track_sessions(), 0);
 }
 
-INSTANTIATE_TEST_SUITE_P(SetUps, ServedTrackTest, ::testing::Values(0, 1, 2, 3),
+INSTANTIATE_TEST_SUITE_P(SetUps, ServedTrackTest, ::testing::Range(0, static_cast<int>(Rigs().size())),
                          [](const ::testing::TestParamInfo<int>& p) { return Rigs()[p.param].name; });
 
 // Waits (a bounded while) for the server to drop its sessions.
@@ -286,6 +355,66 @@ TEST(ServedTrack, ACancelledADisconnectedAnEarlyEndedOrATimedOutSessionIsFreed) 
   EXPECT_EQ(t.server->in_flight(), 0);
 }
 
+// The settled task-space session of the README's tables on the held bundled catheter.
+v1::TrackOpen SettledCircleOpen() {
+  v1::TrackOpen open = CircleOpen();
+  open.set_task_space(true);
+  open.set_estimate_jacobian(true);
+  open.set_along_share(1.0);
+  open.mutable_settle()->set_plant_id("paper-catheter");
+  open.mutable_settle()->set_iterations(5);
+  return open;
+}
+
+TEST(ServedTrack, ATaskSpaceSessionEndedInItsSettleOrOnItsPathIsFreed) {
+  TestServer t;
+  ASSERT_TRUE(t.server);
+  v1::TrackStarted started;
+  v1::TrackCommand command;
+  // The phases as announced, then cancelled in each of them.
+  for (int stop_after : {1, -1, 3}) {  // in the approach, in the positioning (-1: its 2nd step), on the path
+    auto other = client::Client::Connect(t.server->address());
+    auto session = std::make_unique<TrackSession>();
+    ASSERT_TRUE(session->Open(*other, SettledCircleOpen(), &started).ok());
+    ASSERT_EQ(started.status(), v1::STATUS_OK) << started.message();
+    const int settle = static_cast<int>(started.settle_steps());
+    ASSERT_GT(settle, 5);
+    EXPECT_EQ(started.first_path_step(), settle);
+    EXPECT_EQ(started.phase(), v1::TRACK_PHASE_SETTLE_APPROACH);
+    const int steps = stop_after == 1 ? 1 : stop_after == -1 ? settle - 3 : settle + stop_after;
+    v1::TrackPhase phase = started.phase();
+    for (int k = 0; k < steps; ++k) {
+      ASSERT_TRUE(session->Step(phase == v1::TRACK_PHASE_SETTLE_APPROACH ? std::vector<double>() : SomeTip(), &command).ok());
+      ASSERT_EQ(command.status(), v1::STATUS_OK) << command.message();
+      EXPECT_EQ(command.phase(), phase);
+      const v1::TrackPhase want = k + 1 < settle - 5 ? v1::TRACK_PHASE_SETTLE_APPROACH
+                                  : k + 1 < settle   ? v1::TRACK_PHASE_SETTLE_POSITIONING
+                                                     : v1::TRACK_PHASE_RUN;
+      EXPECT_EQ(command.next_phase(), want) << k;
+      phase = command.next_phase();
+    }
+    EXPECT_EQ(t.server->track_sessions(), 1);
+    if (stop_after == 3) {
+      session.reset();  // dropped with its channel
+      other.reset();
+    } else {
+      session->Cancel();
+    }
+    EXPECT_TRUE(SessionsReach(*t.server, 0)) << stop_after;
+  }
+  // A positioning step without a measurement: INVALID_ARGUMENT, the session freed.
+  TrackSession session;
+  ASSERT_TRUE(session.Open(*t.client, SettledCircleOpen(), &started).ok());
+  const int approach = static_cast<int>(started.settle_steps()) - 5;
+  for (int k = 0; k < approach; ++k) ASSERT_TRUE(session.Step(std::vector<double>(), &command).ok());
+  const grpc::Status s = session.Step(std::vector<double>(), &command);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(s.error_message().find("measurement.tip is required at step " + std::to_string(approach)), std::string::npos)
+      << s.error_message();
+  EXPECT_TRUE(SessionsReach(*t.server, 0));
+  EXPECT_EQ(t.server->in_flight(), 0);
+}
+
 TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
   TestServer t;
   ASSERT_TRUE(t.server);
@@ -336,6 +465,65 @@ TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
        "open.plan.max_steps = 1000000 is more than this server's limit"},
       {"force policy", [](v1::TrackOpen* o) { o->mutable_plan()->set_force_policy(static_cast<v1::ForcePolicy>(42)); },
        grpc::StatusCode::INVALID_ARGUMENT, "open.plan.force_policy 42"},
+      // The task-space law's and the settle's fields.
+      {"hold force alone", [](v1::TrackOpen* o) { o->set_hold_force(true); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "open.hold_force needs open.task_space"},
+      {"task space horizon", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->set_horizon(3);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.task_space is a one-step law: open.horizon must be 0"},
+      {"press margin", [](v1::TrackOpen* o) { o->set_press_margin(-1e-3); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "open.press_margin must be a finite number >= 0"},
+      {"press margin nan", [](v1::TrackOpen* o) { o->set_press_margin(NAN); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "open.press_margin"},
+      {"settle law", [](v1::TrackOpen* o) { o->mutable_settle()->set_plant_id("paper-catheter"); },
+       grpc::StatusCode::INVALID_ARGUMENT, "open.settle needs open.task_space or open.open_loop"},
+      {"settle iterations", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->mutable_settle()->set_plant_id("paper-catheter");
+         o->mutable_settle()->set_iterations(5000);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle.iterations = 5000 must be at most 1000"},
+      {"settle iterations open loop", [](v1::TrackOpen* o) {
+         o->set_open_loop(true);
+         o->mutable_settle()->set_plant_id("paper-catheter");
+         o->mutable_settle()->set_iterations(2);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle.iterations needs open.task_space"},
+      {"settle nothing", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->mutable_settle();
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle needs currents"},
+      {"settle both", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->mutable_settle()->set_plant_id("paper-catheter");
+         o->mutable_settle()->add_currents(0.0);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle: give currents (the plant already positioned) or plant"},
+      {"settle plant twice", [&](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->mutable_settle()->set_plant_id("paper-catheter");
+         *o->mutable_settle()->mutable_plant() = paper;
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle: give plant or plant_id, not both"},
+      {"settle currents", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->mutable_settle()->add_currents(0.1);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle.currents must have exactly 6"},
+      {"settle currents nan", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         for (int i = 0; i < 6; ++i) o->mutable_settle()->add_currents(i == 2 ? NAN : 0.0);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle.currents[2] must be a finite number"},
+      {"settle unknown plant", [](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         o->mutable_settle()->set_plant_id("nope");
+       }, grpc::StatusCode::NOT_FOUND, "'nope'"},
+      {"settle plant without surface", [&](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         *o->mutable_settle()->mutable_plant() = free_model;
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle.plant: the plant has no surface"},
+      {"settle plant invalid", [&](v1::TrackOpen* o) {
+         o->set_task_space(true);
+         v1::Model bad = paper;
+         bad.mutable_links(0)->set_length(-1.0);
+         *o->mutable_settle()->mutable_plant() = bad;
+       }, grpc::StatusCode::INVALID_ARGUMENT, "open.settle.plant: model"},
   };
   for (const Case& c : opens) {
     v1::TrackOpen open = CircleOpen();

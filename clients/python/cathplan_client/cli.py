@@ -321,12 +321,26 @@ def run_track(client, args):
         raise BadInput("--period-steps must be >= 1")
     if args.delay < 0:
         raise BadInput("--delay must be a whole number of steps >= 0")
+    if args.settle_iterations < 0:
+        raise BadInput("--settle-iterations must be >= 0")
+    if args.settle and not args.task_space and not args.open_loop:
+        raise BadInput("--settle needs --task-space or --open-loop")
+    force_band = None
+    if args.force_band is not None:
+        force_band = numbers(args.force_band, "--force-band")
+        if len(force_band) != 2:
+            raise BadInput("--force-band must have 2 numbers (min,max in N)")
     message = open_message(
         nominal, via=via, trajectory=trajectory_name, center=center, size=args.size, step=args.step,
         start_currents=numbers(args.start_currents, "--start-currents") if args.start_currents else [],
         max_current=args.max_current, gain=args.gain, delay=args.delay,
         compensate_delay=not args.no_delay_compensation, noise=args.noise, bias_walk=args.bias_walk,
-        bias_filter=not args.no_bias_filter, open_loop=args.open_loop, horizon=args.horizon)
+        bias_filter=not args.no_bias_filter, open_loop=args.open_loop, horizon=args.horizon,
+        task_space=args.task_space, hold_force=args.hold_force, estimate_jacobian=args.estimate_jacobian,
+        estimate_normal=args.estimate_normal, press_margin=args.press_margin,
+        press_only_before_path=args.press_only_before_path, bias_walk_per_motion=args.bias_walk_per_motion,
+        along_share=args.along_share, keep_model_contact=args.keep_model_contact, force_floor=args.force_floor,
+        force_band=force_band, settle_plant=truth if args.settle else None, settle_iterations=args.settle_iterations)
     run, timings = run_experiment(client, message, truth, noise=args.noise, seed=args.seed,
                                   period_steps=args.period_steps)
     text = to_json(run)
@@ -502,6 +516,27 @@ def parser():
     tr.add_argument("--no-delay-compensation", action="store_true")
     tr.add_argument("--no-bias-filter", action="store_true")
     tr.add_argument("--open-loop", action="store_true", help="replay the nominal plan's currents")
+    tr.add_argument("--task-space", action="store_true",
+                    help="feedback on the measured tip with the plan's Jacobians; the model is never re-solved")
+    tr.add_argument("--hold-force", action="store_true", help="with --task-space: hold the model's force at the start's")
+    tr.add_argument("--estimate-jacobian", action="store_true", help="adapt a 2x2 correction of the task Jacobian")
+    tr.add_argument("--estimate-normal", action="store_true", help="estimate the true surface's offset and tilt")
+    tr.add_argument("--press-margin", type=float, default=0.0,
+                    help="hold the estimated contact force above k_n times this depth (m); 0: off")
+    tr.add_argument("--press-only-before-path", action="store_true",
+                    help="no path correction before the plan reaches via point 0")
+    tr.add_argument("--bias-walk-per-motion", type=float, default=None,
+                    help="the bias walk's share of each step's nominal motion (default: the server's 0.3)")
+    tr.add_argument("--along-share", type=float, default=None,
+                    help="the share of the error along the path fed back, in [0, 1] (default: the server's 0.3)")
+    tr.add_argument("--keep-model-contact", action="store_true",
+                    help="halve a correction that lifts the controller's model off its surface (experimental)")
+    tr.add_argument("--force-floor", type=float, default=0.0, help="the nominal plan's contact force floor (N)")
+    tr.add_argument("--force-band", help="the nominal plan's contact force band min,max (N)")
+    tr.add_argument("--settle", action="store_true",
+                    help="bring the plant onto its surface at via point 0 first (the positioning simulated on the "
+                         "server on the plant's model, as `cathplan track --settle`), then track from there")
+    tr.add_argument("--settle-iterations", type=int, default=0, help="positioning steps at via point 0 after the settle")
     tr.add_argument("--seed", type=int, default=1, help="the noise's seed")
     tr.add_argument("--max-current", type=float, default=0.0, help="bound on every coil's current (A); 0: none")
     tr.add_argument("--out", help="write the TrackRun JSON here instead of standard output")

@@ -168,9 +168,18 @@ class TrackSession:
 
 def open_message(nominal, via=None, trajectory=None, center=None, size=0.0, step=0.0, start_currents=(),
                  max_current=0.0, gain=None, delay=1, compensate_delay=True, noise=None, bias_walk=None,
-                 bias_filter=True, open_loop=False, horizon=0):
-    """The TrackOpen of `cathplan track`'s flags (nominal: a Model or a model id)."""
-    plan = pb.PlanRequest(start_currents=list(start_currents), step=step, max_current=max_current)
+                 bias_filter=True, open_loop=False, horizon=0, task_space=False, hold_force=False,
+                 estimate_jacobian=False, estimate_normal=False, press_margin=0.0, press_only_before_path=False,
+                 bias_walk_per_motion=None, along_share=None, keep_model_contact=False, force_floor=0.0,
+                 force_band=None, settle_plant=None, settle_currents=None, settle_iterations=0):
+    """The TrackOpen of `cathplan track`'s flags (nominal: a Model or a model id).
+    settle_plant (a Model or a model id): `--settle`, the positioning to via point 0
+    simulated on that model; settle_currents instead: the plant is positioned already."""
+    plan = pb.PlanRequest(start_currents=list(start_currents), step=step, max_current=max_current,
+                          force_floor=force_floor)
+    if force_band is not None:
+        plan.force_policy = pb.FORCE_POLICY_BAND
+        plan.force_min, plan.force_max = force_band
     if isinstance(nominal, str):
         plan.model_id = nominal
     else:
@@ -179,7 +188,10 @@ def open_message(nominal, via=None, trajectory=None, center=None, size=0.0, step
         plan.via_points.extend(pb.Point2(y1=y1, y2=y2) for y1, y2 in via)
     m = pb.TrackOpen(plan=plan, trajectory=trajectory or "", size=size, delay=delay,
                      no_delay_compensation=not compensate_delay, no_bias_filter=not bias_filter,
-                     open_loop=open_loop, horizon=horizon)
+                     open_loop=open_loop, horizon=horizon, task_space=task_space, hold_force=hold_force,
+                     estimate_jacobian=estimate_jacobian, estimate_normal=estimate_normal,
+                     press_margin=press_margin, press_only_before_path=press_only_before_path,
+                     keep_model_contact=keep_model_contact)
     if center is not None:
         m.center.CopyFrom(pb.Point2(y1=center[0], y2=center[1]))
     if gain is not None:
@@ -188,6 +200,18 @@ def open_message(nominal, via=None, trajectory=None, center=None, size=0.0, step
         m.measurement_noise = noise
     if bias_walk is not None:
         m.bias_walk = bias_walk
+    if bias_walk_per_motion is not None:
+        m.bias_walk_per_motion = bias_walk_per_motion
+    if along_share is not None:
+        m.along_share = along_share
+    if settle_plant is not None or settle_currents is not None:
+        m.settle.iterations = settle_iterations
+        if settle_currents is not None:
+            m.settle.currents.extend(settle_currents)
+        elif isinstance(settle_plant, str):
+            m.settle.plant_id = settle_plant
+        else:
+            m.settle.plant.CopyFrom(settle_plant)
     return m
 
 
@@ -252,16 +276,28 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
 
     record(st.start_currents, (st.start_desired.y1, st.start_desired.y2), -1)
     first = st.first_path_step
+    base = st.settle_steps  # the settle's steps (RunTrack's): then the path from here
+    phase = st.phase
     for k in range(st.num_steps):
-        noise3 = normal.next3(noise)
-        seen = true_tips[max(0, k - delay)]
-        measured = [seen[0] + noise3[0], seen[1] + noise3[1], seen[2] + noise3[2]]
-        run.steps[k].measured_tip.extend(measured)
+        if phase != pb.TRACK_PHASE_RUN:
+            run.steps[k].measured_tip.extend([0.0, 0.0, 0.0])  # RunTrack records no image in the settle
+        if phase == pb.TRACK_PHASE_SETTLE_APPROACH:
+            tip = None  # the positioning's currents need no image
+        elif phase == pb.TRACK_PHASE_SETTLE_POSITIONING:
+            noise3 = normal.next3(noise)  # a fresh image: the tip now
+            tip = [eq.tip[0] + noise3[0], eq.tip[1] + noise3[1], eq.tip[2] + noise3[2]]
+        else:
+            noise3 = normal.next3(noise)
+            seen = true_tips[max(base, k - delay)]
+            measured = [seen[0] + noise3[0], seen[1] + noise3[1], seen[2] + noise3[2]]
+            run.steps[k].measured_tip.extend(measured)
+            tip = measured if (k - base) % period_steps == 0 else None
         tc = time.perf_counter()
-        command = session.step(measured if k % period_steps == 0 else None, timestamp=tc - t0)
+        command = session.step(tip, timestamp=tc - t0)
         timings["track"].append(time.perf_counter() - tc)
         if command.status != pb.STATUS_OK:
             return finish(pb.STATUS_NOT_CONVERGED, "step %d: %s" % (k + 1, command.message), first)
+        phase = command.next_phase
         ts = time.perf_counter()
         eq_next = client.equilibrium(truth, currents=list(command.currents), previous=eq)
         timings["plant"].append(time.perf_counter() - ts)
@@ -275,9 +311,19 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
                      command.via_index if command.on_path else -1)
         if on_step is not None:
             on_step(k + 1, command, now)
+        y = (now.true_surface.y1, now.true_surface.y2)
+        if command.phase != pb.TRACK_PHASE_RUN:
+            # RunTrack's settle: the plant must be on its surface where each of its parts ends.
+            if phase != command.phase and not eq.in_contact:
+                session.cancel()
+                if command.phase == pb.TRACK_PHASE_SETTLE_APPROACH:
+                    text = "the settle ended with the plant's tip off its surface, at %s"
+                else:
+                    text = "the settle's positioning lifted the plant's tip off its surface, at %s"
+                return finish(pb.STATUS_UNREACHABLE, text % _mm(y), first)
+            continue
         where = "step %d (heading for via point %d, desired %s)" % (k + 1, command.via_index,
                                                                    _mm((command.desired.y1, command.desired.y2)))
-        y = (now.true_surface.y1, now.true_surface.y2)
         if command.on_path and not eq.in_contact:
             session.cancel()
             return finish(pb.STATUS_UNREACHABLE, "the plant's tip left the surface at %s: the true tip is at %s"
@@ -290,7 +336,7 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
     if not session.done:
         session.close()
     noise3 = normal.next3(noise)
-    seen = true_tips[max(0, st.num_steps - delay)]
+    seen = true_tips[max(base, st.num_steps - delay)]
     run.steps[-1].measured_tip.extend([seen[0] + noise3[0], seen[1] + noise3[1], seen[2] + noise3[2]])
     return finish(pb.STATUS_OK, "", first)
 
