@@ -35,6 +35,20 @@ def shifted(model, t):
     return m
 
 
+def softer(model, scale):
+    """The model with every joint's stiffness scaled (README's 15 % softer plant)."""
+    m = json.loads(json.dumps(model))
+    for joint in m["joints"]:
+        joint["stiffness"] = [scale * k for k in joint["stiffness"]]
+    m["name"] = model["name"] + "-softer"
+    return m
+
+
+# `cathplan track`'s flags of the README's settled tables.
+SETTLED = ["--task-space", "--settle", "--along-share", "1", "--estimate-jacobian", "--bias-walk-per-motion", "0.1",
+           "--settle-iterations", "5"]
+
+
 class ServedTrack(ServedTestCase):
     @classmethod
     def setUpClass(cls):
@@ -53,7 +67,9 @@ class ServedTrack(ServedTestCase):
             joint["stiffness"] = [1.1 * k for k in joint["stiffness"]]
         for name, model in (("shifted", shifted(paper, [0.0012, -0.0007, 0.0])),
                             ("shifted-b", shifted(paper, [-0.0008, 0.0005, 0.0])),
-                            ("own", own), ("own-shifted", shifted(own, [0.0005, 0.0005, 0.0]))):
+                            ("softer", softer(paper, 0.85)),
+                            ("own", own), ("own-shifted", shifted(own, [0.0005, 0.0005, 0.0])),
+                            ("own-softer", softer(own, 0.85))):
             path = os.path.join(cls.tmp, name + ".json")
             with open(path, "w") as f:
                 json.dump(model, f)
@@ -124,6 +140,33 @@ class ServedTrack(ServedTestCase):
                 print("  %s: %d steps, rms %.4f mm (cathplan) %.4f mm (python), largest difference %.1e m"
                       % (" ".join(os.path.basename(a) for a in args[:4]), len(e["steps"]), 1e3 * e["rms_error"],
                          1e3 * g["rms_error"], worst), file=sys.stderr)
+
+    def test_the_task_space_law_served_gets_cathplan_tracks_errors(self):
+        # `--task-space` (and the settle, its positioning simulated on the server as the
+        # command line simulates it): the same controller code on both sides, so the same run.
+        f = self.files
+        cases = (
+            ["paper-catheter", "--plant", f["shifted"], "--trajectory", "circle", "--task-space", "--seed", "4"],
+            ["paper-catheter", "--plant", f["softer"], "--trajectory", "circle", "--seed", "2"] + SETTLED,
+            ["paper-catheter", "--plant", f["softer"], "--trajectory", "rhomboid", "--delay", "2", "--seed", "6",
+             "--hold-force"] + SETTLED,
+            [f["own"], "--plant", f["own-shifted"], "--via", self.via, "--task-space", "--noise", "1e-4",
+             "--estimate-jacobian", "--seed", "8"],
+            [f["own"], "--plant", f["own-softer"], "--trajectory", "rectangle", "--noise", "1.5e-4", "--seed", "3"]
+            + SETTLED,
+        )
+        for args in cases:
+            with self.subTest(args=" ".join(os.path.basename(a) for a in args)):
+                e, g, stderr = self.both(*args)
+                self.assertEqual(e["status"], "STATUS_OK", e["message"])
+                worst = self.assertSameRun(e, g, 1e-12)
+                self.assertGreater(len(e["steps"]), 20)
+                if "--settle" in args:  # the settle ran: the path starts after it
+                    self.assertGreater(e["first_path_step"], 5)
+                    self.assertEqual(g["first_path_step"], e["first_path_step"])
+                print("  %s: %d steps, rms %.4f / max %.4f mm (cathplan) %.4f / %.4f mm (python), largest difference %.1e m"
+                      % (" ".join(os.path.basename(a) for a in args[:5]), len(e["steps"]), 1e3 * e["rms_error"],
+                         1e3 * e["max_error"], 1e3 * g["rms_error"], 1e3 * g["max_error"], worst), file=sys.stderr)
 
     def test_noisy_runs_close_the_loop_through_the_server(self):
         # Statistics over seeds: the served closed loop beats the served open loop on a

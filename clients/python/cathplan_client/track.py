@@ -232,6 +232,7 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
     def finish(status, message, first_path_step=-1):
         run.status = status
         run.message = message
+        run.first_path_step = first_path_step
         if first_path_step >= 0:
             errors = [s.error for s in run.steps[first_path_step:]]
             sum2 = 0.0
