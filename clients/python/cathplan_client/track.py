@@ -148,7 +148,7 @@ class TrackSession:
         m = pb.TrackMeasurement(tip=list(tip) if tip is not None else [], step=self.steps, timestamp=timestamp)
         self._requests.put(pb.TrackRequest(measurement=m))
         command = self._read().command
-        self.steps += 1
+        self.steps = command.step  # the next measurement's step
         if command.done:
             self.close()
         return command
@@ -279,7 +279,8 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
     first = st.first_path_step
     base = st.settle_steps  # the settle's steps (RunTrack's): then the path from here
     phase = st.phase
-    for k in range(st.num_steps):
+    while st.num_steps and not session.done:
+        k = len(run.steps) - 1  # the step whose measurement is sent
         if phase != pb.TRACK_PHASE_RUN:
             run.steps[k].measured_tip.extend([0.0, 0.0, 0.0])  # RunTrack records no image in the settle
         if phase == pb.TRACK_PHASE_SETTLE_APPROACH:
@@ -337,7 +338,7 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
     if not session.done:
         session.close()
     noise3 = normal.next3(noise)
-    seen = true_tips[max(base, st.num_steps - delay)]
+    seen = true_tips[max(base, len(run.steps) - 1 - delay)]
     run.steps[-1].measured_tip.extend([seen[0] + noise3[0], seen[1] + noise3[1], seen[2] + noise3[2]])
     return finish(pb.STATUS_OK, "", first)
 
