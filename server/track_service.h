@@ -7,6 +7,14 @@
 // (tracking/controller.h TrackingController::Start, exactly as `cathplan track` does) and
 // answers TrackStarted. Then, at every control step, the client sends the tip it measured
 // and the server answers the currents to send (TrackCommand: TrackingController::Update).
+// The options are TrackingOptions' (task_space: the task-space law of `cathplan track
+// --task-space`, the same code). A settled session (TrackOpen.settle, `cathplan track
+// --settle`) first runs the settle's steps as control steps (TrackCommand.phase): the
+// positioning to via point 0 (Algorithm 1 on the plant model the client names, as
+// RunTrack's settle simulates the operator, its currents sent one a step; or none when the
+// client gives the currents it positioned the plant under), then `iterations` steps of
+// TrackingController::Settle on fresh measurements, then the path from the plan's first
+// path step (StartOnPath). The controller never reads the plant model.
 //
 // Thread model: gRPC's synchronous server, as every other RPC here: the session runs on
 // the call's own thread from the first message to the last, and its state (the controller,

@@ -37,6 +37,7 @@ grpc::Status TrackSession::Open(Client& client, const v1::TrackOpen& open, v1::T
     return {grpc::StatusCode::INTERNAL, "the Track stream answered open with a command"};
   }
   started->Swap(reply.mutable_started());
+  next_phase_ = started->phase();
   if (started->status() != v1::STATUS_OK) {
     done_ = true;
     return Finish();
@@ -63,7 +64,8 @@ grpc::Status TrackSession::Step(const v1::TrackMeasurement& measurement, v1::Tra
     return {grpc::StatusCode::INTERNAL, "the Track stream answered a measurement without a command"};
   }
   command->Swap(reply.mutable_command());
-  ++steps_;
+  steps_ = static_cast<int>(command->step());  // the server's next step
+  next_phase_ = command->next_phase();
   if (command->done()) done_ = true;
   return grpc::Status::OK;
 }

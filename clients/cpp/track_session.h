@@ -15,6 +15,11 @@
 //   }
 //   s = session.Finish();
 //
+// A settled session (TrackOpen.settle) begins with the settle's steps: next_phase() says
+// what the next measurement must be (TRACK_PHASE_SETTLE_APPROACH: none needed;
+// TRACK_PHASE_SETTLE_POSITIONING: the tip as it is now; TRACK_PHASE_RUN: the tip `delay`
+// steps old, not older than the settle's end).
+//
 // A session's state lives on the server while the stream is open; Cancel() (or destroying
 // the session before Finish) ends it there too. Not thread-safe: one thread drives a session.
 #pragma once
@@ -54,7 +59,10 @@ class TrackSession {
 
   /// The session is over on the server (the last command, a failure, or not open).
   bool done() const { return done_; }
+  /// The session's next step (the measurements it has taken).
   int steps_sent() const { return steps_; }
+  /// What the next measurement is for (TrackStarted.phase, then each TrackCommand.next_phase).
+  v1::TrackPhase next_phase() const { return next_phase_; }
 
  private:
   grpc::Status Fail();
@@ -64,6 +72,7 @@ class TrackSession {
   bool done_ = true;
   bool finished_ = false;
   int steps_ = 0;
+  v1::TrackPhase next_phase_ = v1::TRACK_PHASE_UNSPECIFIED;
   grpc::Status final_;
 };
 

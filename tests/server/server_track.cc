@@ -226,6 +226,8 @@ ServedRun RunServed(client::Client& c, const Rig& r) {
     EXPECT_EQ(command.status(), v1::STATUS_OK) << command.message();
     EXPECT_EQ(command.phase(), phase);
     phase = command.next_phase();
+    EXPECT_EQ(session.next_phase(), phase);
+    EXPECT_EQ(session.steps_sent(), k + 1);
     EXPECT_EQ(command.step(), static_cast<uint32_t>(k + 1));
     EXPECT_EQ(command.done(), k + 1 == static_cast<int>(st.num_steps()));
     EXPECT_DOUBLE_EQ(command.timestamp(), 0.048 * k);
@@ -592,12 +594,16 @@ TEST(ServedTrack, BadMessagesEndTheStreamWithInvalidArgumentNamingTheField) {
 
 TEST(ServedTrack, TheServersDeadlineStopsASessionsPlan) {
   server::ServerOptions o = TestOptions();
-  o.default_deadline_seconds = 0.005;  // the circle's plan takes tens of milliseconds
+  // The circle's plan at sigma 0.5 mm (about 200 steps) takes about 8 ms on a quiet machine
+  // (2 ms at the default sigma: too close to a deadline of a few).
+  o.default_deadline_seconds = 0.002;
   TestServer t(o);
   ASSERT_TRUE(t.server);
   TrackSession session;
   v1::TrackStarted started;
-  const grpc::Status s = session.Open(*t.client, CircleOpen(), &started);
+  v1::TrackOpen open = CircleOpen();
+  open.mutable_plan()->set_step(5e-4);
+  const grpc::Status s = session.Open(*t.client, open, &started);
   EXPECT_EQ(s.error_code(), grpc::StatusCode::DEADLINE_EXCEEDED) << s.error_message();
   EXPECT_NE(s.error_message().find("passed during the track session's nominal plan"), std::string::npos)
       << s.error_message();
