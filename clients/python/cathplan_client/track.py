@@ -114,6 +114,8 @@ class TrackSession:
             self.cancel()
             raise RuntimeError("the Track stream answered open with a command")
         self.started = reply.started
+        # What the next measurement is for (a settled session's settle first): TrackPhase.
+        self.next_phase = self.started.phase
         if self.started.status != pb.STATUS_OK:
             self.close()
 
@@ -149,6 +151,7 @@ class TrackSession:
         self._requests.put(pb.TrackRequest(measurement=m))
         command = self._read().command
         self.steps = command.step  # the next measurement's step
+        self.next_phase = command.next_phase
         if command.done:
             self.close()
         return command
@@ -299,7 +302,7 @@ def run_experiment(client, open_msg, truth, noise=2e-4, seed=1, period_steps=1, 
         timings["track"].append(time.perf_counter() - tc)
         if command.status != pb.STATUS_OK:
             return finish(pb.STATUS_NOT_CONVERGED, "step %d: %s" % (k + 1, command.message), first)
-        phase = command.next_phase
+        phase = session.next_phase
         ts = time.perf_counter()
         eq_next = client.equilibrium(truth, currents=list(command.currents), previous=eq)
         timings["plant"].append(time.perf_counter() - ts)
