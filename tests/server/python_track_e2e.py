@@ -205,12 +205,30 @@ class ServedTrack(ServedTestCase):
     def test_bad_input_and_a_cancelled_session(self):
         c = self.client
         for message, words in ((open_message("paper-catheter", trajectory="circle", gain=3.0), "open.gain"),
+                               (open_message("paper-catheter", trajectory="circle", hold_force=True),
+                                "open.hold_force needs open.task_space"),
+                               (open_message("paper-catheter", trajectory="circle", settle_plant="paper-catheter"),
+                                "open.settle needs open.task_space or open.open_loop"),
+                               (open_message("paper-catheter", trajectory="circle", task_space=True,
+                                             settle_currents=[0.0]), "open.settle.currents must have exactly 6"),
+                               (open_message("paper-catheter", trajectory="circle", task_space=True,
+                                             press_margin=-1.0), "open.press_margin"),
                                (open_message("no-such", trajectory="circle"), "'no-such'"),
                                (open_message("paper-catheter", trajectory="square"), "open.trajectory 'square'")):
             with self.subTest(words=words):
                 with self.assertRaises(grpc.RpcError) as caught:
                     TrackSession(c, message)
                 self.assertIn(words, caught.exception.details())
+        # The command line's flags: bad input is exit 2, naming the flag.
+        for flags, words in ((["--settle"], "--settle needs --task-space or --open-loop"),
+                             (["--task-space", "--settle", "--settle-iterations", "-1"], "--settle-iterations must be >= 0"),
+                             (["--task-space", "--force-band", "1"], "--force-band must have 2 numbers")):
+            with self.subTest(flags=flags):
+                r = subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target, "track",
+                                    "paper-catheter", "--plant", "paper-catheter", "--trajectory", "circle"] + flags,
+                                   capture_output=True, text=True, timeout=60)
+                self.assertEqual(r.returncode, 2, r.stderr)
+                self.assertIn(words, r.stderr)
         session = TrackSession(c, open_message("paper-catheter", trajectory="circle"))
         self.assertEqual(session.started.status, pb.STATUS_OK)
         command = session.step([-0.025, 0.018, 0.0])
@@ -230,31 +248,45 @@ class ServedTrack(ServedTestCase):
 
     def test_a_client_that_dies_mid_run_ends_its_session(self):
         # A client process killed mid-run (no cancel, no close): the server's session ends
-        # CANCELLED (its log line), and the server serves on.
-        script = ("import sys, time\n"
-                  "from cathplan_client import Client\n"
-                  "from cathplan_client.track import TrackSession, open_message\n"
-                  "c = Client(sys.argv[1])\n"
-                  "s = TrackSession(c, open_message('paper-catheter', trajectory='circle'))\n"
-                  "for k in range(3):\n"
-                  "    s.step([-0.025, 0.018, 0.0])\n"
-                  "print('stepped', flush=True)\n"
-                  "time.sleep(60)\n")
-        child = subprocess.Popen([sys.executable, "-c", script, self.target], stdout=subprocess.PIPE, text=True)
-        self.assertEqual(child.stdout.readline().strip(), "stepped")
-        child.kill()
-        child.wait(timeout=30)
-        child.stdout.close()
-        deadline = time.time() + 20
-        text = ""
-        while time.time() < deadline:
-            with open(os.path.join(self.tmp, "server.log")) as f:  # not self.log: its offset is the server's
-                text = f.read()
-            if "the client cancelled the track session (after 3 of" in text:
-                break
-            time.sleep(0.05)
-        self.assertIn("Track 0 B CANCELLED", text)
-        self.assertIn("the client cancelled the track session (after 3 of", text)
+        # CANCELLED (its log line), and the server serves on. The model-based law after 3
+        # steps, and a task-space settled session in its settle (step 3) and on its path.
+        sessions = (("", 3),
+                    (", task_space=True, estimate_jacobian=True, settle_plant='paper-catheter', settle_iterations=5", 3),
+                    (", task_space=True, settle_plant='paper-catheter', settle_iterations=2", 40))
+        for options, steps in sessions:
+            with self.subTest(options=options, steps=steps):
+                with open(os.path.join(self.tmp, "server.log")) as f:  # not self.log: its offset is the server's
+                    start = len(f.read())
+                script = ("import sys, time\n"
+                          "from cathplan_client import Client\n"
+                          "from cathplan_client.track import TrackSession, open_message\n"
+                          "c = Client(sys.argv[1])\n"
+                          "s = TrackSession(c, open_message('paper-catheter', trajectory='circle'%s))\n"
+                          "for k in range(%d):\n"
+                          "    s.step([-0.025, 0.018, 0.0])\n"
+                          "print('stepped', s.next_phase, flush=True)\n"
+                          "time.sleep(60)\n") % (options, steps)
+                child = subprocess.Popen([sys.executable, "-c", script, self.target], stdout=subprocess.PIPE, text=True)
+                line = child.stdout.readline().split()
+                self.assertEqual(line[0], "stepped")
+                if options and steps > 3:  # past the settle: on the path
+                    self.assertEqual(int(line[1]), pb.TRACK_PHASE_RUN)
+                elif options:
+                    self.assertNotEqual(int(line[1]), pb.TRACK_PHASE_RUN)
+                child.kill()
+                child.wait(timeout=30)
+                child.stdout.close()
+                words = "the client cancelled the track session (after %d of" % steps
+                deadline = time.time() + 20
+                text = ""
+                while time.time() < deadline:
+                    with open(os.path.join(self.tmp, "server.log")) as f:
+                        text = f.read()[start:]
+                    if words in text:
+                        break
+                    time.sleep(0.05)
+                self.assertIn("Track 0 B CANCELLED", text)
+                self.assertIn(words, text)
         session = TrackSession(self.client, open_message("paper-catheter", trajectory="circle"))
         self.assertEqual(session.started.status, pb.STATUS_OK)
         session.cancel()
