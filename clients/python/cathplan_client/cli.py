@@ -533,9 +533,9 @@ def parser():
                     help="halve a correction that lifts the controller's model off its surface (experimental)")
     tr.add_argument("--force-floor", type=float, default=0.0, help="the nominal plan's contact force floor (N)")
     tr.add_argument("--force-band", help="the nominal plan's contact force band min,max (N)")
-    tr.add_argument("--settle", action="store_true",
+    tr.add_argument("--settle", "--settle-oracle", dest="settle", action="store_true",
                     help="bring the plant onto its surface at via point 0 first (the positioning simulated on the "
-                         "server on the plant's model, as `cathplan track --settle`), then track from there")
+                         "server by Algorithm 1 on the plant's model, as `cathplan track --settle` does), then track")
     tr.add_argument("--settle-iterations", type=int, default=0, help="positioning steps at via point 0 after the settle")
     tr.add_argument("--seed", type=int, default=1, help="the noise's seed")
     tr.add_argument("--max-current", type=float, default=0.0, help="bound on every coil's current (A); 0: none")
