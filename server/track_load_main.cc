@@ -114,7 +114,7 @@ int main(int argc, char** argv) {
   app.add_option("--repeat", repeat, "runs of each row; the table shows medians")->capture_default_str()->check(CLI::Range(1, 99));
   app.add_flag("--task-space", task_space, "the task-space law (`cathplan track --task-space`)");
   app.add_flag("--settle", settle,
-               "with --task-space: the README tables' settled run (--settle --settle-iterations 5 --along-share 1 "
+               "with --task-space: the README tables' settled run (--settle-oracle --settle-iterations 5 --along-share 1 "
                "--estimate-jacobian --bias-walk-per-motion 0.1), the positioning simulated on the plant");
   CLI11_PARSE(app, argc, argv);
   if (settle && !task_space) {

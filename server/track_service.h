@@ -9,7 +9,7 @@
 // and the server answers the currents to send (TrackCommand: TrackingController::Update).
 // The options are TrackingOptions' (task_space: the task-space law of `cathplan track
 // --task-space`, the same code). A settled session (TrackOpen.settle, `cathplan track
-// --settle`) first runs the settle's steps as control steps (TrackCommand.phase): the
+// --settle-oracle`) first runs the settle's steps as control steps (TrackCommand.phase): the
 // positioning to via point 0 (Algorithm 1 on the plant model the client names, as
 // RunTrack's settle simulates the operator, its currents sent one a step; or none when the
 // client gives the currents it positioned the plant under), then `iterations` steps of

@@ -45,7 +45,7 @@ def softer(model, scale):
 
 
 # `cathplan track`'s flags of the README's settled tables.
-SETTLED = ["--task-space", "--settle", "--along-share", "1", "--estimate-jacobian", "--bias-walk-per-motion", "0.1",
+SETTLED = ["--task-space", "--settle-oracle", "--along-share", "1", "--estimate-jacobian", "--bias-walk-per-motion", "0.1",
            "--settle-iterations", "5"]
 
 
@@ -161,7 +161,7 @@ class ServedTrack(ServedTestCase):
                 self.assertEqual(e["status"], "STATUS_OK", e["message"])
                 worst = self.assertSameRun(e, g, 1e-12)
                 self.assertGreater(len(e["steps"]), 20)
-                if "--settle" in args:  # the settle ran: the path starts after it
+                if "--settle-oracle" in args:  # the settle ran: the path starts after it
                     self.assertGreater(e["first_path_step"], 5)
                     self.assertEqual(g["first_path_step"], e["first_path_step"])
                 print("  %s: %d steps, rms %.4f / max %.4f mm (cathplan) %.4f / %.4f mm (python), largest difference %.1e m"
@@ -220,8 +220,10 @@ class ServedTrack(ServedTestCase):
                     TrackSession(c, message)
                 self.assertIn(words, caught.exception.details())
         # The command line's flags: bad input is exit 2, naming the flag.
-        for flags, words in ((["--settle"], "--settle needs --task-space or --open-loop"),
-                             (["--task-space", "--settle", "--settle-iterations", "-1"], "--settle-iterations must be >= 0"),
+        for flags, words in ((["--settle-oracle"], "--settle-oracle needs --task-space or --open-loop"),
+                             (["--task-space", "--settle"], "--settle (on measurements) is not served yet"),
+                             (["--task-space", "--settle-oracle", "--settle-iterations", "-1"],
+                              "--settle-iterations must be >= 0"),
                              (["--task-space", "--force-band", "1"], "--force-band must have 2 numbers")):
             with self.subTest(flags=flags):
                 r = subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target, "track",

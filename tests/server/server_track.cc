@@ -49,8 +49,9 @@ TrackRunOptions Options(double noise, int delay) {
   return o;
 }
 
-// `cathplan track --task-space --settle --along-share 1 --estimate-jacobian
-// --bias-walk-per-motion 0.1 --settle-iterations 5` (README's tables).
+// `cathplan track --task-space --settle-oracle --along-share 1 --estimate-jacobian
+// --bias-walk-per-motion 0.1 --settle-iterations 5` (the settle the server runs: on the
+// plant's own plan; the settle on measurements is not served yet).
 TrackRunOptions SettledTaskSpace(double noise, int delay) {
   TrackRunOptions o = Options(noise, delay);
   o.controller.task_space = true;
@@ -58,6 +59,7 @@ TrackRunOptions SettledTaskSpace(double noise, int delay) {
   o.controller.along_share = 1.0;
   o.controller.bias_walk_per_motion = 0.1;
   o.settle = true;
+  o.settle_oracle = true;
   o.settle_iterations = 5;
   return o;
 }
@@ -162,7 +164,7 @@ v1::TrackOpen OpenOf(const Rig& r) {
   open.set_estimate_jacobian(c.estimate_jacobian);
   open.set_along_share(c.along_share);
   open.set_bias_walk_per_motion(c.bias_walk_per_motion);
-  if (r.options.settle) {  // the positioning simulated on the plant, as `cathplan track --settle`
+  if (r.options.settle) {  // the positioning simulated on the plant, as `cathplan track --settle-oracle`
     *open.mutable_settle()->mutable_plant() = r.truth;
     open.mutable_settle()->set_iterations(static_cast<uint32_t>(r.options.settle_iterations));
   }

@@ -323,8 +323,11 @@ def run_track(client, args):
         raise BadInput("--delay must be a whole number of steps >= 0")
     if args.settle_iterations < 0:
         raise BadInput("--settle-iterations must be >= 0")
+    if args.settle_on_measurements:
+        raise BadInput("--settle (on measurements) is not served yet: --settle-oracle runs the settle on the plant's "
+                       "own plan, on the server")
     if args.settle and not args.task_space and not args.open_loop:
-        raise BadInput("--settle needs --task-space or --open-loop")
+        raise BadInput("--settle-oracle needs --task-space or --open-loop")
     force_band = None
     if args.force_band is not None:
         force_band = numbers(args.force_band, "--force-band")
@@ -533,9 +536,11 @@ def parser():
                     help="halve a correction that lifts the controller's model off its surface (experimental)")
     tr.add_argument("--force-floor", type=float, default=0.0, help="the nominal plan's contact force floor (N)")
     tr.add_argument("--force-band", help="the nominal plan's contact force band min,max (N)")
-    tr.add_argument("--settle", "--settle-oracle", dest="settle", action="store_true",
+    tr.add_argument("--settle-oracle", dest="settle", action="store_true",
                     help="bring the plant onto its surface at via point 0 first (the positioning simulated on the "
-                         "server by Algorithm 1 on the plant's model, as `cathplan track --settle` does), then track")
+                         "server by Algorithm 1 on the plant's model, as `cathplan track --settle-oracle`), then track")
+    tr.add_argument("--settle", dest="settle_on_measurements", action="store_true",
+                    help="`cathplan track --settle` (the settle on measurements): not served yet")
     tr.add_argument("--settle-iterations", type=int, default=0, help="positioning steps at via point 0 after the settle")
     tr.add_argument("--seed", type=int, default=1, help="the noise's seed")
     tr.add_argument("--max-current", type=float, default=0.0, help="bound on every coil's current (A); 0: none")

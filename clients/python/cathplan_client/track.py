@@ -176,7 +176,7 @@ def open_message(nominal, via=None, trajectory=None, center=None, size=0.0, step
                  bias_walk_per_motion=None, along_share=None, keep_model_contact=False, force_floor=0.0,
                  force_band=None, settle_plant=None, settle_currents=None, settle_iterations=0):
     """The TrackOpen of `cathplan track`'s flags (nominal: a Model or a model id).
-    settle_plant (a Model or a model id): `--settle`, the positioning to via point 0
+    settle_plant (a Model or a model id): `--settle-oracle`, the positioning to via point 0
     simulated on that model; settle_currents instead: the plant is positioned already."""
     plan = pb.PlanRequest(start_currents=list(start_currents), step=step, max_current=max_current,
                           force_floor=force_floor)
