@@ -35,6 +35,20 @@ def shifted(model, t):
     return m
 
 
+def softer(model, scale):
+    """The model with every joint's stiffness scaled (README's 15 % softer plant)."""
+    m = json.loads(json.dumps(model))
+    for joint in m["joints"]:
+        joint["stiffness"] = [scale * k for k in joint["stiffness"]]
+    m["name"] = model["name"] + "-softer"
+    return m
+
+
+# `cathplan track`'s flags of the README's settled tables.
+SETTLED = ["--task-space", "--settle-oracle", "--along-share", "1", "--estimate-jacobian", "--bias-walk-per-motion", "0.1",
+           "--settle-iterations", "5"]
+
+
 class ServedTrack(ServedTestCase):
     @classmethod
     def setUpClass(cls):
@@ -53,7 +67,9 @@ class ServedTrack(ServedTestCase):
             joint["stiffness"] = [1.1 * k for k in joint["stiffness"]]
         for name, model in (("shifted", shifted(paper, [0.0012, -0.0007, 0.0])),
                             ("shifted-b", shifted(paper, [-0.0008, 0.0005, 0.0])),
-                            ("own", own), ("own-shifted", shifted(own, [0.0005, 0.0005, 0.0]))):
+                            ("softer", softer(paper, 0.85)),
+                            ("own", own), ("own-shifted", shifted(own, [0.0005, 0.0005, 0.0])),
+                            ("own-softer", softer(own, 0.85))):
             path = os.path.join(cls.tmp, name + ".json")
             with open(path, "w") as f:
                 json.dump(model, f)
@@ -125,6 +141,33 @@ class ServedTrack(ServedTestCase):
                       % (" ".join(os.path.basename(a) for a in args[:4]), len(e["steps"]), 1e3 * e["rms_error"],
                          1e3 * g["rms_error"], worst), file=sys.stderr)
 
+    def test_the_task_space_law_served_gets_cathplan_tracks_errors(self):
+        # `--task-space` (and the settle, its positioning simulated on the server as the
+        # command line simulates it): the same controller code on both sides, so the same run.
+        f = self.files
+        cases = (
+            ["paper-catheter", "--plant", f["shifted"], "--trajectory", "circle", "--task-space", "--seed", "4"],
+            ["paper-catheter", "--plant", f["softer"], "--trajectory", "circle", "--seed", "2"] + SETTLED,
+            ["paper-catheter", "--plant", f["softer"], "--trajectory", "rhomboid", "--delay", "2", "--seed", "6",
+             "--hold-force"] + SETTLED,
+            [f["own"], "--plant", f["own-shifted"], "--via", self.via, "--task-space", "--noise", "1e-4",
+             "--estimate-jacobian", "--seed", "8"],
+            [f["own"], "--plant", f["own-softer"], "--trajectory", "rectangle", "--noise", "1.5e-4", "--seed", "3"]
+            + SETTLED,
+        )
+        for args in cases:
+            with self.subTest(args=" ".join(os.path.basename(a) for a in args)):
+                e, g, stderr = self.both(*args)
+                self.assertEqual(e["status"], "STATUS_OK", e["message"])
+                worst = self.assertSameRun(e, g, 1e-12)
+                self.assertGreater(len(e["steps"]), 20)
+                if "--settle-oracle" in args:  # the settle ran: the path starts after it
+                    self.assertGreater(e["first_path_step"], 5)
+                    self.assertEqual(g["first_path_step"], e["first_path_step"])
+                print("  %s: %d steps, rms %.4f / max %.4f mm (cathplan) %.4f / %.4f mm (python), largest difference %.1e m"
+                      % (" ".join(os.path.basename(a) for a in args[:5]), len(e["steps"]), 1e3 * e["rms_error"],
+                         1e3 * e["max_error"], 1e3 * g["rms_error"], 1e3 * g["max_error"], worst), file=sys.stderr)
+
     def test_noisy_runs_close_the_loop_through_the_server(self):
         # Statistics over seeds: the served closed loop beats the served open loop on a
         # millimetre-scale mismatch, seed after seed.
@@ -162,12 +205,32 @@ class ServedTrack(ServedTestCase):
     def test_bad_input_and_a_cancelled_session(self):
         c = self.client
         for message, words in ((open_message("paper-catheter", trajectory="circle", gain=3.0), "open.gain"),
+                               (open_message("paper-catheter", trajectory="circle", hold_force=True),
+                                "open.hold_force needs open.task_space"),
+                               (open_message("paper-catheter", trajectory="circle", settle_plant="paper-catheter"),
+                                "open.settle needs open.task_space or open.open_loop"),
+                               (open_message("paper-catheter", trajectory="circle", task_space=True,
+                                             settle_currents=[0.0]), "open.settle.currents must have exactly 6"),
+                               (open_message("paper-catheter", trajectory="circle", task_space=True,
+                                             press_margin=-1.0), "open.press_margin"),
                                (open_message("no-such", trajectory="circle"), "'no-such'"),
                                (open_message("paper-catheter", trajectory="square"), "open.trajectory 'square'")):
             with self.subTest(words=words):
                 with self.assertRaises(grpc.RpcError) as caught:
                     TrackSession(c, message)
                 self.assertIn(words, caught.exception.details())
+        # The command line's flags: bad input is exit 2, naming the flag.
+        for flags, words in ((["--settle-oracle"], "--settle-oracle needs --task-space or --open-loop"),
+                             (["--task-space", "--settle"], "--settle (on measurements) is not served yet"),
+                             (["--task-space", "--settle-oracle", "--settle-iterations", "-1"],
+                              "--settle-iterations must be >= 0"),
+                             (["--task-space", "--force-band", "1"], "--force-band must have 2 numbers")):
+            with self.subTest(flags=flags):
+                r = subprocess.run([sys.executable, "-m", "cathplan_client", "--server", self.target, "track",
+                                    "paper-catheter", "--plant", "paper-catheter", "--trajectory", "circle"] + flags,
+                                   capture_output=True, text=True, timeout=60)
+                self.assertEqual(r.returncode, 2, r.stderr)
+                self.assertIn(words, r.stderr)
         session = TrackSession(c, open_message("paper-catheter", trajectory="circle"))
         self.assertEqual(session.started.status, pb.STATUS_OK)
         command = session.step([-0.025, 0.018, 0.0])
@@ -187,31 +250,45 @@ class ServedTrack(ServedTestCase):
 
     def test_a_client_that_dies_mid_run_ends_its_session(self):
         # A client process killed mid-run (no cancel, no close): the server's session ends
-        # CANCELLED (its log line), and the server serves on.
-        script = ("import sys, time\n"
-                  "from cathplan_client import Client\n"
-                  "from cathplan_client.track import TrackSession, open_message\n"
-                  "c = Client(sys.argv[1])\n"
-                  "s = TrackSession(c, open_message('paper-catheter', trajectory='circle'))\n"
-                  "for k in range(3):\n"
-                  "    s.step([-0.025, 0.018, 0.0])\n"
-                  "print('stepped', flush=True)\n"
-                  "time.sleep(60)\n")
-        child = subprocess.Popen([sys.executable, "-c", script, self.target], stdout=subprocess.PIPE, text=True)
-        self.assertEqual(child.stdout.readline().strip(), "stepped")
-        child.kill()
-        child.wait(timeout=30)
-        child.stdout.close()
-        deadline = time.time() + 20
-        text = ""
-        while time.time() < deadline:
-            with open(os.path.join(self.tmp, "server.log")) as f:  # not self.log: its offset is the server's
-                text = f.read()
-            if "the client cancelled the track session (after 3 of" in text:
-                break
-            time.sleep(0.05)
-        self.assertIn("Track 0 B CANCELLED", text)
-        self.assertIn("the client cancelled the track session (after 3 of", text)
+        # CANCELLED (its log line), and the server serves on. The model-based law after 3
+        # steps, and a task-space settled session in its settle (step 3) and on its path.
+        sessions = (("", 3),
+                    (", task_space=True, estimate_jacobian=True, settle_plant='paper-catheter', settle_iterations=5", 3),
+                    (", task_space=True, settle_plant='paper-catheter', settle_iterations=2", 40))
+        for options, steps in sessions:
+            with self.subTest(options=options, steps=steps):
+                with open(os.path.join(self.tmp, "server.log")) as f:  # not self.log: its offset is the server's
+                    start = len(f.read())
+                script = ("import sys, time\n"
+                          "from cathplan_client import Client\n"
+                          "from cathplan_client.track import TrackSession, open_message\n"
+                          "c = Client(sys.argv[1])\n"
+                          "s = TrackSession(c, open_message('paper-catheter', trajectory='circle'%s))\n"
+                          "for k in range(%d):\n"
+                          "    s.step([-0.025, 0.018, 0.0])\n"
+                          "print('stepped', s.next_phase, flush=True)\n"
+                          "time.sleep(60)\n") % (options, steps)
+                child = subprocess.Popen([sys.executable, "-c", script, self.target], stdout=subprocess.PIPE, text=True)
+                line = child.stdout.readline().split()
+                self.assertEqual(line[0], "stepped")
+                if options and steps > 3:  # past the settle: on the path
+                    self.assertEqual(int(line[1]), pb.TRACK_PHASE_RUN)
+                elif options:
+                    self.assertNotEqual(int(line[1]), pb.TRACK_PHASE_RUN)
+                child.kill()
+                child.wait(timeout=30)
+                child.stdout.close()
+                words = "the client cancelled the track session (after %d of" % steps
+                deadline = time.time() + 20
+                text = ""
+                while time.time() < deadline:
+                    with open(os.path.join(self.tmp, "server.log")) as f:
+                        text = f.read()[start:]
+                    if words in text:
+                        break
+                    time.sleep(0.05)
+                self.assertIn("Track 0 B CANCELLED", text)
+                self.assertIn(words, text)
         session = TrackSession(self.client, open_message("paper-catheter", trajectory="circle"))
         self.assertEqual(session.started.status, pb.STATUS_OK)
         session.cancel()
