@@ -77,20 +77,6 @@ struct PinnedWork {
   double last_f = 0.0;  // the factor of rho that made the last shifted one positive definite (this step)
 };
 
-// Whether Newton has converged after a step of size dn (rad) taken, scale = 1 + |theta|:
-// the step is at round-off (dn <= 1e-13 scale), or the iteration contracts quadratically
-// (dn <= 1e-2 of the last step, dn <= 1e-6 scale) and the next step it predicts,
-// (dn / dn_last^2) dn^2, is. The second saves the iteration that would only confirm it.
-// *dn_last is the previous step (negative: none), updated.
-bool QuadraticallyConverged(double dn, double* dn_last, double scale) {
-  const double last = *dn_last;
-  *dn_last = dn;
-  if (dn <= 1e-13 * scale) return true;
-  if (!(last > 0.0) || dn > 1e-2 * last || dn > 1e-6 * scale) return false;
-  const double predicted = dn / (last * last) * dn * dn;
-  return predicted <= 1e-13 * scale;
-}
-
 int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& pinned,
                 const std::vector<Vec3>& x, const std::vector<int>& held, VectorXd& theta,
                 std::vector<Vec3>* force, VectorXd* lambda_held, PinnedWork& work,
@@ -114,7 +100,7 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
   Eigen::LLT<MatrixXd> S_llt;  // of the Schur complement C^T H^-1 C (positive definite)
   bool schur = false;
   double shift = 0.0;  // rho of the last factorisation (0: of H itself)
-  double first = -1.0, dn_last = -1.0;
+  double first = -1.0;
   for (int it = 0; it < 30; ++it) {
     for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
     for (int j = 0; j < h; ++j) lambda_full[held[j]] = lam[j];
@@ -191,7 +177,7 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
     theta += d.head(N);
     nu += d.segment(N, 3 * p);
     lam += d.tail(h);
-    if (QuadraticallyConverged(dn, &dn_last, 1.0 + theta.norm())) {
+    if (dn <= 1e-13 * (1.0 + theta.norm())) {
       force->resize(p);
       for (int i = 0; i < p; ++i) (*force)[i] = -nu.segment<3>(3 * i);
       *lambda_held = lam;
@@ -214,150 +200,6 @@ int PinnedSolve(const Model& model, const VectorXd& u, const std::vector<int>& p
         ForwardKinematics(m, theta, data);
         *energy = Energy(m, u, data);
       }
-      return it + 1;
-    }
-  }
-  return -1;
-}
-
-
-// The modes of a step for the joint Newton below: contacts stuck (held at their point x,
-// three equalities, multiplier nu), sliding (on the surface, h = 0 with multiplier lambda =
-// f_n, the friction force -mu_k f_n T s_eps(d) at the point, d = T_prev^T (q - x_prev)),
-// and held (on the surface, frictionless).
-struct StepModes {
-  std::vector<int> stuck;
-  std::vector<Vec3> stuck_x;
-  std::vector<int> sliding;
-  std::vector<Vec3> slide_x;                 // x_prev
-  std::vector<Tangent> slide_T;              // T_prev
-  std::vector<Eigen::Vector2d> slide_start;  // the direction of the first iteration (unit, in T_prev)
-  std::vector<int> held;
-};
-
-// What the joint Newton finds.
-struct ModeSolution {
-  std::vector<Vec3> stuck_force;         // the holder's force on the catheter (N), stuck's order
-  std::vector<Eigen::Vector2d> slide_z;  // the friction force in T_now's coordinates (N)
-  std::vector<Tangent> slide_T_now;      // T_prev carried to the point reached
-  VectorXd lambda;                       // f_n of every contact (model order; 0 elsewhere)
-};
-
-// The slip step by Newton on the joint system of its modes: unknowns theta, the stuck
-// points' reactions nu and the normal forces lambda of the sliding and held contacts;
-// residual the stationarity of U + nu^T (q - x) + lambda^T h with the sliding points'
-// friction forces -mu_k lambda T_now s_eps(d(theta)) (their derivatives in theta and in
-// lambda included: the normal force is not lagged but part of the unknowns, so the
-// agreement of f_n is reached at Newton's rate), the pins q = x and h = 0. The matrix is
-// not symmetric (the friction force's lambda-column), so a dense LU. At a stick test's
-// solution the sliding points have d = 0, where s_eps is undefined: the first iteration
-// holds the direction of slip at slide_start (the linearised slide along the direction the
-// stuck force pushes), the following use s_eps(d) of the iterate. The same trust region on
-// the angles as PinnedSolve. Returns the iterations, or -1 where it does not converge.
-int ModeSolve(const Model& model, const VectorXd& u, const StepModes& modes, double mu_k, double eps,
-              VectorXd& theta, VectorXd lambda_start, ModeSolution* out, PinnedWork& work) {
-  const int N = model.num_dofs(), m_c = model.num_contacts();
-  const int p = static_cast<int>(modes.stuck.size()), sl = static_cast<int>(modes.sliding.size());
-  const int h = static_cast<int>(modes.held.size()), c = 3 * p + sl + h;
-  Model& m = work.m;
-  const int base = work.base;
-  m.forces.resize(base);
-  auto add_force = [&](int k) {
-    PointForce pf;
-    pf.link = model.contacts[k].link;
-    pf.distance = model.contacts[k].distance;
-    m.forces.push_back(pf);
-  };
-  for (int k : modes.stuck) add_force(k);
-  for (int k : modes.sliding) add_force(k);
-  Data& data = work.data;
-  // x = (theta, nu, lambda_sliding, lambda_held)
-  VectorXd nu = VectorXd::Zero(3 * p), lam(sl + h);
-  for (int i = 0; i < sl; ++i) lam[i] = lambda_start.size() == m_c ? lambda_start[modes.sliding[i]] : 0.0;
-  for (int j = 0; j < h; ++j) lam[sl + j] = lambda_start.size() == m_c ? lambda_start[modes.held[j]] : 0.0;
-  VectorXd lambda_full = VectorXd::Zero(m_c), g(N), r(N + c), d;
-  MatrixXd H(N, N), Jq(3, N), K(N + c, N + c), A;
-  std::vector<int> on_surface = modes.sliding;
-  on_surface.insert(on_surface.end(), modes.held.begin(), modes.held.end());
-  std::vector<Tangent> T_now(modes.slide_T);
-  std::vector<Eigen::Vector2d> s(sl);
-  Eigen::PartialPivLU<MatrixXd> lu;
-  double dn_last = -1.0;
-  for (int it = 0; it < 30; ++it) {
-    ForwardKinematics(m, theta, data);
-    for (int i = 0; i < sl; ++i) {
-      const Vec3 q = data.contact_point[modes.sliding[i]];
-      const Eigen::Vector2d dd = modes.slide_T[i].transpose() * (q - modes.slide_x[i]);
-      s[i] = it == 0 ? modes.slide_start[i] : Eigen::Vector2d(dd / std::sqrt(dd.squaredNorm() + eps * eps));
-      T_now[i] = TransportTangents(model, modes.slide_T[i], q);
-      m.forces[base + p + i].force = -mu_k * lam[i] * (T_now[i] * s[i]);
-    }
-    for (int i = 0; i < p; ++i) m.forces[base + i].force = -nu.segment<3>(3 * i);
-    lambda_full.setZero();
-    for (size_t j = 0; j < on_surface.size(); ++j) lambda_full[on_surface[j]] = lam[j];
-    ComputeLagrangianLoads(m, u, lambda_full, data);
-    Gradient(m, data, g);
-    Hessian(m, data, H);
-    ContactGradients(m, data, on_surface, &A);
-    K.setZero();
-    for (int i = 0; i < p; ++i) {
-      ContactPointJacobian(m, data, modes.stuck[i], Jq);
-      K.block(0, N + 3 * i, N, 3) = Jq.transpose();
-      K.block(N + 3 * i, 0, 3, N) = Jq;
-      r.segment<3>(N + 3 * i) = data.contact_point[modes.stuck[i]] - modes.stuck_x[i];
-    }
-    for (int j = 0; j < sl + h; ++j) {
-      K.block(0, N + 3 * p + j, N, 1) = A.col(j);
-      K.block(N + 3 * p + j, 0, 1, N) = A.col(j).transpose();
-      r[N + 3 * p + j] = ContactFunction(m, data, on_surface[j]);
-    }
-    for (int i = 0; i < sl; ++i) {
-      ContactPointJacobian(m, data, modes.sliding[i], Jq);
-      const MatrixXd JT = T_now[i].transpose() * Jq;  // 2 x N
-      K.block(0, N + 3 * p + i, N, 1) += mu_k * JT.transpose() * s[i];
-      if (it > 0) {
-        const Eigen::Vector2d dd = modes.slide_T[i].transpose() * (data.contact_point[modes.sliding[i]] - modes.slide_x[i]);
-        const double s2 = dd.squaredNorm() + eps * eps, sn = std::sqrt(s2);
-        const Eigen::Matrix2d Ds = (Eigen::Matrix2d::Identity() * s2 - dd * dd.transpose()) / (s2 * sn);
-        const MatrixXd JP = modes.slide_T[i].transpose() * Jq;
-        H.noalias() += (mu_k * lam[i]) * JT.transpose() * Ds * JP;
-      }
-      // The friction force turns with the tangent plane as the point moves on a curved
-      // surface: d(T_now s)/dq by central differences of the transport (s held).
-      const Vec3 q = data.contact_point[modes.sliding[i]];
-      const double step = 1e-7 * model.length();
-      Mat3 G;
-      for (int e = 0; e < 3; ++e) {
-        const Vec3 dq = step * Vec3::Unit(e);
-        G.col(e) = (TransportTangents(model, modes.slide_T[i], q + dq) * s[i] -
-                    TransportTangents(model, modes.slide_T[i], q - dq) * s[i]) / (2.0 * step);
-      }
-      if (G.squaredNorm() > 0.0) H.noalias() += (mu_k * lam[i]) * Jq.transpose() * G * Jq;
-    }
-    K.topLeftCorner(N, N) = H;
-    r.head(N) = g;
-    lu.compute(K);
-    d = lu.solve(-r);
-    if (!d.allFinite()) return -1;
-    const double dn = d.head(N).norm();
-    if (dn > 0.3) d *= 0.3 / dn;  // a trust region on the angles (rad)
-    theta += d.head(N);
-    nu += d.segment(N, 3 * p);
-    lam += d.tail(sl + h);
-    if (it > 0 && QuadraticallyConverged(dn, &dn_last, 1.0 + theta.norm())) {
-      ForwardKinematics(m, theta, data);
-      out->stuck_force.resize(p);
-      for (int i = 0; i < p; ++i) out->stuck_force[i] = -nu.segment<3>(3 * i);
-      out->slide_z.resize(sl);
-      out->slide_T_now.resize(sl);
-      for (int i = 0; i < sl; ++i) {
-        const Vec3 q = data.contact_point[modes.sliding[i]];
-        const Eigen::Vector2d dd = modes.slide_T[i].transpose() * (q - modes.slide_x[i]);
-        out->slide_z[i] = -mu_k * lam[i] * dd / std::sqrt(dd.squaredNorm() + eps * eps);
-        out->slide_T_now[i] = TransportTangents(model, modes.slide_T[i], q);
-      }
-      out->lambda = VectorXd::Zero(m_c);
-      for (size_t j = 0; j < on_surface.size(); ++j) out->lambda[on_surface[j]] = lam[j];
       return it + 1;
     }
   }
@@ -389,7 +231,6 @@ struct SequenceSolver::Impl {
   Data data;
   PinnedWork pinned;
   WarmWork warm;
-  bool no_direct = false;  // Step() without the direct answer (after it found a saddle)
 };
 
 SequenceSolver::SequenceSolver(const Model& model, const SequenceOptions& options)
@@ -842,7 +683,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   // outer iteration where the stuck contacts already balance. Otherwise the outer
   // iteration does the stick test itself.
   bool pinned_start = false;
-  VectorXd pin_z = VectorXd::Zero(2 * f);  // the stick test's tangential forces (T_prev)
   {
     std::vector<int> held;
     for (int k = 0; k < m; ++k) {
@@ -876,7 +716,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
           const double fn = n.dot(reaction[c]);
           const Vec3 ft = reaction[c] - n * fn;
           z.segment<2>(2 * c) = T_prev[c].transpose() * ft;
-          pin_z.segment<2>(2 * c) = z.segment<2>(2 * c);
           lambda_warm[F[c]] = std::max(0.0, fn);
           // A pin that pulls (fn <= 0) cannot stick: the point slides (or lifts off).
           if (fn <= 0.0) {
@@ -890,105 +729,6 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       }
     }
   }
-  // The step's answer directly from the stick test (all stick) or from the joint Newton of
-  // its modes (ModeSolve: some slide), where that is consistent: the stuck points inside
-  // the cone and pressing, the sliding ones pressing, nothing else penetrating. It is an
-  // equilibrium of the inner problem (the friction forces as loads) by construction, and
-  // the friction residuals are checked as the outer iteration's; otherwise the outer
-  // iteration below decides (from the stick test's point).
-  bool direct = false;
-  if (pinned_start && !impl_->no_direct) {
-    StepModes modes;
-    std::vector<int> slot(f, -1);  // the index in modes.stuck or modes.sliding
-    bool usable = true;
-    for (int c = 0; c < f; ++c) {
-      if (mode[c] == Mode::kStick) {
-        slot[c] = static_cast<int>(modes.stuck.size());
-        modes.stuck.push_back(F[c]);
-        modes.stuck_x.push_back(x_prev[c]);
-      } else if (mode[c] == Mode::kSlip) {
-        // (Where the pin pulls, f_n <= 0, its tangential force still says which way the
-        // point goes; the first iteration is then frictionless.)
-        const Eigen::Vector2d zc = pin_z.segment<2>(2 * c);
-        if (!(zc.norm() > 0.0)) usable = false;
-        slot[c] = static_cast<int>(modes.sliding.size());
-        modes.sliding.push_back(F[c]);
-        modes.slide_x.push_back(x_prev[c]);
-        modes.slide_T.push_back(T_prev[c]);
-        // The point moves against the stuck force on the catheter.
-        modes.slide_start.push_back(-zc / std::max(1e-300, zc.norm()));
-      }
-    }
-    for (int k = 0; k < m; ++k) {
-      if (state_.contacts[k].in_contact && model.contacts[k].link > 0 &&
-          std::find(F.begin(), F.end(), k) == F.end()) {
-        modes.held.push_back(k);
-      }
-    }
-    VectorXd theta_d = theta_warm, lambda_d = lambda_warm;
-    VectorXd z_d = z;
-    std::vector<Tangent> T_d = T_now;
-    if (usable && !modes.sliding.empty()) {
-      ModeSolution sol;
-      const int its = ModeSolve(model, u, modes, mu_k, eps, theta_d, lambda_warm, &sol, impl_->pinned);
-      if (its > 0) stats_.friction_iterations += its;
-      usable = its > 0;
-      for (int c = 0; usable && c < f; ++c) {
-        if (mode[c] == Mode::kStick) {
-          const Vec3& R = sol.stuck_force[slot[c]];
-          const Vec3 n = model.surface->FreeNormal(x_prev[c]);
-          const double fn = n.dot(R);
-          const Vec3 ft = R - n * fn;
-          usable = fn > 0.0 && ft.norm() <= mu_s * fn;
-          lambda_d[F[c]] = fn;
-          z_d.segment<2>(2 * c) = T_prev[c].transpose() * ft;
-        } else {
-          lambda_d[F[c]] = sol.lambda[F[c]];
-          usable = sol.lambda[F[c]] > 0.0;
-          z_d.segment<2>(2 * c) = sol.slide_z[slot[c]];
-          T_d[c] = sol.slide_T_now[slot[c]];
-        }
-      }
-      for (int k : modes.held) {
-        lambda_d[k] = sol.lambda.size() == m ? sol.lambda[k] : 0.0;
-        usable = usable && lambda_d[k] >= 0.0;
-      }
-    }
-    if (usable) {
-      // Nothing else penetrates.
-      Data& data = impl_->data;
-      ForwardKinematics(model, theta_d, data);
-      for (int k = 0; k < m && usable; ++k) {
-        if (std::find(F.begin(), F.end(), k) == F.end() &&
-            std::find(modes.held.begin(), modes.held.end(), k) == modes.held.end() &&
-            ContactFunction(model, data, k) > kContactTolerance) {
-          usable = false;
-        }
-      }
-    }
-    if (usable) {
-      for (int c = 0; c < f; ++c) {
-        work.forces[base_forces + c].force = Vec3(T_d[c] * z_d.segment<2>(2 * c));
-      }
-      FinishEquilibrium(work, u, theta_d, lambda_d, true, inner_options.equilibrium, impl_->data, &inner);
-      inner.solver = SolverKind::kNewton;
-      inner.iterations = stats_.pinned_iterations + stats_.friction_iterations;
-      VectorXd res_d;
-      residual(inner, z_d, &res_d);
-      bool all_in = true;
-      for (int c = 0; c < f; ++c) all_in = all_in && inner.contacts[F[c]].in_contact;
-      // (The balance to the inner solves' own tolerance: what a solve of the inner problem
-      // from this point would accept at once.)
-      if (inner.is_success() && all_in && inner.kkt_residual <= options_.equilibrium.tolerance &&
-          converged(inner, res_d)) {
-        direct = true;
-        ok = true;
-        z = z_d;
-        T_now = T_d;
-      }
-    }
-  }
-
   // The slip step as a minimisation in the slipping points' displacements delta_c (2 a
   // point, in T_prev): each delta pins the point at the surface point reached from
   // x_prev + T_prev delta (the stuck ones at x_prev), the pinned solve gives the reduced
@@ -1000,7 +740,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
   std::vector<int> slipping;
   for (int c = 0; c < f; ++c)
     if (mode[c] == Mode::kSlip) slipping.push_back(c);
-  if (pinned_start && !slipping.empty() && !direct) {
+  if (pinned_start && !slipping.empty()) {
     std::vector<int> held;
     for (int k = 0; k < m; ++k) {
       if (state_.contacts[k].in_contact && model.contacts[k].link > 0 &&
@@ -1132,7 +872,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     }
   }
 
-  for (int round = 0; !direct && round < 2 * f + 2; ++round) {
+  for (int round = 0; round < 2 * f + 2; ++round) {
     ++stats_.mode_rounds;
     if (!(pinned_start && round == 0)) {
       theta_warm = state_.theta;
@@ -1206,30 +946,8 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
     for (const Vec3& k : model.stiffness) k_min = std::min(k_min, k.minCoeff());
     // Stable when the reduced Hessian minus 1e-10 k_min is positive definite: proven by a
     // Cholesky factorisation (an eigen-decomposition costs as much as a warm re-solve).
-    // First by Finsler's lemma: where H - 1e-10 k_min + rho C C^T is positive definite for
-    // some rho, the reduced Hessian minus the margin is (on C^T dtheta = 0 the rho term
-    // vanishes), one N x N Cholesky; rho at most 1e4 times the ratio of the scales, so that
-    // its round-off stays below the margin. Where no such rho is found, the reduced Hessian
-    // itself decides.
-    bool proven = false;
-    if (N % 3 == 0) {
-      const double C2 = C.squaredNorm();
-      const double H_scale = std::max(1e-300, H.diagonal().cwiseAbs().maxCoeff());
-      SmallCholesky& chol = impl_->pinned.H_llt;
-      for (double factor : {0.0, 1e2, 1e4}) {
-        if (factor > 0.0 && !(C2 > 0.0)) break;
-        chol.L = H;
-        chol.L.diagonal().array() -= 1e-10 * k_min;
-        if (factor > 0.0) chol.L.noalias() += (factor * H_scale / C2) * C.lazyProduct(C.transpose());
-        if (chol.FactorInPlace()) {
-          proven = true;
-          break;
-        }
-      }
-    }
     MatrixXd Hr;
-    if (proven) {
-    } else if (C.cols() == 0) {
+    if (C.cols() == 0) {
       Hr = H;
     } else {
       Eigen::ColPivHouseholderQR<MatrixXd> qr(C);
@@ -1242,15 +960,7 @@ EquilibriumResult SequenceSolver::Step(const VectorXd& u, const StepGuess* guess
       }
     }
     if (Hr.size() > 0) Hr.diagonal().array() -= 1e-10 * k_min;
-    r.stable = proven || Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
-    if (!r.stable && direct) {
-      // The joint Newton found a saddle: the outer iteration from the stick test's point
-      // decides instead (it may find the minimum beside it).
-      impl_->no_direct = true;
-      const EquilibriumResult again = Step(u, guess);
-      impl_->no_direct = false;
-      return again;
-    }
+    r.stable = Hr.size() == 0 || Eigen::LLT<MatrixXd>(Hr).info() == Eigen::Success;
     if (!r.stable && r.status == Status::kOk) {
       r.status = Status::kUnstable;
       r.message = "friction: a stationary point that is not a minimum with the stuck points held (a saddle)";

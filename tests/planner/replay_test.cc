@@ -101,8 +101,8 @@ INSTANTIATE_TEST_SUITE_P(Paper, ReplayPaperTest, ::testing::Values("circle", "re
 // Long slips (the circle's and the rhomboid's plans at sigma = 4 mm, mu = 0.3 / 0.2): the
 // replay completes, every slip step is a minimum of its incremental potential (the second
 // differences of Phi on the contacts' manifold, independent of the solver), and some of
-// them may be minima only through the friction force turning with the motion (as dead loads
-// saddles, which the stability test of the dead-load problem would refuse): counted.
+// them are minima only through the friction force turning with the motion: as dead loads
+// they are saddles (the stability test of the dead-load problem refused them).
 TEST(ReplayPaperFriction, LongSlipsAreMinimaOfTheIncrementalPotential) {
   const Model frictionless = PaperCatheter();
   PlanOptions options;
@@ -143,10 +143,7 @@ TEST(ReplayPaperFriction, LongSlipsAreMinimaOfTheIncrementalPotential) {
     }
     EXPECT_GT(slips, 3) << path;
   }
-  // (Measured, not asserted: with the slip step solved by the joint Newton from the stick
-  // test's point (kkt/sequence.cc ModeSolve) none of these slips is a dead-load saddle; the
-  // earlier slip minimisation found some that were.)
-  std::printf("slip steps that are saddles as dead loads: %d\n", turned);
+  EXPECT_GT(turned, 0);
 }
 
 // On catheters and surfaces of our own (a rod beside a sphere; a rod in a tube with every
