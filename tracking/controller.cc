@@ -537,19 +537,24 @@ bool TrackingController::Update(const Vec3* measured_tip, ControlOutput* out, st
   return true;
 }
 
-bool TrackingController::StartOnPath(const VectorXd& u_on_path, std::string* why) {
+bool TrackingController::CanStartOnPath(const char* what, std::string* why) const {
   if (model_ == nullptr) {
     *why = "the controller has not started";
     return false;
   }
   if (!options_.task_space && !options_.open_loop) {
-    *why = "a start on the path (the settle) needs the task-space law (task_space) or the open loop";
+    *why = std::string(what) + " needs the task-space law (task_space) or the open loop";
     return false;
   }
   if (plan_.first_path_step < 0) {
     *why = "the nominal plan never reaches via point 0";
     return false;
   }
+  return true;
+}
+
+bool TrackingController::StartOnPath(const VectorXd& u_on_path, std::string* why) {
+  if (!CanStartOnPath("a start on the path (the settle)", why)) return false;
   if (k_ != k0_ || u_on_path.size() != u_.size() || !u_on_path.allFinite()) {
     *why = k_ != k0_ ? "the run has begun: StartOnPath comes before the first Update"
                      : "the currents on the path must be " + std::to_string(u_.size()) + " finite numbers (A)";

@@ -338,6 +338,9 @@ class TrackingController {
   enum class SettlePhase { kNone, kHover, kDescend, kPosition, kDone };
   bool SolveFree(const VectorXd& u, std::string* why);
   bool Resume(std::string* why);  // the settle's end: (re-plan and) StartOnPath(u_)
+  // What StartOnPath and BeginSettle both need: a started controller, the task-space law or
+  // the open loop (`what` names the caller in the message), and a plan that reaches via point 0.
+  bool CanStartOnPath(const char* what, std::string* why) const;
   SettlePhase settle_phase_ = SettlePhase::kNone;
   std::unique_ptr<Model> free_;             // the nominal model without its surface
   std::unique_ptr<NewtonWorkspace> free_ws_;

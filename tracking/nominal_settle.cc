@@ -88,18 +88,7 @@ bool TrackingController::Resume(std::string* why) {
 }
 
 bool TrackingController::BeginSettle(std::string* why) {
-  if (model_ == nullptr) {
-    *why = "the controller has not started";
-    return false;
-  }
-  if (!options_.task_space && !options_.open_loop) {
-    *why = "the settle needs the task-space law (task_space) or the open loop";
-    return false;
-  }
-  if (plan_.first_path_step < 0) {
-    *why = "the nominal plan never reaches via point 0";
-    return false;
-  }
+  if (!CanStartOnPath("the settle", why)) return false;
   if (k_ != 0 || k0_ != 0 || settle_phase_ != SettlePhase::kNone) {
     *why = "the settle comes once, after Start and before the first Update";
     return false;
